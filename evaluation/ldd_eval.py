@@ -29,11 +29,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from maps._atomic import atomic_open, atomic_path, save_figure, write_json
+from maps.atomic import atomic_open, atomic_path, save_figure, write_json
 from maps.errors import DataError
-from observation_models.baselines import CLM, CWI, GIST, CLMDescriptor, DenseSIFT, LDDMethod
-from observation_models.ldd import LDD_25, LDD_50, LDDConfig, LDDescriptor
-from observation_models.proposals import read_image
+from observation_models.images.baselines import CLM, CWI, GIST, CLMDescriptor, DenseSIFT, LDDMethod
+from observation_models.images.ldd import LDD_25, LDD_50, LDDConfig
+from observation_models.ldd_matching import LDDescriptor
+from observation_models.images.proposals import read_image
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".tif", ".tiff")
 DEFAULT_METHODS: tuple[str, ...] = ("LDD-25", "LDD-50", "CLM-25", "CLM-50", "CWI", "SIFT", "GIST")
@@ -99,8 +100,8 @@ def build_methods(names: Sequence[str], backbone_name: str = "efficientnet-lite0
     unknown = [n for n in names if n not in ALL_METHODS]
     if unknown:
         raise DataError(f"unknown method(s) {unknown}; expected some of {ALL_METHODS}")
-    from observation_models.backbones import load_backbone
-    from observation_models.proposals import EdgeBoxProposer
+    from observation_models.images.backbones import load_backbone
+    from observation_models.images.proposals import EdgeBoxProposer
 
     needs_cnn = any(n != "SIFT" and n != "GIST" for n in names)
     backbone = load_backbone(backbone_name, weights, device) if needs_cnn else None

@@ -16,10 +16,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from maps._atomic import save_figure
+from maps.atomic import save_figure
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
-from observation_models.ldd import LDDescriptor, similarity_matrix
+from observation_models.ldd_matching import LDDescriptor, similarity_matrix
 from observation_models.ldd_model import LDDModel, fit_temperature
 
 
@@ -58,7 +58,7 @@ def filter_accuracy(queries: Sequence[LDDescriptor], refs: Sequence[LDDescriptor
         Softmax temperature; ``None`` fits it on all query/reference pairs
         (one scalar, so the optimism this adds is small; it is reported).
     rule
-        LDD matching rule (:func:`observation_models.ldd.similarity_matrix`).
+        LDD matching rule (:func:`observation_models.ldd_matching.similarity_matrix`).
 
     Returns
     -------

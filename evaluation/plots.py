@@ -10,7 +10,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from maps._atomic import save_figure  # noqa: E402
+from maps.atomic import save_figure  # noqa: E402
 
 
 def plot_accuracy_curves(curves: Mapping[str, Sequence[float]], route_length: Sequence[int], title: str,

@@ -81,7 +81,7 @@ def save_routes(target: str | os.PathLike[str], routes: np.ndarray, observed: np
                 **meta: float | str) -> None:
     """Write the routes, observed bits and turns (and scalar metadata) to ``.npz`` atomically,
     so every method and any later re-run sees exactly the same virtual users."""
-    from maps._atomic import atomic_path
+    from maps.atomic import atomic_path
 
     with atomic_path(target, suffix=".npz") as tmp:
         np.savez_compressed(tmp, routes=routes, observed=observed, turns=turns,

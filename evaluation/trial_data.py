@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.trial import TrialSequence, haversine_m
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea

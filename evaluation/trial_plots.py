@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from maps._atomic import save_figure  # noqa: E402
+from maps.atomic import save_figure  # noqa: E402
 
 
 def plot_trial(errors: np.ndarray, travelled: np.ndarray, payload: dict[str, Any],

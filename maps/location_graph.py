@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from maps._atomic import atomic_path
+from maps.atomic import atomic_path
 from maps.errors import DataError
 
 FRONT_JUNCTION, RIGHT_GAP, BACK_JUNCTION, LEFT_GAP = 0, 1, 2, 3

@@ -6,7 +6,7 @@ import os
 
 import numpy as np
 
-from maps._atomic import save_figure
+from maps.atomic import save_figure
 from maps.location_graph import LocationGraph
 from maps.roads import Buildings, RoadNetwork
 

@@ -17,7 +17,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
-from observation_models.ldd import LDDescriptor, PackedDescriptors, similarity_matrix
+from observation_models.ldd_matching import LDDescriptor, PackedDescriptors, similarity_matrix
 
 
 def _log_softmax(z: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -64,7 +64,7 @@ class LDDModel(ObservationModel):
     dropout
         :meth:`simulate` drops each landmark with this probability.
     rule
-        LDD matching rule (:func:`observation_models.ldd.similarity_matrix`).
+        LDD matching rule (:func:`observation_models.ldd_matching.similarity_matrix`).
     """
 
     consumes = "LDDescriptor of the current image"

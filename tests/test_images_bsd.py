@@ -12,8 +12,9 @@ import torch
 
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
-from observation_models.bsd_images import (SoftBSDModel, augment, classification_metrics, fit_temperature,
-                                           load_bsd_dataset, load_bsd_model, train_bsd)
+from observation_models.images.bsd_cnn import (augment, classification_metrics, fit_temperature, load_bsd_dataset,
+                                               load_bsd_model, train_bsd)
+from observation_models.soft_bsd import SoftBSDModel
 
 
 def view(kind: str, positive: bool, rng: np.random.Generator, size: int = 48) -> np.ndarray:
@@ -40,7 +41,7 @@ def write_folders(root: Path, n: int = 10, seed: int = 0) -> None:
 
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
-    from observation_models.backbones import load_backbone
+    from observation_models.images.backbones import load_backbone
 
     root = tmp_path_factory.mktemp("bsd")
     write_folders(root / "data", n=8)
@@ -94,7 +95,7 @@ def test_training_learns_both_classifiers(trained):
 
 
 def test_early_stopping_stops_before_the_epoch_limit(tmp_path):
-    from observation_models.backbones import load_backbone
+    from observation_models.images.backbones import load_backbone
 
     write_folders(tmp_path / "d", n=4)
     res = train_bsd(load_bsd_dataset(tmp_path / "d"), tmp_path / "m.pt",

@@ -12,12 +12,12 @@ import pytest
 import torch
 
 from maps.errors import DataError
-from observation_models.backbones import AlexNetConv3, EfficientNetLite0, OnnxBackbone, TinyConvNet, load_backbone
-from observation_models.baselines import CLM, CWI, GIST, DenseSIFT, clm_similarity
-from observation_models.ldd import (LDD_25, LDDConfig, LDDescriptor, LDDExtractor, PackedDescriptors,
-                                    achlioptas_matrix, ldd_similarity, similarity_matrix)
+from observation_models.images.backbones import AlexNetConv3, EfficientNetLite0, OnnxBackbone, TinyConvNet, load_backbone
+from observation_models.images.baselines import CLM, CWI, GIST, DenseSIFT, clm_similarity
+from observation_models.images.ldd import LDD_25, LDDConfig, LDDExtractor, achlioptas_matrix
+from observation_models.ldd_matching import LDDescriptor, PackedDescriptors, ldd_similarity, similarity_matrix
 from observation_models.ldd_model import LDDModel, fit_temperature
-from observation_models.proposals import (EdgeBoxProposer, boxes_in_sections, check_image, gradient_edges,
+from observation_models.images.proposals import (EdgeBoxProposer, boxes_in_sections, check_image, gradient_edges,
                                           read_image, section_bounds, vanishing_point_x)
 
 from conftest import shared_path

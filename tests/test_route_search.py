@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.bench_route_search import naive_search
+from evaluation.benchmarks.bench_route_search import naive_search
 from mapfilter.route_search import HammingRouteMatcher, RouteSearchMatcher
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists

@@ -8,7 +8,7 @@ from pathlib import Path
 from evaluation.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
 from evaluation.methods import available_methods
 from evaluation.plots import plot_accuracy_curves
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.errors import DataError
 
 NAME = "evaluate"

@@ -7,10 +7,10 @@ import csv
 
 import numpy as np
 
-from maps._atomic import atomic_open
+from maps.atomic import atomic_open
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
-from observation_models.bsd_images import load_bsd_model, predict_bsd
+from observation_models.images.bsd_cnn import load_bsd_model, predict_bsd
 
 NAME = "predict-bsd"
 HELP = "Predict each location's BSD from images named <location>_<view>.<ext> (view: front/right/back/left)."

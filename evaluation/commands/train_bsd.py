@@ -5,9 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.errors import DataError
-from observation_models.bsd_images import TASKS, load_bsd_dataset, train_bsd
+from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd
 
 NAME = "train-bsd"
 HELP = "Train the CNN junction/gap classifiers (shared backbone) that turn four views into a BSD."
@@ -35,7 +35,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, print TPR/TNR/accuracy per classifier (Table 6.1 layout)."""
-    from observation_models.backbones import load_backbone
+    from observation_models.images.backbones import load_backbone
 
     if args.epochs < 1 or args.batch_size < 1 or args.patience < 1 or not 0 < args.val_fraction < 1:
         raise DataError("--epochs, --batch-size and --patience must be positive and --val-fraction in (0, 1)")

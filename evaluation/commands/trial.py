@@ -14,7 +14,7 @@ from evaluation.trial_data import default_cache_dir, dense_map, labelled_bits, s
 from evaluation.trial_plots import plot_trial
 from mapfilter.dense import DenseHistogramFilter, DenseParticleFilter
 from mapfilter.odometry import OdometryMotion
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
 from observation_models.bsd import ConfusionBSDModel

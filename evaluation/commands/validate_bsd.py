@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.validate_bsd import validate_bsd
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
 from maps.osm import read_osm
@@ -65,7 +65,7 @@ def _plot(report: dict, target: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from maps._atomic import save_figure
+    from maps.atomic import save_figure
 
     fig, ax = plt.subplots(figsize=(7, 4))
     x = np.arange(4)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from evaluation.experiments.runner import check_alpha
-from maps._atomic import atomic_open
+from maps.atomic import atomic_open
 from maps.errors import DataError
 
 NAME = "all"

@@ -23,7 +23,7 @@ from evaluation.experiments.runner import (
     write_result,
 )
 from evaluation.methods import available_methods
-from maps._atomic import atomic_open, write_json
+from maps.atomic import atomic_open, write_json
 
 NAME = "compare"
 FIGURE = "compare"

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.experiments.runner import Runner, check_alpha, write_result
-from maps._atomic import atomic_path
+from maps.atomic import atomic_path
 from maps.errors import DataError
 
 NAME = "dense"
@@ -138,7 +138,7 @@ def _plot(curves: dict[str, dict[str, Any]], name: str, cfg: dict[str, Any], tar
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from maps._atomic import save_figure
+    from maps.atomic import save_figure
 
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(11, 4.2))
     for method, c in curves.items():

@@ -65,7 +65,7 @@ def plot_features(curves: dict[str, dict[str, Any]], alphas: list[float], key: s
     """Colour = feature set, line style = α (solid, dashed, dotted, …)."""
     import matplotlib.pyplot as plt
 
-    from maps._atomic import save_figure
+    from maps.atomic import save_figure
 
     styles = ["-", "--", ":", "-."]
     fig, ax = plt.subplots(figsize=(6.4, 4.2))

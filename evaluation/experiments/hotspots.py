@@ -25,7 +25,7 @@ from evaluation.localisation import localisation
 from evaluation.metrics import top1_current
 from evaluation.plots import plot_accuracy_curves
 from evaluation.simulate import save_routes
-from maps._atomic import atomic_path, save_figure
+from maps.atomic import atomic_path, save_figure
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.turns import edge_turns

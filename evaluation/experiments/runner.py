@@ -316,7 +316,7 @@ def method_list(text: str) -> list[str]:
 
 def write_result(out: Path, name: str, payload: dict[str, Any]) -> None:
     """Write ``name.json`` last (atomically), after the PNGs, so a JSON means the run completed."""
-    from maps._atomic import write_json
+    from maps.atomic import write_json
 
     payload = {"created": time.strftime("%Y-%m-%dT%H:%M:%S"), **payload}
     write_json(out / f"{name}.json", payload)

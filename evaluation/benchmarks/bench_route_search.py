@@ -8,7 +8,7 @@ in GNU Octave on this kind of 2-core machine (about 10 s per route with turns,
 
 Usage::
 
-    python -m evaluation.bench_route_search ../shared/data/streetlearn/unionsquare5k [--naive-routes 2]
+    python -m evaluation.benchmarks.bench_route_search ../shared/data/streetlearn/unionsquare5k [--naive-routes 2]
 """
 
 from __future__ import annotations

@@ -2,14 +2,14 @@
 
 The descriptor is timed twice on the same images (interleaved, best of
 ``--repeats`` per image): all crops of an image in one
-backbone batch (what :class:`~observation_models.ldd.LDDExtractor` does) and a
+backbone batch (what :class:`~observation_models.images.ldd.LDDExtractor` does) and a
 naive loop pushing one crop at a time; the target is a speed-up of at least 2×.
 Proposals (Edge Boxes) are timed separately because both paths share them.
 No cache is used. Numbers go to stdout and, with ``--json``, to a file.
 
 Usage::
 
-    python -m evaluation.bench_ldd ../shared/data/vpr/vprbench_corridor [--images 20] [--full] [--json OUT]
+    python -m evaluation.benchmarks.bench_ldd ../shared/data/vpr/vprbench_corridor [--images 20] [--full] [--json OUT]
 """
 
 from __future__ import annotations
@@ -21,10 +21,11 @@ import numpy as np
 import torch
 
 from evaluation.ldd_eval import load_pair_dataset
-from maps._atomic import write_json
-from observation_models.backbones import load_backbone
-from observation_models.ldd import LDDConfig, LDDExtractor, PackedDescriptors, similarity_matrix
-from observation_models.proposals import read_image
+from maps.atomic import write_json
+from observation_models.images.backbones import load_backbone
+from observation_models.images.ldd import LDDConfig, LDDExtractor
+from observation_models.ldd_matching import PackedDescriptors, similarity_matrix
+from observation_models.images.proposals import read_image
 
 TARGET_SPEEDUP = 2.0
 

@@ -7,7 +7,7 @@ is ≥ 100,000 steps/s on a 5,000-state map (the 500 × 40 evaluation in < 0.2 s
 
 Run::
 
-    python -m evaluation.bench_filters --dataset ../shared/data/streetlearn/unionsquare5k
+    python -m evaluation.benchmarks.bench_filters --dataset ../shared/data/streetlearn/unionsquare5k
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from mapfilter import HistogramFilter, NoUTurn, NumpyHistogramFilter, ParticleFilter, ViterbiMatcher
-from maps._atomic import write_json
+from maps.atomic import write_json
 from maps.turns import route_turns
 from observation_models import BSDModel, TurnModel
 

@@ -28,9 +28,10 @@ import numpy as np
 import torch
 
 from maps.errors import DataError
-from observation_models.backbones import Backbone
-from observation_models.ldd import CropEncoder, LDDConfig, LDDescriptor, LDDExtractor, similarity_matrix
-from observation_models.proposals import EdgeBoxProposer, check_image
+from observation_models.images.backbones import Backbone
+from observation_models.images.ldd import CropEncoder, LDDConfig, LDDExtractor
+from observation_models.ldd_matching import LDDescriptor, similarity_matrix
+from observation_models.images.proposals import EdgeBoxProposer, check_image
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -46,7 +47,7 @@ def cosine_matrix(queries: Sequence[np.ndarray], refs: Sequence[np.ndarray]) -> 
 
 
 class LDDMethod:
-    """LDD (or vLDD) as an evaluation method; see :mod:`observation_models.ldd`."""
+    """LDD (or vLDD) as an evaluation method; see :mod:`observation_models.images.ldd`."""
 
     def __init__(self, name: str, backbone: Backbone, config: LDDConfig, proposer: EdgeBoxProposer | None = None,
                  rule: str = "best-pair"):

@@ -7,7 +7,7 @@ the one-off compile (a first run with an empty cache) is reported separately.
 
 Usage::
 
-    python -m evaluation.bench_maps [--osm FILE] [--spacing 10 1] [--repeat 3] [--json OUT]
+    python -m evaluation.benchmarks.bench_maps [--osm FILE] [--spacing 10 1] [--repeat 3] [--json OUT]
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def _one(osm: str, spacing: float, radius: float) -> dict:
 
 
 def _subprocess(osm: str, spacing: float, radius: float, cache_dir: str | None = None) -> dict:
-    code = ("import json, sys; from evaluation.bench_maps import _one; "
+    code = ("import json, sys; from evaluation.benchmarks.bench_maps import _one; "
             f"print(json.dumps(_one({osm!r}, {spacing!r}, {radius!r})))")
     env = dict(os.environ)
     if cache_dir is not None:
@@ -83,7 +83,7 @@ def main(argv: list[str] | None = None) -> int:
               f" = {best['file_to_map_s']:.2f} s{tgt}; peak RSS {best['peak_rss_mib']:.0f} MiB")
     print(f"first run ever (numba compiles its kernels, then caches them): {cold['file_to_map_s']:.1f} s at 10 m")
     if args.json:
-        from maps._atomic import write_json
+        from maps.atomic import write_json
 
         write_json(args.json, results)
     return 0
