@@ -247,27 +247,23 @@ def route_search(indptr: np.ndarray, indices: np.ndarray, edge_cycle: np.ndarray
 
 @njit(cache=True, parallel=True)
 def route_search_batch(indptr: np.ndarray, indices: np.ndarray, edge_cycle: np.ndarray, heading: np.ndarray,
-                       map_bits: np.ndarray,
-                       obs_bits: np.ndarray, turns: np.ndarray, turn_mode: int, threshold: float,
-                       cull_percent: np.ndarray, min_candidates: int):
-    """Hamming route search of many routes in parallel (best route per step only).
+                       cost_table: np.ndarray, obs_codes: np.ndarray, turns: np.ndarray, turn_mode: int,
+                       threshold: float, cull_percent: np.ndarray, min_candidates: int):
+    """Route search of many routes of discrete observations in parallel (best route per step only).
 
-    ``obs_bits`` is (R, L, 4), ``turns`` (R, L-1). Returns ``best`` (R, L, L) int32
-    and ``n_candidates`` (R, L).
+    ``cost_table`` (K, N) is the cost of each observation outcome at each state
+    (the Hamming table of :func:`maps.descriptors.hamming_table` for BSD bits),
+    ``obs_codes`` (R, L) the observed outcomes, ``turns`` (R, L-1). Returns
+    ``best`` (R, L, L) int32 and ``n_candidates`` (R, L).
     """
-    n_routes, n_steps, _ = obs_bits.shape
-    n = map_bits.shape[0]
+    n_routes, n_steps = obs_codes.shape
+    n = cost_table.shape[1]
     best = np.full((n_routes, n_steps, n_steps), -1, dtype=np.int32)
     n_cand = np.zeros((n_routes, n_steps), dtype=np.int64)
     for r in prange(n_routes):
         costs = np.empty((n_steps, n))
         for m in range(n_steps):
-            for s in range(n):
-                h = 0
-                for b in range(map_bits.shape[1]):
-                    if map_bits[s, b] != obs_bits[r, m, b]:
-                        h += 1
-                costs[m, s] = h
+            costs[m] = cost_table[obs_codes[r, m]]
         top, _, nc = route_search(indptr, indices, edge_cycle, heading, costs, turns[r], turn_mode, threshold,
                                   cull_percent, min_candidates, True, 1)
         best[r] = top[:, 0, :]

@@ -17,7 +17,8 @@ import numpy as np
 
 from mapfilter._route_search_kernel import edge_cycle_lengths, route_search, route_search_batch
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.descriptors import bsd_codes, check_bsd, hamming_costs, hamming_table
+from maps.location_graph import LocationGraph
 from maps.turns import PUBLISHED_THRESHOLD_DEG
 
 TURN_MODES = {"none": 0, "binary": 1, "lr": 2}
@@ -124,21 +125,6 @@ class RouteSearchMatcher:
         return RouteSearchResult(top_routes=top, top_cost=cost, n_candidates=n_cand)
 
 
-def check_bits(bits: np.ndarray, where: str = "observations") -> np.ndarray:
-    """Validate (..., 4) 0/1 bits and return them as uint8."""
-    arr = np.asarray(bits)
-    if arr.shape[-1:] != (N_BSD_BITS,):
-        raise DataError(f"{where}: expected {N_BSD_BITS} bits per observation, got shape {arr.shape}")
-    if not np.all((arr == 0) | (arr == 1)):
-        raise DataError(f"{where}: expected bits 0/1 only")
-    return arr.astype(np.uint8)
-
-
-def hamming_costs(map_bits: np.ndarray, observed: np.ndarray) -> np.ndarray:
-    """(L, N) Hamming distance between each observed BSD (L, 4) and each map BSD (N, 4)."""
-    return (observed[:, None, :] != map_bits[None, :, :]).sum(axis=2).astype(np.float64)
-
-
 class HammingRouteMatcher(RouteSearchMatcher):
     """The published exhaustive route search with Hamming cost on BSD bits.
 
@@ -155,7 +141,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
     def search(self, observed_bits: np.ndarray, turns: np.ndarray | None = None,
                turn_mode: str = "none") -> RouteSearchResult:
         """Search one route of observed bits (L, 4), optionally with observed turn codes (L-1,)."""
-        obs = check_bits(observed_bits)
+        obs = check_bsd(observed_bits, "observations")
         if obs.ndim != 2:
             raise DataError(f"observations: expected shape (L, 4), got {obs.shape}")
         return self.search_costs(hamming_costs(self.graph.bsd, obs), turns, turn_mode, integral=True)
@@ -179,7 +165,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
         best_routes : (R, L, L) int32, ``best_routes[r, m, :m+1]`` the best route after m + 1 steps.
         n_candidates : (R, L) candidates kept per step.
         """
-        obs = check_bits(observed_bits)
+        obs = check_bsd(observed_bits, "observations")
         if obs.ndim != 3:
             raise DataError(f"observations: expected shape (R, L, 4), got {obs.shape}")
         n_routes, n_steps, _ = obs.shape
@@ -195,6 +181,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
         from tqdm import tqdm
 
         g = self.graph
+        table, obs_codes = hamming_table(g.bsd), bsd_codes(obs)
         best = np.empty((n_routes, n_steps, n_steps), dtype=np.int32)
         n_cand = np.empty((n_routes, n_steps), dtype=np.int64)
         cull = np.full(n_steps, self.cull_percent)
@@ -203,7 +190,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
             for lo in range(0, n_routes, chunk):
                 hi = min(lo + chunk, n_routes)
                 best[lo:hi], n_cand[lo:hi] = route_search_batch(
-                    g.succ_indptr, g.succ_indices, cycles, g.heading, g.bsd, obs[lo:hi], codes[lo:hi],
+                    g.succ_indptr, g.succ_indices, cycles, g.heading, table, obs_codes[lo:hi], codes[lo:hi],
                     TURN_MODES[turn_mode], self.turn_threshold, cull, self.min_candidates)
                 bar.update(hi - lo)
         return best, n_cand

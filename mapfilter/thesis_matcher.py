@@ -32,9 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapfilter.bktree import BKTree
-from mapfilter.route_search import TURN_MODES, check_bits
+from mapfilter.route_search import TURN_MODES
+from maps.descriptors import N_BSD_BITS, bsd_codes, check_bsd, pack_route
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.location_graph import LocationGraph
 from maps.turns import DEFAULT_THRESHOLD_DEG, edge_turns
 
 SEED_DATABASE_ROUTES = 40_000_000  # the seed's London database: 40 × 10⁶ routes of 40 locations
@@ -66,12 +67,6 @@ def first_bootstrapped(consistent: np.ndarray, hold: int = 5) -> int:
 
 
 # ------------------------------------------------------------------ database
-def pack_bits(bits: np.ndarray) -> int:
-    """Route descriptor of (L, 4) bits as one integer (location i in bits 4i .. 4i+3)."""
-    flat = np.asarray(bits, dtype=np.uint8).reshape(-1)
-    return int(sum(int(b) << i for i, b in enumerate(flat.tolist()) if b))
-
-
 @dataclass
 class RouteDatabase:
     """All non-revisiting routes of length 1 … ``max_length`` as a prefix trie.
@@ -154,7 +149,7 @@ def build_route_database(graph: LocationGraph, max_length: int = 15, turn_mode: 
     ip, ix = graph.succ_indptr, graph.succ_indices
     codes = (np.zeros(graph.n_edges, dtype=np.int64) if turn_mode == "none" else
              edge_turns(graph.heading, graph.edge_sources(), ix, turn_mode, turn_threshold).astype(np.int64))
-    nib = (graph.bsd.astype(np.uint64) << np.arange(N_BSD_BITS, dtype=np.uint64)).sum(axis=1).astype(np.uint64)
+    nib = bsd_codes(graph.bsd, "map bits").astype(np.uint64)
     n = graph.n_states
     full = np.arange(n, dtype=np.int32)[:, None]
     parent = [np.full(n, -1, dtype=np.int32)]
@@ -266,7 +261,7 @@ class ThesisMatcher:
         key = 0
         for c in turns[: length - 1].tolist():
             key = key * 3 + int(c)
-        query = pack_bits(obs)
+        query = pack_route(obs)
         if self.index == "bktree":
             tree, ids = self.db.group(length, key)
             hits = tree.nearest(query, self.top_k)
@@ -297,7 +292,7 @@ class ThesisMatcher:
     # ---------------------------------------------------------------- match
     def match(self, observed_bits: np.ndarray, turns: np.ndarray | None = None) -> ThesisResult:
         """Match one route of observed bits (L, 4) with observed turn codes (L-1,)."""
-        obs = check_bits(observed_bits)
+        obs = check_bsd(observed_bits, "observations")
         if obs.ndim != 2:
             raise DataError(f"observations: expected shape (L, 4), got {obs.shape}")
         n_steps = obs.shape[0]

@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from maps.atomic import atomic_path
+from maps.descriptors import N_BSD_BITS, check_bsd
 from maps.errors import DataError
 
 FRONT_JUNCTION, RIGHT_GAP, BACK_JUNCTION, LEFT_GAP = 0, 1, 2, 3
 BSD_BIT_NAMES: tuple[str, ...] = ("front_junction", "right_gap", "back_junction", "left_gap")
-N_BSD_BITS = 4
 
 _FORMAT_VERSION = 1
 
@@ -102,8 +102,7 @@ class LocationGraph:
         bsd = np.asarray(self.bsd)
         if bsd.shape != (n, N_BSD_BITS):
             raise DataError(f"LocationGraph.bsd: expected shape ({n}, {N_BSD_BITS}), got {bsd.shape}")
-        if not np.all((bsd == 0) | (bsd == 1)):
-            raise DataError("LocationGraph.bsd: expected bits 0/1 only")
+        bsd = check_bsd(bsd, "LocationGraph.bsd")
         latlon = None
         if self.latlon is not None:
             latlon = np.asarray(self.latlon, dtype=np.float64)

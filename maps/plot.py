@@ -7,26 +7,13 @@ import os
 import numpy as np
 
 from maps.atomic import save_figure
+from maps.descriptors import N_PATTERNS, bsd_codes, pattern_labels
 from maps.location_graph import LocationGraph
 from maps.roads import Buildings, RoadNetwork
 
-N_PATTERNS = 16
-_WEIGHTS = np.array([8, 4, 2, 1])
-
-
-def pattern_codes(bsd: np.ndarray) -> np.ndarray:
-    """(N,) pattern number 0..15 of each BSD, reading the bits [F, R, B, L] as a binary number."""
-    return (np.asarray(bsd, dtype=np.int64) @ _WEIGHTS).astype(np.int64)
-
-
-def pattern_labels() -> list[str]:
-    """The 16 patterns as bit strings in [front, right, back, left] order, e.g. ``"1010"``."""
-    return [format(c, "04b") for c in range(N_PATTERNS)]
-
-
 def pattern_histogram(bsd: np.ndarray) -> np.ndarray:
-    """(16,) number of states with each pattern."""
-    return np.bincount(pattern_codes(bsd), minlength=N_PATTERNS)
+    """(16,) number of states with each pattern code (:func:`maps.descriptors.bsd_codes`)."""
+    return np.bincount(bsd_codes(bsd, "map bits"), minlength=N_PATTERNS)
 
 
 def plot_map(graph: LocationGraph, target: str | os.PathLike[str], roads: RoadNetwork | None = None,
@@ -53,7 +40,7 @@ def plot_map(graph: LocationGraph, target: str | os.PathLike[str], roads: RoadNe
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection, PolyCollection
 
-    codes = pattern_codes(graph.bsd)
+    codes = bsd_codes(graph.bsd, "map bits")
     hist = np.bincount(codes, minlength=N_PATTERNS)
     colours = plt.get_cmap("tab20")(np.arange(N_PATTERNS) % 20)
     fig, (ax, axh) = plt.subplots(1, 2, figsize=(15, 7), gridspec_kw={"width_ratios": [2.2, 1]})

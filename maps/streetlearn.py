@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph, csr_from_lists
+from maps.descriptors import N_BSD_BITS, check_bsd
+from maps.location_graph import LocationGraph, csr_from_lists
 
 _BSD_RE = re.compile(r"^bsd_(?P<net>[A-Za-z0-9]+)\.mat$")
 _ES_RE = re.compile(r"^es_(?P<scale>s\d+)\.mat$")
@@ -85,12 +86,9 @@ def _stack_rows(routes: np.ndarray, name: str, width: int | None, path: Path) ->
 
 
 def _bits(values: np.ndarray, where: str) -> np.ndarray:
-    if values.ndim != 2 or values.shape[1] != N_BSD_BITS:
+    if values.ndim != 2:
         raise DataError(f"{where}: expected {N_BSD_BITS} bits per location, got shape {values.shape}")
-    if not np.all((values == 0) | (values == 1)):
-        bad = np.unique(values[(values != 0) & (values != 1)])[:5]
-        raise DataError(f"{where}: expected bits 0/1, found {bad.tolist()}")
-    return values.astype(np.uint8)
+    return check_bsd(values, where)
 
 
 def _scalar_or_nan(value: np.ndarray, reducer: Any = None) -> float:

@@ -17,24 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
+from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
 
-N_OUTCOMES = 1 << N_BSD_BITS  # 16 possible observations
-_WEIGHTS = (1 << np.arange(N_BSD_BITS)).astype(np.int64)  # bit k contributes 2**k to the code
-_OUTCOME_BITS = ((np.arange(N_OUTCOMES)[:, None] >> np.arange(N_BSD_BITS)[None, :]) & 1).astype(np.uint8)
-
-
-def check_bsd(observation: np.ndarray, where: str = "BSD observation") -> np.ndarray:
-    """Validate (..., 4) 0/1 bits (no NaN) and return them as uint8."""
-    arr = np.asarray(observation)
-    if arr.shape[-1:] != (N_BSD_BITS,):
-        raise DataError(f"{where}: expected {N_BSD_BITS} bits per observation, got shape {arr.shape}")
-    if arr.dtype.kind == "f" and np.isnan(arr).any():
-        raise DataError(f"{where}: contains NaN")
-    if not np.all((arr == 0) | (arr == 1)):
-        raise DataError(f"{where}: expected bits 0/1 only")
-    return arr.astype(np.uint8)
 
 
 class _BitTableModel(ObservationModel):
@@ -52,13 +38,13 @@ class _BitTableModel(ObservationModel):
             return cached[1]
         p1 = np.clip(self.p_one(graph), 1e-12, 1 - 1e-12)
         lp1, lp0 = np.log(p1), np.log1p(-p1)
-        table = lp0 @ (1 - _OUTCOME_BITS.T) + lp1 @ _OUTCOME_BITS.T
+        table = lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
         table.flags.writeable = False
         self._cache = (graph, table)
         return table
 
     def encode(self, observations: np.ndarray) -> np.ndarray:
-        return (check_bsd(observations).astype(np.int64) * _WEIGHTS).sum(axis=-1)
+        return bsd_codes(observations)
 
     def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
         obs = check_bsd(observation)

@@ -7,7 +7,8 @@ import pytest
 
 from evaluation.evaluate import simulated_task_on_graph
 from mapfilter.route_search import HammingRouteMatcher
-from mapfilter.thesis_matcher import (ThesisMatcher, build_route_database, first_bootstrapped, pack_bits,
+from maps.descriptors import pack_route
+from mapfilter.thesis_matcher import (ThesisMatcher, build_route_database, first_bootstrapped,
                                       route_overlap)
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -33,7 +34,7 @@ def test_database_holds_every_non_revisiting_route(city: LocationGraph) -> None:
         assert {tuple(r) for r in got.tolist()} == _brute_routes(city, length)
         assert len(got) == len({tuple(r) for r in got.tolist()})
         bits = city.bsd[got]
-        assert all(pack_bits(b) == int(d) for b, d in zip(bits[:50], db.desc[length - 1][:50]))
+        assert all(pack_route(b) == int(d) for b, d in zip(bits[:50], db.desc[length - 1][:50]))
     assert db.n_routes == sum(a.shape[0] for a in db.last)
     assert db.nbytes < db.raw_nbytes * 2
 

@@ -11,7 +11,8 @@ from maps.build import build_location_graph
 from maps.location_graph import LocationGraph
 from maps.errors import DataError
 from maps.osm import NETWORK_HIGHWAYS, parse_bbox, read_osm, read_place
-from maps.plot import pattern_histogram, pattern_labels, plot_map
+from maps.descriptors import pattern_labels
+from maps.plot import pattern_histogram, plot_map
 
 NAME = "build-map"
 HELP = "Build a BSD location graph from an OpenStreetMap file (.osm, .osm.bz2, .osm.pbf) or a place name."
