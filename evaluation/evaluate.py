@@ -10,6 +10,7 @@ Two kinds of input:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -18,12 +19,15 @@ import numpy as np
 
 from evaluation.methods import EvaluationTask, get_method
 from evaluation.metrics import last_k_hits, top1_current
-from evaluation.simulate import corrupt_bits, random_routes
+from evaluation.model_specs import load_models
+from evaluation.simulate import virtual_users
 from evaluation.sources import resolve_sources
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import ObservationTable, StreetLearnArea
 from maps.turns import DEFAULT_THRESHOLD_DEG, PUBLISHED_THRESHOLD_DEG, route_turns
+from observation_models.base import ObservationModel, TransitionModel
+from observation_models.turns import TurnModel
 
 TURN_CHOICES = ("none", "binary", "lr")
 
@@ -69,27 +73,52 @@ def dataset_task(dataset: str | Path, observations: str, turn_mode: str, n_route
 
 
 def simulated_task(map_path: str | Path, alpha: float, turn_mode: str, n_routes: int, length: int, seed: int,
-                   turn_threshold: float | None = None, options: dict[str, Any] | None = None) -> EvaluationTask:
-    """Build the task of virtual users on a built map: random routes, bits corrupted at accuracy α."""
+                   turn_threshold: float | None = None, options: dict[str, Any] | None = None,
+                   observations: Sequence[str] = ("bsd",), transitions: Sequence[str] = ()) -> EvaluationTask:
+    """Build the task of virtual users on a built map (see :func:`simulated_task_on_graph`)."""
     graph = LocationGraph.load(map_path)
-    return simulated_task_on_graph(graph, alpha, turn_mode, n_routes, length, seed, turn_threshold, options)
+    return simulated_task_on_graph(graph, alpha, turn_mode, n_routes, length, seed, turn_threshold, options,
+                                   observations, transitions)
 
 
 def simulated_task_on_graph(graph: LocationGraph, alpha: float, turn_mode: str, n_routes: int, length: int,
-                            seed: int, turn_threshold: float | None = None,
-                            options: dict[str, Any] | None = None) -> EvaluationTask:
-    """As :func:`simulated_task` for a graph in memory."""
-    if not 0.5 <= alpha <= 1.0:
+                            seed: int, turn_threshold: float | None = None, options: dict[str, Any] | None = None,
+                            observations: Sequence[str] = ("bsd",), transitions: Sequence[str] = ()
+                            ) -> EvaluationTask:
+    """Virtual users on a graph, simulated through the models.
+
+    ``observations`` and ``transitions`` are model specs
+    (:mod:`evaluation.model_specs`): the users observe through them (a model
+    taking ``q`` gets the accuracy α, e.g. ``bsd`` = :class:`BSDModel` (α)),
+    turn codes come from :class:`TurnModel` (exact, as the thesis simulates
+    them), and the filters score the observations with the same models (with
+    ``options["q"]`` in place of α when given).
+    """
+    if not (np.isfinite(alpha) and 0.5 <= alpha <= 1.0):
         raise DataError(f"--alpha {alpha}: expected a classifier accuracy in [0.5, 1]")
-    rng = np.random.default_rng(seed)
-    routes = random_routes(graph, n_routes, length, rng)
-    observed = corrupt_bits(graph.bsd[routes], alpha, rng)
-    threshold = default_turn_threshold(turn_mode, False) if turn_threshold is None else turn_threshold
-    turns = observed_turns(graph, routes, turn_mode, threshold)
-    table = ObservationTable(source=f"simulated:alpha={alpha:g}", kind="bsd", query=graph.bsd)
+    if turn_mode not in TURN_CHOICES:
+        raise DataError(f"--turns {turn_mode!r}: expected one of {TURN_CHOICES}")
+    if not observations:
+        raise DataError("--observations: expected at least one observation model")
     opts = {"alpha": alpha, **(options or {})}
-    return EvaluationTask(graph=graph, tables=[table], routes=routes, turn_mode=turn_mode, turns=turns,
-                          turn_threshold=threshold, observed=[observed], options=opts)
+    sim_models = load_models(list(observations), ObservationModel, defaults={"q": alpha})
+    filter_q = opts.get("q")
+    filt_models = sim_models if filter_q is None else load_models(list(observations), ObservationModel,
+                                                                  defaults={"q": float(filter_q)})
+    user_between = load_models(list(transitions), TransitionModel)
+    threshold = default_turn_threshold(turn_mode, False) if turn_threshold is None else turn_threshold
+    turn_sensor = [] if turn_mode == "none" else [TurnModel(turn_mode, 0.0, threshold)]
+    rng = np.random.default_rng(seed)
+    users = virtual_users(graph, n_routes, length, sim_models, [*turn_sensor, *user_between], rng)
+    turns = users.between[0] if turn_sensor else np.zeros((n_routes, length - 1), dtype=np.int64)
+    specs = ", ".join(observations)
+    table = ObservationTable(source=f"simulated:{specs}:alpha={alpha:g}", kind="bsd", query=graph.bsd)
+    return EvaluationTask(graph=graph, tables=[table] * len(sim_models), routes=users.routes, turn_mode=turn_mode,
+                          turns=np.asarray(turns, dtype=np.int64), turn_threshold=threshold,
+                          observed=users.observations, options=opts, observation_models=filt_models,
+                          transition_models=user_between, between=users.between[len(turn_sensor):],
+                          description={"simulated_observations": [repr(m) for m in sim_models],
+                                       "simulated_transitions": [repr(m) for m in [*turn_sensor, *user_between]]})
 
 
 def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observations: str,
@@ -118,5 +147,5 @@ def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observat
         if "top1_last5" in payload:
             payload["max_abs_diff_vs_published"] = round(
                 float(np.max(np.abs(np.asarray(payload["top1_last5"]) - ref))), 6)
-    payload.update({k: v for k, v in out.extra.items() if k not in payload})
+    payload.update({k: v for k, v in {**task.description, **out.extra}.items() if k not in payload})
     return EvaluationResult(payload=payload, published_top1_last5=None if published is None else published)

@@ -1,38 +1,37 @@
 """The Bayes filter, particle filter and Viterbi matcher as ``mapfilter evaluate`` methods.
 
-Observation models are built per source and **fitted on another area** than
-the one evaluated (no leakage):
+Observation models:
 
-* ``bsd:<net>`` → :class:`MixtureModel` (equal weights) of a
+* virtual users (``--map``): the users' own models (``task.observation_models``),
+  so a user's model is evaluated exactly like the project's;
+* a StreetLearn area, ``bsd:<net>`` → :class:`MixtureModel` (equal weights) of a
   :class:`RawConfusionBSDModel` (per-bit confusion conditioned on the raw map
-  measurement) and a plain :class:`ConfusionBSDModel`, both fitted on the
-  calibration area's CNN bits vs its OSM bits: averaging the detailed and the
-  plain calibration hedges against the CNN being worse (or better) on the test
-  area than on the area it was calibrated on;
-* ``bsd:all`` / ``fused:...`` → a :class:`FusedModel` of the components;
-* ``es:`` / ``mes:`` → :class:`EmbeddingModel` with the scale fitted on the
-  calibration area;
-* virtual users (``--map``): :class:`BSDModel` with the simulated accuracy α.
+  measurement) and a plain :class:`ConfusionBSDModel`; ``es:`` / ``mes:`` →
+  :class:`EmbeddingModel` with a fitted scale; ``bsd:all`` / ``fused:...`` → one
+  model per component. The fits are the ones shipped with the package
+  (:mod:`evaluation.calibration`), picked so that none saw the evaluated
+  area's panoramas, or fitted on ``options["calibration"]`` (an area folder,
+  refused if it shares panoramas with the evaluated one). ``options["q"]``
+  forces the plain :class:`BSDModel` and ``options["bsd_model"]`` picks
+  ``"mixture"`` (default), ``"raw"`` or ``"confusion"``.
 
-The calibration area is ``options["calibration"]`` (a StreetLearn area folder)
-or, by default, the other area beside the evaluated one in the same parent
-folder; ``options["q"]`` forces the plain :class:`BSDModel` and
-``options["bsd_model"]`` picks ``"mixture"`` (default), ``"raw"`` or
-``"confusion"``. Motion is :class:`NoUTurn` (``options["motion"]``), turns are
-hard (``options["turn_eps"]``). Where the area has ``highway_flags.mat`` the
-prior excludes highway locations (pedestrians do not walk on them; the
-published test routes avoid them), unless ``options["walkable"]`` is False.
+Transitions: the turn codes (:class:`TurnModel`, error ``options["turn_eps"]``,
+default 0: hard, as the published search) and the task's other transition
+models. Motion is :class:`NoUTurn` (``options["motion"]``). Where the area has
+``highway_flags.mat`` the prior excludes highway locations (pedestrians do not
+walk on them; the published test routes avoid them), unless
+``options["walkable"]`` is False.
 """
 
 from __future__ import annotations
 
-import functools
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from evaluation.calibration import Calibration, calibration_on, choose_calibration
 from evaluation.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.histogram import HistogramFilter
 from mapfilter.motion import motion_by_name
@@ -40,8 +39,7 @@ from mapfilter.particle import ParticleFilter
 from mapfilter.viterbi import ViterbiMatcher
 from maps.errors import DataError
 from maps.streetlearn import ObservationTable, StreetLearnArea
-from observation_models import (BSDModel, ConfusionBSDModel, EmbeddingModel, FusedModel, MixtureModel,
-                                ObservationModel, RawConfusionBSDModel)
+from observation_models import BSDModel, EmbeddingModel, MixtureModel, ObservationModel
 from observation_models.turns import TurnModel
 
 
@@ -54,29 +52,15 @@ def _area_folder(task: EvaluationTask) -> Path | None:
         return None
 
 
-def calibration_area(task: EvaluationTask) -> StreetLearnArea | None:
-    """The area to fit observation models on: ``options["calibration"]`` or the evaluated area's sibling."""
+def task_calibration(task: EvaluationTask, source: str) -> Calibration:
+    """The fit for ``source`` on the evaluated area: the explicit ``--calibration`` area, else a shipped one."""
+    folder = _area_folder(task)
+    if folder is None:
+        raise DataError(f"{task.graph.name}: {source!r} needs the StreetLearn area folder the graph came from")
+    area = StreetLearnArea(folder)
     if task.options.get("calibration"):
-        return StreetLearnArea(task.options["calibration"])
-    here = _area_folder(task)
-    if here is None:
-        return None
-    for sib in sorted(here.parent.iterdir()):
-        if sib.resolve() != here.resolve() and (sib / "graph.mat").is_file():
-            return StreetLearnArea(sib)
-    return None
-
-
-@functools.lru_cache(maxsize=32)
-def _fit_raw_confusion(folder: str, source: str) -> RawConfusionBSDModel:
-    area = StreetLearnArea(folder)
-    return RawConfusionBSDModel.fit(area.graph, area.observations(source).query)
-
-
-@functools.lru_cache(maxsize=32)
-def _fit_confusion(folder: str, source: str) -> ConfusionBSDModel:
-    area = StreetLearnArea(folder)
-    return ConfusionBSDModel.fit(area.graph.bsd, area.observations(source).query)
+        return calibration_on(task.options["calibration"], area)
+    return choose_calibration(area, source)
 
 
 def walkable_prior(task: EvaluationTask) -> np.ndarray | None:
@@ -90,56 +74,51 @@ def walkable_prior(task: EvaluationTask) -> np.ndarray | None:
     return np.where(flags, 0.0, 1.0)
 
 
-@functools.lru_cache(maxsize=32)
-def _fit_embedding_scale(folder: str, source: str) -> float:
-    t = StreetLearnArea(folder).observations(source)
-    assert t.map_values is not None
-    return EmbeddingModel.fit_scale(t.query, t.map_values)
-
-
-def component_model(table: ObservationTable, task: EvaluationTask, calib: StreetLearnArea | None) -> ObservationModel:
-    """The observation model of one table (fitted on ``calib``, never on the evaluated area)."""
+def component_model(table: ObservationTable, task: EvaluationTask) -> tuple[ObservationModel, str]:
+    """The observation model of one dataset table and where its calibration came from."""
     opts = task.options
     if table.kind == "bsd":
         if opts.get("q") is not None:
-            return BSDModel(float(opts["q"]))
-        if "alpha" in opts and table.source.startswith("simulated"):
-            return BSDModel(min(max(float(opts["alpha"]), 0.5 + 1e-6), 1.0))
-        if calib is None or table.source not in calib.sources():
-            return BSDModel(0.8)
+            return BSDModel(float(opts["q"])), f"q={float(opts['q']):g} for every bit (--q)"
+        calib = task_calibration(task, table.source)
         kind = str(opts.get("bsd_model", "mixture"))
-        raw = _fit_raw_confusion(str(calib.folder), table.source)
-        plain = _fit_confusion(str(calib.folder), table.source)
-        choices = {"mixture": lambda: MixtureModel([raw, plain]), "raw": lambda: raw, "confusion": lambda: plain}
+        choices = {"mixture": lambda: MixtureModel([calib.raw_confusion(table.source), calib.confusion(table.source)]),
+                   "raw": lambda: calib.raw_confusion(table.source), "confusion": lambda: calib.confusion(table.source)}
         if kind not in choices:
             raise DataError(f"bsd_model {kind!r}: expected one of {sorted(choices)}")
-        return choices[kind]()
+        return choices[kind](), calib.describe()
     if table.kind == "embedding":
         assert table.map_values is not None
-        if calib is None or table.source not in calib.sources():
-            scale = float(np.linalg.norm(table.map_values - table.map_values.mean(0), axis=1).mean())
-        else:
-            scale = _fit_embedding_scale(str(calib.folder), table.source)
-        return EmbeddingModel(table.map_values, scale)
+        calib = task_calibration(task, table.source)
+        if table.source not in calib.embedding_scale:
+            raise DataError(f"calibration {calib.describe()} has no scale for {table.source!r}")
+        return EmbeddingModel(table.map_values, calib.embedding_scale[table.source]), calib.describe()
     raise DataError(f"observation table {table.source!r}: unknown kind {table.kind!r}")
 
 
-def task_model(task: EvaluationTask) -> tuple[ObservationModel, Any, dict[str, Any]]:
-    """The (possibly fused) model, the observations in the filters' batch form, and a description."""
-    calib = calibration_area(task)
-    models = [component_model(t, task, calib) for t in task.tables]
-    obs = [task.observations(k) for k in range(len(task.tables))]
-    info = {"model": type(models[0]).__name__ if len(models) == 1 else f"FusedModel of {len(models)}",
-            "calibration_area": None if calib is None else calib.name}
-    if len(models) == 1:
-        return models[0], obs[0], info
-    return FusedModel(models), obs, info
+def task_model(task: EvaluationTask) -> tuple[list[ObservationModel], list[Any], dict[str, Any]]:
+    """The observation models, their observations in the filters' batch form, and a description."""
+    obs = [task.observations(k) for k in range(task.n_sources)]
+    if task.observation_models is not None:
+        models = list(task.observation_models)
+        return models, obs, {"model": [repr(m) for m in models], "calibration": "the virtual users' own models"}
+    built = [component_model(t, task) for t in task.tables]
+    models = [m for m, _ in built]
+    calibrations = sorted({c for _, c in built})
+    print(f"calibration of {', '.join(t.source for t in task.tables)}: {'; '.join(calibrations)}")
+    return models, obs, {"model": type(models[0]).__name__ if len(models) == 1 else f"{len(models)} models",
+                         "calibration": calibrations[0] if len(calibrations) == 1 else calibrations}
 
 
-def task_turns(task: EvaluationTask) -> tuple[TurnModel | None, np.ndarray | None]:
-    if task.turn_mode == "none":
-        return None, None
-    return TurnModel(task.turn_mode, float(task.options.get("turn_eps", 0.0)), task.turn_threshold), task.turns
+def task_transitions(task: EvaluationTask) -> tuple[list[Any], list[Any] | None]:
+    """Transition models (turns first) and their measurements."""
+    models, between = [], []
+    if task.turn_mode != "none":
+        models.append(TurnModel(task.turn_mode, float(task.options.get("turn_eps", 0.0)), task.turn_threshold))
+        between.append(task.turns)
+    models += list(task.transition_models)
+    between += list(task.between)
+    return models, (between or None)
 
 
 def _motion(task: EvaluationTask):
@@ -147,21 +126,23 @@ def _motion(task: EvaluationTask):
 
 
 def _filter_inputs(task: EvaluationTask):
-    """Observation model, encoded observations, report dict, turn model, turns and prior of a task."""
-    model, obs, info = task_model(task)
-    turn_model, turns = task_turns(task)
+    """Observation models, observations, report dict, transition models, measurements and prior of a task."""
+    models, obs, info = task_model(task)
+    trans, between = task_transitions(task)
     prior = walkable_prior(task)
     info["walkable_prior"] = prior is not None
-    return model, obs, info, turn_model, turns, prior
+    return (models[0] if len(models) == 1 else models), (obs[0] if len(obs) == 1 else obs), info, \
+        (trans[0] if len(trans) == 1 else trans), (between[0] if between is not None and len(between) == 1 else between), \
+        prior
 
 
 @register_method("bayes")
 def bayes_method(task: EvaluationTask) -> MethodOutput:
     """Histogram filter (exact Bayes filter over all states); estimate = most probable current state."""
-    model, obs, info, turn_model, turns, prior = _filter_inputs(task)
-    hf = HistogramFilter(task.graph, model, turn_model, _motion(task), prior=prior)
+    model, obs, info, trans, between, prior = _filter_inputs(task)
+    hf = HistogramFilter(task.graph, model, trans, _motion(task), prior=prior)
     t0 = time.perf_counter()
-    res = hf.run_batch(obs, turns)
+    res = hf.run_batch(obs, between)
     seconds = time.perf_counter() - t0
     info["reinitialised_steps"] = int(res.reinitialised.sum())
     return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
@@ -170,12 +151,12 @@ def bayes_method(task: EvaluationTask) -> MethodOutput:
 @register_method("particle")
 def particle_method(task: EvaluationTask) -> MethodOutput:
     """Particle filter over graph states (``--particles``, ``--seed``); estimate = heaviest state."""
-    model, obs, info, turn_model, turns, prior = _filter_inputs(task)
+    model, obs, info, trans, between, prior = _filter_inputs(task)
     n_particles = int(task.options.get("particles") or 10000)
-    pf = ParticleFilter(task.graph, model, n_particles, turn_model, no_uturn=True,
-                        seed=int(task.options.get("seed", 0)), prior=prior)
+    pf = ParticleFilter(task.graph, model, n_particles, trans, _motion(task), seed=int(task.options.get("seed", 0)),
+                        prior=prior)
     t0 = time.perf_counter()
-    res = pf.run_batch(obs, turns)
+    res = pf.run_batch(obs, between)
     seconds = time.perf_counter() - t0
     info.update(particles=n_particles, reinitialised_steps=int(res.reinitialised.sum()))
     return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
@@ -184,10 +165,10 @@ def particle_method(task: EvaluationTask) -> MethodOutput:
 @register_method("viterbi")
 def viterbi_method(task: EvaluationTask) -> MethodOutput:
     """Viterbi matcher: the most likely route (no-revisit rule relaxed to no immediate U-turn)."""
-    model, obs, info, turn_model, turns, prior = _filter_inputs(task)
-    vm = ViterbiMatcher(task.graph, model, turn_model, _motion(task), prior=prior)
+    model, obs, info, trans, between, prior = _filter_inputs(task)
+    vm = ViterbiMatcher(task.graph, model, trans, _motion(task), prior=prior)
     t0 = time.perf_counter()
-    best = vm.match_batch(obs, turns)
+    best = vm.match_batch(obs, between)
     seconds = time.perf_counter() - t0
     steps = np.arange(best.shape[1])
     return MethodOutput(estimates=best[:, steps, steps].astype(np.int64), best_routes=best, seconds=seconds,

@@ -161,14 +161,6 @@ def describe_all(method: object, paths: Sequence[Path], cache_dir: Path | None, 
 
 
 # ----------------------------------------------------------------- metrics
-def correct_matrix(gt: Sequence[frozenset[int]], n_refs: int) -> np.ndarray:
-    """(n_q, n_r) bool: whether ref j is a correct match for query i."""
-    ok = np.zeros((len(gt), n_refs), dtype=bool)
-    for i, g in enumerate(gt):
-        ok[i, sorted(g)] = True
-    return ok
-
-
 def precision_at_full_recall(sim: np.ndarray, gt: Sequence[frozenset[int]]) -> float:
     """Fraction of queries whose best reference is correct."""
     best = sim.argmax(axis=1)

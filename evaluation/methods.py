@@ -29,8 +29,8 @@ class EvaluationTask:
     graph
         The location graph (map BSDs in ``graph.bsd``).
     tables
-        Observation tables (one per fused component); ``tables[k].query[s]`` is
-        what is observed at state ``s``.
+        Observation tables of a dataset (one per fused component); ``tables[k].query[s]``
+        is what is observed at state ``s``. Empty for virtual users.
     routes
         (R, L) true routes (0-based states).
     turn_mode
@@ -40,8 +40,16 @@ class EvaluationTask:
     turn_threshold
         Degrees; a turn is ``|Δheading| > turn_threshold``.
     observed
-        Optional explicit observations per table, each (R, L, ...); when absent
+        Optional explicit observations, one batch (R, L, ...) per source; when absent
         they are ``tables[k].query[routes]`` (real per-location observations).
+    observation_models
+        For virtual users: the models the filters score the observations with
+        (the users' own models, or the same specs rebuilt with ``--q``).
+    transition_models
+        Transition models besides the turns (a user's heading-change or odometry
+        model), with their measurements in ``between``.
+    between
+        One batch (R, L-1, ...) per entry of ``transition_models``.
     options
         Method options (``particles``, ``seed``, ...).
     """
@@ -52,14 +60,34 @@ class EvaluationTask:
     turn_mode: str
     turns: np.ndarray
     turn_threshold: float
-    observed: list[np.ndarray] | None = None
+    observed: list[Any] | None = None
     options: dict[str, Any] = field(default_factory=dict)
+    observation_models: list[Any] | None = None
+    transition_models: list[Any] = field(default_factory=list)
+    between: list[Any] = field(default_factory=list)
+    description: dict[str, Any] = field(default_factory=dict)
 
-    def observations(self, k: int = 0) -> np.ndarray:
-        """(R, L, ...) observations of table ``k`` along the routes."""
+    @property
+    def n_sources(self) -> int:
+        return len(self.observed) if self.observed is not None else len(self.tables)
+
+    def observations(self, k: int = 0) -> Any:
+        """(R, L, ...) observations of source ``k`` along the routes."""
         if self.observed is not None:
             return self.observed[k]
         return self.tables[k].query[self.routes]
+
+    def bsd_bits(self, method: str) -> np.ndarray:
+        """The (R, L, 4) BSD bits of the single observation source (DataError for anything else)."""
+        from maps.descriptors import check_bsd
+
+        if self.n_sources != 1:
+            raise DataError(f"--method {method}: takes a single BSD observation source, got {self.n_sources}")
+        obs = np.asarray(self.observations(0))
+        if obs.ndim != 3 or obs.shape[-1] != 4:
+            raise DataError(f"--method {method}: needs BSD bits (routes, steps, 4) as observations, "
+                            f"got shape {obs.shape}")
+        return check_bsd(obs, f"--method {method} observations")
 
 
 @dataclass
@@ -120,11 +148,7 @@ def _load_plugins() -> None:
     import importlib
 
     for name in _PLUGIN_MODULES:
-        try:
-            importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:
-                raise
+        importlib.import_module(name)
 
 
 def _estimates_from_routes(best: np.ndarray) -> np.ndarray:
@@ -135,15 +159,15 @@ def _estimates_from_routes(best: np.ndarray) -> np.ndarray:
 @register_method("hamming")
 def hamming_method(task: EvaluationTask) -> MethodOutput:
     """The published exhaustive route search (Hamming on BSD bits, or Euclidean on embeddings)."""
-    if len(task.tables) != 1:
-        raise DataError("--method hamming: takes a single observation source, not a fused one")
-    table = task.tables[0]
-    obs = task.observations(0)
+    embedding = task.tables and len(task.tables) == 1 and task.tables[0].kind == "embedding" and task.observed is None
     t0 = time.perf_counter()
-    if table.kind == "bsd":
+    if not embedding:
+        obs = task.bsd_bits("hamming")
         matcher = HammingRouteMatcher(task.graph, turn_threshold=task.turn_threshold)
         best, n_cand = matcher.search_many(obs, task.turns, task.turn_mode)
     else:
+        table = task.tables[0]
+        obs = task.observations(0)
         assert table.map_values is not None
         ematcher = EmbeddingRouteMatcher(task.graph, table.map_values, turn_threshold=task.turn_threshold)
         n_routes, n_steps = task.routes.shape

@@ -1,13 +1,32 @@
-"""Virtual users: random routes on a location graph and simulated BSD observations."""
+"""Virtual users, simulated *through the models*: random routes, each sensor's ``simulate``.
+
+A virtual user walks a random route; every observation model simulates what
+it observes at each true state (``ObservationModel.simulate_many``) and every
+transition model what it measures along each true move between two
+observations (``TransitionModel.simulate``). So a user's own sensor model is
+evaluated exactly like the project's: the BSD bits of the thesis' virtual
+users (each bit flipped with probability 1 - α) are ``BSDModel(α)``'s
+simulation, the turn codes ``TurnModel``'s, odometry ``OdometryModel``'s.
+
+The random numbers are drawn in a fixed order (routes, then each observation
+model, then each transition model), so every condition of an experiment with
+the same seed sees the same routes and the same BSD bits, whatever else is
+simulated.
+"""
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from mapfilter.motion import edge_moves
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
+from observation_models.base import Moves
 
 
 def random_routes(graph: LocationGraph, n_routes: int, length: int, rng: np.random.Generator,
@@ -46,46 +65,72 @@ def random_routes(graph: LocationGraph, n_routes: int, length: int, rng: np.rand
     return out
 
 
-def corrupt_bits(bits: np.ndarray, accuracy: float | np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Flip each bit with probability ``1 - accuracy`` (scalar, or one per bit column)."""
-    acc = np.broadcast_to(np.asarray(accuracy, dtype=np.float64), bits.shape[-1:])
-    if np.any((acc < 0.5) | (acc > 1.0)):
-        raise DataError(f"accuracy: expected values in [0.5, 1], got {acc.tolist()}")
-    flip = rng.random(bits.shape) >= acc
-    return np.where(flip, 1 - bits, bits).astype(np.uint8)
+def route_moves(graph: LocationGraph, routes: np.ndarray) -> Moves:
+    """The true moves along routes (R, L): each consecutive pair, (R·(L-1),) moves in route order."""
+    routes = np.asarray(routes, dtype=np.int64)
+    src, dst = routes[:, :-1].reshape(-1), routes[:, 1:].reshape(-1)
+    length = np.linalg.norm(graph.xy[dst] - graph.xy[src], axis=1) if src.size else np.zeros(0)
+    return Moves(graph, src, dst, length)
 
 
-def corrupt_bits_confusion(bits: np.ndarray, tpr: float | np.ndarray, tnr: float | np.ndarray,
-                           rng: np.random.Generator) -> np.ndarray:
-    """Observed bits from a classifier with a given confusion, per bit column or shared.
+def simulate_observations(models: Sequence[Any], graph: LocationGraph, states: np.ndarray,
+                          rng: np.random.Generator) -> list[Any]:
+    """One batch (R, L, ...) per observation model: what each observes at the true states (R, L)."""
+    return [m.simulate_many(states, graph, rng) for m in models]
 
-    Parameters
+
+def simulate_between(models: Sequence[Any], moves: Moves, shape: tuple[int, int], rng: np.random.Generator
+                     ) -> list[np.ndarray]:
+    """One batch (R, L-1, ...) per transition model: what each measures along the true moves (R·(L-1),)."""
+    out = []
+    for m in models:
+        values = np.asarray(m.simulate(moves, rng))
+        if values.shape[:1] != (len(moves),):
+            raise DataError(f"{type(m).__name__}.simulate: expected one measurement per move ({len(moves)}), "
+                            f"got shape {values.shape}")
+        out.append(values.reshape(shape + values.shape[1:]))
+    return out
+
+
+@dataclass
+class VirtualUsers:
+    """Routes of virtual users and what their sensors gave.
+
+    Attributes
     ----------
-    bits
-        (..., 4) true bits.
-    tpr, tnr
-        True-positive rate P(observed 1 | true 1) and true-negative rate
-        P(observed 0 | true 0), each a scalar or one value per bit column, in [0.5, 1].
-        ``tpr == tnr == α`` is :func:`corrupt_bits` at accuracy α.
+    routes
+        (R, L) true states.
+    observations
+        One batch (R, L, ...) per observation model.
+    between
+        One batch (R, L-1, ...) per transition model.
     """
-    tp = np.broadcast_to(np.asarray(tpr, dtype=np.float64), bits.shape[-1:])
-    tn = np.broadcast_to(np.asarray(tnr, dtype=np.float64), bits.shape[-1:])
-    if np.any((tp < 0.5) | (tp > 1.0) | (tn < 0.5) | (tn > 1.0)):
-        raise DataError(f"confusion: expected TPR/TNR in [0.5, 1], got {tp.tolist()} / {tn.tolist()}")
-    keep = np.where(bits == 1, tp, tn)
-    flip = rng.random(bits.shape) >= keep
-    return np.where(flip, 1 - bits, bits).astype(np.uint8)
+
+    routes: np.ndarray
+    observations: list[Any]
+    between: list[np.ndarray]
 
 
-def save_routes(target: str | os.PathLike[str], routes: np.ndarray, observed: np.ndarray, turns: np.ndarray,
-                **meta: float | str) -> None:
-    """Write the routes, observed bits and turns (and scalar metadata) to ``.npz`` atomically,
+def virtual_users(graph: LocationGraph, n_routes: int, length: int, observation_models: Sequence[Any],
+                  transition_models: Sequence[Any], rng: np.random.Generator) -> VirtualUsers:
+    """Random routes on ``graph`` observed through the models."""
+    routes = random_routes(graph, n_routes, length, rng)
+    obs = simulate_observations(observation_models, graph, routes, rng)
+    between = simulate_between(transition_models, route_moves(graph, routes), (n_routes, length - 1), rng)
+    return VirtualUsers(routes, obs, between)
+
+
+def save_routes(target: str | os.PathLike[str], routes: np.ndarray, observed: Sequence[Any],
+                between: Sequence[np.ndarray], **meta: float | str) -> None:
+    """Write the routes and every sensor's batch (and scalar metadata) to ``.npz`` atomically,
     so every method and any later re-run sees exactly the same virtual users."""
     from maps.atomic import atomic_path
 
+    arrays: dict[str, Any] = {"routes": routes}
+    arrays.update({f"observed_{k}": np.asarray(o) for k, o in enumerate(observed)})
+    arrays.update({f"between_{k}": np.asarray(b) for k, b in enumerate(between)})
     with atomic_path(target, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, routes=routes, observed=observed, turns=turns,
-                            **{k: np.array(v) for k, v in meta.items()})
+        np.savez_compressed(tmp, **arrays, **{k: np.array(v) for k, v in meta.items()})
 
 
 def load_routes(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
@@ -97,31 +142,27 @@ def load_routes(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
         raise DataError(f"{path}: not a routes file written by save_routes ({exc})") from exc
 
 
-def dense_sequences(graph: LocationGraph, n_routes: int, n_obs: int, rng: np.random.Generator,
-                    accuracy: float | np.ndarray = 0.75, step_m: tuple[float, float] = (8.0, 16.0),
-                    odometry_noise: float = 0.1, turn_mode: str = "none", turn_threshold: float = 60.0) -> list:
-    """Virtual users for dense trials: continuous positions along random walks, observed every 8–16 m.
+def dense_walks(graph: LocationGraph, n_routes: int, n_obs: int, rng: np.random.Generator,
+                step_m: tuple[float, float] = (8.0, 16.0)) -> list[dict[str, np.ndarray]]:
+    """Walks for dense trials: continuous positions along random routes, an observation every 8–16 m.
 
     Each user walks a random route of the graph without revisits; observation
     points are drawn at random gaps of ``step_m`` metres along the polyline
-    through the visited states (so they fall *between* map locations). At
-    each point the user observes the BSD of the state just passed, corrupted
-    at ``accuracy``; the turn between two points comes from the headings of
-    the states passed; odometry is the distance travelled times
-    ``1 + odometry_noise · N(0, 1)``.
+    through the visited states (so they fall *between* map locations).
 
     Returns
     -------
-    list of :class:`evaluation.trial.TrialSequence`
+    list of dict
+        ``states`` (L,) the state just passed at each observation, ``latlon``
+        (L, 2) the true position, ``steps_m`` (L-1,) the distance walked between
+        consecutive observations.
     """
-    from evaluation.trial import TrialSequence
-    from maps.turns import classify_turns, heading_change
-
     if graph.latlon is None or not graph.positions_known:
         raise DataError(f"{graph.name}: dense virtual users need positions and lat/lon")
     if not (0 < step_m[0] <= step_m[1]):
         raise DataError(f"step_m: expected 0 < min <= max, got {step_m}")
-    spacing = float(np.median(np.linalg.norm(graph.xy[graph.succ_indices] - graph.xy[graph.edge_sources()], axis=1)))
+    lengths = edge_moves(graph).length_m
+    spacing = float(np.median(lengths)) if lengths.size else 1.0
     n_states = int(np.ceil(n_obs * step_m[1] / max(spacing, 1e-6))) + 2
     walks = random_routes(graph, n_routes, n_states, rng)
     out = []
@@ -134,15 +175,6 @@ def dense_sequences(graph: LocationGraph, n_routes: int, n_obs: int, rng: np.ran
         k = np.searchsorted(cum, at, side="right") - 1  # the state just passed
         frac = (at - cum[k]) / np.maximum(cum[k + 1] - cum[k], 1e-9)
         ll = graph.latlon[walk]
-        latlon = ll[k] + frac[:, None] * (ll[k + 1] - ll[k])  # linear in degrees: exact enough over 2 m
-        states = walk[k]
-        turns = None
-        if turn_mode != "none":
-            turns = classify_turns(heading_change(graph.heading[states[:-1]], graph.heading[states[1:]]), turn_mode,
-                                   turn_threshold).astype(np.int64)
-        steps = np.diff(at)
-        odo = np.maximum(steps * (1 + odometry_noise * rng.standard_normal(len(steps))), 0.0)
-        out.append(TrialSequence(truth_latlon=latlon, bits=corrupt_bits(graph.bsd[states], accuracy, rng), turns=turns,
-                                 odometry_m=odo, travelled_m=np.concatenate([[0.0], np.cumsum(steps)]),
-                                 name=f"virtual-{r}"))
+        out.append({"states": walk[k], "latlon": ll[k] + frac[:, None] * (ll[k + 1] - ll[k]),  # linear: exact over 2 m
+                    "steps_m": np.diff(at)})
     return out

@@ -9,7 +9,6 @@ from tqdm import tqdm
 
 from evaluation.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.thesis_matcher import ThesisMatcher
-from maps.errors import DataError
 
 
 @register_method("thesis")
@@ -19,10 +18,8 @@ def thesis_method(task: EvaluationTask) -> MethodOutput:
     Options (``task.options``): ``db_length`` (15), ``top_k`` (20), ``window`` (15),
     ``index`` (``"bktree"`` or ``"scan"``). The database build is timed with the matching.
     """
-    if len(task.tables) != 1 or task.tables[0].kind != "bsd":
-        raise DataError("--method thesis: takes a single BSD observation source")
+    obs = task.bsd_bits("thesis")
     opts = task.options
-    obs = task.observations(0)
     t0 = time.perf_counter()
     matcher = ThesisMatcher(task.graph, turn_mode=task.turn_mode, turn_threshold=task.turn_threshold,
                             db_length=int(opts.get("db_length", 15)), top_k=int(opts.get("top_k", 20)),

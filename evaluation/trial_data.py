@@ -6,17 +6,19 @@ import dataclasses
 import hashlib
 import json
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from evaluation.trial import TrialSequence, haversine_m
+from evaluation.trial import TrialSequence, simulate_sequence, truth_graph
 from maps.atomic import write_json
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea
-from maps.turns import route_turns
+from maps.geodesy import haversine_m
 
 _CACHE_VERSION = 1
 OFF_ROAD_M = 15.0
@@ -116,10 +118,17 @@ class TrialRoutes:
     max_off_road_m: float
 
 
-def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, turn_mode: str,
-                          turn_threshold: float, odometry_noise: float, rng: np.random.Generator,
+def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, simulated: Sequence[Any],
+                          transitions: Sequence[Any], rng: np.random.Generator,
                           n_routes: int | None = None) -> TrialRoutes:
-    """The published test routes as trial sequences: real CNN bits, turns from headings, noisy odometry.
+    """The published test routes as trial sequences: the real CNN bits, plus sensors simulated at the truth.
+
+    Each sequence's first observation batch is the CNN bits of ``source``; then
+    one batch per ``simulated`` observation model (e.g. a compass), simulated
+    at each panorama's true pose (its position and heading; map attributes from
+    the matched dense state); then one batch per transition model (odometry,
+    turns, heading change) simulated along the true moves between panoramas
+    (the haversine distance and the change of the panoramas' headings).
 
     Routes with a panorama outside the extract are skipped and counted;
     panoramas farther than 15 m from every road of the dense map are counted
@@ -129,8 +138,6 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, t
 
     if area.latlon is None:
         raise DataError(f"{area.folder}: the dataset has no coords.csv; the trial needs each panorama's lat/lon")
-    if odometry_noise < 0:
-        raise DataError(f"--odometry-noise {odometry_noise}: expected a non-negative relative noise")
     table = area.observations(source)
     if table.kind != "bsd":
         raise DataError(f"--observations {source!r}: the trial takes BSD bits (bsd:<net>)")
@@ -142,6 +149,7 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, t
     lat0 = float(np.mean(graph.latlon[:, 0]))
     scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(lat0))])
     tree = cKDTree(graph.latlon * scale)
+    match = matched_states(area, dense) if simulated else None
     sequences, ids = [], []
     skipped = off_road = n_pano = 0
     worst = 0.0
@@ -155,10 +163,11 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, t
         worst = max(worst, float(dist.max()))
         n_pano += len(route)
         steps = haversine_m(ll[:-1], ll[1:])
-        odo = np.maximum(steps * (1.0 + odometry_noise * rng.standard_normal(len(steps))), 0.0)
-        turns = None if turn_mode == "none" else route_turns(area.graph.heading, route, turn_mode, turn_threshold)
-        sequences.append(TrialSequence(truth_latlon=ll, bits=table.query[route], turns=turns, odometry_m=odo,
-                                       travelled_m=np.concatenate([[0.0], np.cumsum(steps)]), name=str(r)))
+        truth = truth_graph(ll, area.graph.heading[route], graph, None if match is None else match[route])
+        obs, between = simulate_sequence(truth, steps, simulated, transitions, rng)
+        sequences.append(TrialSequence(truth_latlon=ll, observations=[table.query[route], *obs], between=between,
+                                       travelled_m=np.concatenate([[0.0], np.cumsum(steps)]), name=str(r),
+                                       truth_heading_deg=truth.heading))
         ids.append(r)
     if not sequences:
         raise DataError(f"{area.name}: no test route lies inside the extract {dense.extent}")

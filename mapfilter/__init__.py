@@ -1,20 +1,26 @@
-"""mapfilter: localisation on 2-D maps from weak observations (filters and matchers)."""
+"""mapfilter: localisation on 2-D maps from weak observations (filters and matchers).
 
-from mapfilter.route_search import (EmbeddingRouteMatcher, HammingRouteMatcher, RouteSearchMatcher,
-                                    RouteSearchResult)
+A filter is a graph, a motion model, any number of observation models (per-state
+evidence) and any number of transition models (what is measured between two
+observations); the same :class:`HistogramFilter` and :class:`ParticleFilter`
+run on sparse (10–15 m) and dense (1–2 m) maps.
+"""
 
-__version__ = "0.1.0"
+from maps.errors import DataError
+from mapfilter.belief import Belief
+from mapfilter.collect import BatchResult, Collector, Entropy, Estimate, LogEvidence, MaxProbability, ModeMean, \
+    Reinitialised, TopK
+from mapfilter.histogram import HistogramFilter
+from mapfilter.histogram_numpy import NumpyHistogramFilter
+from mapfilter.motion import Chain, MotionModel, NoUTurn, UniformSuccessors
+from mapfilter.odometry import OdometryMotion
+from mapfilter.particle import ParticleFilter
+from mapfilter.route_search import EmbeddingRouteMatcher, HammingRouteMatcher, RouteSearchMatcher, RouteSearchResult
+from mapfilter.viterbi import ViterbiMatcher, ViterbiResult
 
-__all__ = ["EmbeddingRouteMatcher", "HammingRouteMatcher", "RouteSearchMatcher", "RouteSearchResult",
-           "__version__"]
+__version__ = "0.2.0"
 
-# Bayes filters and the Viterbi matcher (issue 3)
-from mapfilter.belief import Belief  # noqa: E402
-from mapfilter.histogram import BatchResult, HistogramFilter  # noqa: E402
-from mapfilter.histogram_numpy import NumpyHistogramFilter  # noqa: E402
-from mapfilter.motion import MotionModel, NoUTurn, UniformSuccessors  # noqa: E402
-from mapfilter.particle import ParticleFilter  # noqa: E402
-from mapfilter.viterbi import ViterbiMatcher, ViterbiResult  # noqa: E402
-
-__all__ += ["BatchResult", "Belief", "HistogramFilter", "MotionModel", "NoUTurn", "NumpyHistogramFilter",
-            "ParticleFilter", "UniformSuccessors", "ViterbiMatcher", "ViterbiResult"]
+__all__ = ["BatchResult", "Belief", "Chain", "Collector", "DataError", "EmbeddingRouteMatcher", "Entropy", "Estimate",
+           "HammingRouteMatcher", "HistogramFilter", "LogEvidence", "MaxProbability", "ModeMean", "MotionModel",
+           "NoUTurn", "NumpyHistogramFilter", "OdometryMotion", "ParticleFilter", "Reinitialised", "RouteSearchMatcher", "RouteSearchResult", "TopK",
+           "UniformSuccessors", "ViterbiMatcher", "ViterbiResult", "__version__"]

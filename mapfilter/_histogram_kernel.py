@@ -1,8 +1,22 @@
-"""numba kernels of the histogram filter: predict through a lifted chain, update, normalise.
+"""numba kernels of the histogram filter: one predict–update step over a chain, for one route or many.
 
-Beliefs are kept as probabilities normalised every step; log-likelihoods are
-exponentiated after subtracting their maximum over the supported states, so a
-step never underflows to zero unless the evidence really excludes every state.
+A step, for belief ``b`` over the chain's filter states:
+
+1. *conditional* transition weights (a control input, e.g. odometry) are
+   normalised over each source's moves: ``scale[s] = b[s] / Σ_t w[t] c[t]``;
+2. predict by *pulling* through the reversed chain:
+   ``pred[j] = Σ_{t → j} scale[src t] · w[t] · e[t] · c[t]`` (``e``: evidence
+   weights of the moves, e.g. the turn likelihood) — race-free in parallel;
+3. jump: ``pred ← (1 - p) pred / Σ pred + p · start`` when ``p > 0``;
+4. update: ``b'[j] = pred[j] · exp(ll[loc j] - max ll)``, normalised. When the
+   evidence excludes every state, the belief restarts from the start prior
+   times the likelihood (or the prior alone) and the step is flagged.
+
+Transition weights come as integer codes per transition plus a small table
+per step (``e[t] = ev_tab[ev_code[t]]``), in forward and in pull order; a
+model without codes is a table of one weight per transition with the
+identity (forward) or the pull permutation (pull) as codes. Tables are
+linear (already exponentiated, maximum 1), so the inner loops have no exp.
 """
 
 from __future__ import annotations
@@ -12,200 +26,276 @@ from numba import njit, prange
 
 
 @njit(cache=True)
-def predict(b, indptr, indices, trans_w, obs_turn, out):
-    """``out[j] = Σ_k b[k] P(j | k) P(obs_turn | edge k→j)``.
-
-    ``trans_w`` (C+1, T): row c = transition weight × turn likelihood of observed
-    code c, last row = weight alone (``obs_turn < 0``: no turn observed).
-    """
-    w = trans_w[obs_turn] if obs_turn >= 0 else trans_w[trans_w.shape[0] - 1]
-    out[:] = 0.0
-    for k in range(b.shape[0]):
-        bk = b[k]
-        if bk == 0.0:
-            continue
-        for t in range(indptr[k], indptr[k + 1]):
-            out[indices[t]] += bk * w[t]
+def _last_nonzero(tab):
+    for c in range(tab.shape[0] - 1, -1, -1):
+        if tab[c] != 0.0:
+            return c
+    return -1
 
 
 @njit(cache=True)
-def update(b, loc, ll_of_loc, start_prior):
-    """Multiply by the likelihood and normalise in place.
+def check_log_likelihood(ll):
+    """(max finite value or -inf, index of the first NaN or -1, index of the first +inf or -1)."""
+    hi = -np.inf
+    for i in range(ll.shape[0]):
+        v = ll[i]
+        if v != v:
+            return hi, i, -1
+        if v == np.inf:
+            return hi, -1, i
+        if v > hi:
+            hi = v
+    return hi, -1, -1
 
-    Returns ``(log_evidence, reinitialised)``. If every state is excluded the
-    belief restarts from ``start_prior`` times the likelihood (or the prior
-    alone when the likelihood excludes every state).
+
+# ---------------------------------------------------------------- many routes, parallel over routes
+@njit(cache=True)
+def _route_step(b, b_scale, nb, scale, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull,
+                ev_pull, ev_tab, cond_fwd, cond_pull, cond_tab, has_cond, jump, lik, cond_sorted, prune):
+    """:func:`step_one` serially, for one route of a parallel batch, in as few passes as possible.
+
+    The belief is ``b * b_scale`` (kept unnormalised between steps: the
+    normalisation folds into the next pull); ``lik`` (N,) is the likelihood
+    over graph states, already exponentiated (maximum 1). Writes the
+    unnormalised new belief to ``nb`` and returns ``(total, reinitialised,
+    best, best value)``, best and value meaningful when filter states are
+    graph states.
     """
     s_count = b.shape[0]
-    hi = -np.inf
-    for k in range(s_count):
-        if b[k] > 0.0 and ll_of_loc[loc[k]] > hi:
-            hi = ll_of_loc[loc[k]]
     total = 0.0
-    if hi > -np.inf:
-        for k in range(s_count):
-            if b[k] > 0.0:
-                b[k] *= np.exp(ll_of_loc[loc[k]] - hi)
-                total += b[k]
-    if total > 0.0 and np.isfinite(total):
-        for k in range(s_count):
-            b[k] /= total
-        return np.log(total) + hi, False
-    # collapse: restart from the prior (flagged by the caller)
-    hi = -np.inf
-    for k in range(s_count):
-        if start_prior[k] > 0.0 and ll_of_loc[loc[k]] > hi:
-            hi = ll_of_loc[loc[k]]
-    total = 0.0
-    for k in range(s_count):
-        v = 0.0
-        if start_prior[k] > 0.0:
-            v = start_prior[k] if hi == -np.inf else start_prior[k] * np.exp(ll_of_loc[loc[k]] - hi)
-        b[k] = v
-        total += v
-    for k in range(s_count):
-        b[k] /= total
-    return -np.inf, True
-
-
-@njit(cache=True)
-def marginal(b, loc, n_graph, out):
-    """Belief over graph states: ``out[s] = Σ_{k: loc[k]=s} b[k]``; returns argmax (lowest index on ties)."""
-    out[:n_graph] = 0.0
-    for k in range(b.shape[0]):
-        out[loc[k]] += b[k]
-    best = 0
-    for s in range(n_graph):
-        if out[s] > out[best]:
-            best = s
-    return best
-
-
-@njit(cache=True)
-def update_linear(b, loc, lik, start_prior, identity):
-    """As :func:`update` with a likelihood already exponentiated (``lik`` ≥ 0, max-scaled): no ``exp`` per state."""
-    s_count = b.shape[0]
-    total = 0.0
-    if identity:  # separate loops so the common case vectorises
-        for k in range(s_count):
-            b[k] *= lik[k]
-            total += b[k]
+    best, best_v = 0, -1.0
+    cond_limit = _last_nonzero(cond_tab) if cond_sorted else cond_tab.shape[0]
+    if first:
+        for j in range(s_count):
+            v = b[j] * b_scale * lik[loc[j]]
+            nb[j] = v
+            total += v
+            if v > best_v:
+                best, best_v = j, v
     else:
-        for k in range(s_count):
-            b[k] *= lik[loc[k]]
-            total += b[k]
+        # the loops are written out here, not in helper functions: numba does not inline a cached helper
+        # into these loops, and the call per state costs 30x the work (measured)
+        src, f = b, b_scale
+        if has_cond:
+            floor = 0.0
+            if prune > 0.0:
+                for s in range(s_count):
+                    floor = max(floor, b[s])
+                floor *= prune
+            for s in range(s_count):
+                scale[s] = 0.0
+                if b[s] > floor:
+                    z = 0.0
+                    for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
+                        c = cond_fwd[t]
+                        if c > cond_limit:  # codes ascend within a row: the rest weigh 0
+                            break
+                        z += w_fwd[t] * cond_tab[c]
+                    if z > 0.0:
+                        scale[s] = b[s] * b_scale / z
+            src, f = scale, 1.0
+        moved = 0.0
+        for j in range(s_count):
+            acc = 0.0
+            for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                c = cond_pull[t]
+                if c > cond_limit:  # codes ascend within a row: the rest weigh 0
+                    break
+                sc = src[pred_src[t]]
+                if sc != 0.0:
+                    acc += sc * w_pull[t] * ev_tab[ev_pull[t]] * cond_tab[c]
+            pred = f * acc
+            if jump > 0.0:
+                nb[j] = pred
+                moved += pred
+            else:
+                v = pred * lik[loc[j]]
+                nb[j] = v
+                total += v
+                if v > best_v:
+                    best, best_v = j, v
+        if jump > 0.0:
+            a = (1.0 - jump) / moved if moved > 0.0 else 0.0
+            for j in range(s_count):
+                v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
+                nb[j] = v
+                total += v
+                if v > best_v:
+                    best, best_v = j, v
     if total > 0.0 and np.isfinite(total):
-        inv = 1.0 / total
-        for k in range(s_count):
-            b[k] *= inv
-        return False
-    total = 0.0
-    for k in range(s_count):
-        v = start_prior[k] * lik[k if identity else loc[k]]
-        b[k] = v
+        return total, False, best, best_v
+    # collapse: restart from the start prior × likelihood (or the prior alone)
+    total, best, best_v = 0.0, 0, -1.0
+    for j in range(s_count):
+        v = start[j] * lik[loc[j]]
+        nb[j] = v
         total += v
-    if not total > 0.0:  # the likelihood excludes every state: the prior alone
-        for k in range(s_count):
-            b[k] = start_prior[k]
-        return True
-    for k in range(s_count):
-        b[k] /= total
-    return True
+    if not total > 0.0:
+        nb[:] = start
+        total = start.sum()
+    for j in range(s_count):
+        if nb[j] > best_v:
+            best, best_v = j, nb[j]
+    return total, True, best, best_v
+
+
+@njit(cache=True)
+def _graph_argmax(b, inv_total, loc, identity, best, best_v, node):
+    """Most probable graph state and its probability (marginalising lifted states into ``node``)."""
+    if identity:
+        return best, best_v * inv_total
+    node[:] = 0.0
+    for k in range(b.shape[0]):
+        node[loc[k]] += b[k]
+    g = 0
+    for i in range(1, node.shape[0]):
+        if node[i] > node[g]:
+            g = i
+    return g, node[g] * inv_total
 
 
 @njit(cache=True, parallel=True)
-def run_batch_table(loc, start_prior, pred_indptr, pred_src, pred_tid, trans_w, lik_t, codes, turns, n_graph):
-    """Filter R routes of discrete observations in parallel.
+def step_many(beliefs, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull, ev_pull, ev_tabs,
+              cond_fwd, cond_pull, cond_tabs, has_cond, jump, ll, n_graph, cond_sorted, prune):
+    """One step for R normalised beliefs (R, S) in place; ``ev_tabs``/``cond_tabs`` (R, C), ``ll`` (R, N).
 
-    Predict *pulls* through the reversed chain (``pred_*``: the transitions into
-    each filter state, ``pred_tid`` their index into ``trans_w``'s columns), so
-    predict, update, sum and argmax are one pass per step; the normalisation is
-    folded into the next step's pass.
-
-    ``lik_t`` (K, N) likelihood per outcome and graph state, scaled so each
-    row's maximum is 1 (``exp(table - max)``), ``codes`` (R, L) outcome codes,
-    ``turns`` (R, L-1) observed turn codes (-1: none).
-    Returns estimates (R, L), max posterior (R, L), reinitialised (R, L).
-    """
-    n_routes, n_steps = codes.shape
-    s_count = loc.shape[0]
-    identity = s_count == n_graph  # first-order chain: filter states are graph states
-    est = np.empty((n_routes, n_steps), dtype=np.int64)
-    pmax = np.empty((n_routes, n_steps))
-    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
-    no_turn_row = trans_w.shape[0] - 1
-    for r in prange(n_routes):
-        b = start_prior.copy()
-        nb = np.empty(s_count)
-        node = np.empty(n_graph)
-        scale = 1.0  # b holds the belief times ``scale``
-        for m in range(n_steps):
-            lik = lik_t[codes[r, m]]
-            total = 0.0
-            best, hi = 0, -1.0
-            if m == 0:
-                for k in range(s_count):
-                    v = b[k] * lik[loc[k]]
-                    nb[k] = v
-                    total += v
-            else:
-                code = turns[r, m - 1]
-                w = trans_w[code] if code >= 0 else trans_w[no_turn_row]
-                for j in range(s_count):
-                    acc = 0.0
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += b[pred_src[t]] * w[pred_tid[t]]
-                    v = acc * scale * lik[j if identity else loc[j]]
-                    nb[j] = v
-                    total += v
-                    if identity and v > hi:
-                        best, hi = j, v
-            if not (total > 0.0 and np.isfinite(total)):  # collapse: restart from prior × likelihood
-                reinit[r, m] = True
-                b[:] = start_prior
-                update_linear(b, loc, lik, start_prior, identity)
-                scale = 1.0
-            else:
-                b, nb = nb, b
-                scale = 1.0 / total
-                if identity and m > 0:
-                    est[r, m] = best
-                    pmax[r, m] = hi * scale
-                    continue
-            if identity:
-                best = 0
-                for s in range(n_graph):
-                    if b[s] > b[best]:
-                        best = s
-                est[r, m] = best
-                pmax[r, m] = b[best] * scale
-            else:
-                best = marginal(b, loc, n_graph, node)
-                est[r, m] = best
-                pmax[r, m] = node[best] * scale
-    return est, pmax, reinit
-
-
-@njit(cache=True, parallel=True)
-def step_batch(beliefs, loc, start_prior, indptr, indices, trans_w, ll, turns, first, n_graph):
-    """One step for R beliefs (R, S) in place with explicit log-likelihoods ``ll`` (R, N).
-
-    Returns estimates (R,), max posterior (R,), reinitialised (R,).
+    Returns estimates (R,), their probability (R,), reinitialised (R,); -1 in
+    the estimates of routes whose ``ll`` holds NaN or +inf (the caller raises).
     """
     n_routes, s_count = beliefs.shape
+    identity = s_count == n_graph
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
     reinit = np.zeros(n_routes, dtype=np.bool_)
     for r in prange(n_routes):
-        b = beliefs[r]
-        if not first:
-            tmp = np.empty(s_count)
-            predict(b, indptr, indices, trans_w, turns[r], tmp)
-            b[:] = tmp
-        _, flag = update(b, loc, ll[r], start_prior)
+        hi, bad_nan, bad_inf = check_log_likelihood(ll[r])
+        if bad_nan >= 0 or bad_inf >= 0:
+            est[r] = -1
+            pmax[r] = np.nan
+            continue
+        lik = np.zeros(n_graph)
+        if hi > -np.inf:
+            for i in range(n_graph):
+                lik[i] = np.exp(ll[r, i] - hi)
+        nb = np.empty(s_count)
+        scale = np.empty(s_count) if has_cond else nb
+        total, flag, best, best_v = _route_step(beliefs[r], 1.0, nb, scale, first, loc, start, fwd_indptr, w_fwd,
+                                                pred_indptr, pred_src, w_pull, ev_pull, ev_tabs[r], cond_fwd,
+                                                cond_pull, cond_tabs[r], has_cond, jump, lik, cond_sorted, prune)
+        inv = 1.0 / total
+        for k in range(s_count):
+            beliefs[r, k] = nb[k] * inv
         reinit[r] = flag
-        node = np.empty(n_graph)
-        best = marginal(b, loc, n_graph, node)
-        est[r] = best
-        pmax[r] = node[best]
+        est[r], pmax[r] = _graph_argmax(nb, inv, loc, identity, best, best_v, np.empty(0 if identity else n_graph))
+    return est, pmax, reinit
+
+
+@njit(cache=True, parallel=True)
+def run_many_tables(loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull, ev_pull, ev_tabs, cond_fwd,
+                    cond_pull, cond_tabs, has_cond, jump, lik_t, codes, n_graph, cond_sorted, prune):
+    """Whole routes of discrete observations in parallel, every step in the kernel.
+
+    ``lik_t`` (K, N) likelihood of each outcome at each graph state scaled so
+    each row's maximum is 1, ``codes`` (R, L) observed outcomes,
+    ``ev_tabs``/``cond_tabs`` (R, max(L-1, 1), C) the transition tables of each
+    route and step. Returns estimates (R, L), max posterior (R, L), reinitialised (R, L).
+    """
+    n_routes, n_steps = codes.shape
+    s_count = loc.shape[0]
+    identity = s_count == n_graph
+    est = np.empty((n_routes, n_steps), dtype=np.int64)
+    pmax = np.empty((n_routes, n_steps))
+    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
+    for r in prange(n_routes):
+        b = start.copy()
+        nb = np.empty(s_count)
+        scale = np.empty(s_count) if has_cond else nb
+        node = np.empty(0 if identity else n_graph)
+        b_scale = 1.0
+        for m in range(n_steps):
+            mm = max(m - 1, 0)
+            total, flag, best, best_v = _route_step(b, b_scale, nb, scale, m == 0, loc, start, fwd_indptr, w_fwd,
+                                                    pred_indptr, pred_src, w_pull, ev_pull, ev_tabs[r, mm],
+                                                    cond_fwd, cond_pull, cond_tabs[r, mm], has_cond, jump,
+                                                    lik_t[codes[r, m]], cond_sorted, prune)
+            b, nb = nb, b
+            b_scale = 1.0 / total
+            reinit[r, m] = flag
+            est[r, m], pmax[r, m] = _graph_argmax(b, b_scale, loc, identity, best, best_v, node)
+    return est, pmax, reinit
+
+
+@njit(cache=True, parallel=True)
+def run_many_rows(loc, start, pred_indptr, pred_src, w_rows, row_of, jump, lik_t, codes, n_graph):
+    """:func:`run_many_tables` for the common sparse case: no conditional model, few distinct evidence tables.
+
+    ``w_rows`` (U, T) the prior × evidence weight of every transition (pull
+    order) for each of the U distinct evidence tables, ``row_of`` (R, max(L-1, 1))
+    which one each route and step uses: one gather per transition, as the
+    published-benchmark kernel had.
+    """
+    n_routes, n_steps = codes.shape
+    s_count = loc.shape[0]
+    identity = s_count == n_graph
+    est = np.empty((n_routes, n_steps), dtype=np.int64)
+    pmax = np.empty((n_routes, n_steps))
+    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
+    for r in prange(n_routes):
+        b = start.copy()
+        nb = np.empty(s_count)
+        node = np.empty(0 if identity else n_graph)
+        b_scale = 1.0
+        for m in range(n_steps):
+            lik = lik_t[codes[r, m]]
+            total, best, best_v = 0.0, 0, -1.0
+            if m == 0:
+                for j in range(s_count):
+                    v = b[j] * lik[loc[j]]
+                    nb[j] = v
+                    total += v
+                    if v > best_v:
+                        best, best_v = j, v
+            else:
+                w = w_rows[row_of[r, m - 1]]
+                moved = 0.0
+                for j in range(s_count):
+                    acc = 0.0
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += b[pred_src[t]] * w[t]
+                    pred = b_scale * acc
+                    if jump > 0.0:
+                        nb[j] = pred
+                        moved += pred
+                    else:
+                        v = pred * lik[loc[j]]
+                        nb[j] = v
+                        total += v
+                        if v > best_v:
+                            best, best_v = j, v
+                if jump > 0.0:
+                    a = (1.0 - jump) / moved if moved > 0.0 else 0.0
+                    for j in range(s_count):
+                        v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
+                        nb[j] = v
+                        total += v
+                        if v > best_v:
+                            best, best_v = j, v
+            flag = False
+            if not (total > 0.0 and np.isfinite(total)):  # collapse: restart from the start prior × likelihood
+                flag = True
+                total, best, best_v = 0.0, 0, -1.0
+                for j in range(s_count):
+                    v = start[j] * lik[loc[j]]
+                    nb[j] = v
+                    total += v
+                if not total > 0.0:
+                    nb[:] = start
+                    total = start.sum()
+                for j in range(s_count):
+                    if nb[j] > best_v:
+                        best, best_v = j, nb[j]
+            b, nb = nb, b
+            b_scale = 1.0 / total
+            reinit[r, m] = flag
+            est[r, m], pmax[r, m] = _graph_argmax(b, b_scale, loc, identity, best, best_v, node)
     return est, pmax, reinit

@@ -1,13 +1,23 @@
-"""numba kernels of the particle filter over graph states.
+"""numba kernels of the particle filter over the filter states of a chain.
 
-Random numbers come from a counter-based generator (splitmix64 of seed, route,
-step, particle, draw), so batches are reproducible under ``prange``.
+One step of one route (:func:`route_step`): move every particle along a
+transition drawn in proportion to its weight × the transition evidence (the
+optimal proposal for what was measured between the observations, which keeps
+hard turn constraints from killing particles), multiply its importance weight
+by the evidence it explained, jump with the motion's jump probability, weigh
+by the observation likelihood, and resample by the chosen scheme when the
+effective sample size drops. Uniforms come in as arrays: from the filter's
+own ``numpy.random.Generator`` in ``step()``, and from a counter-based
+generator (splitmix64 of seed, route, step, purpose, particle) in the batch
+kernel, so batches are reproducible under ``prange``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 from numba import njit, prange
+
+from mapfilter.resampling import resample_indices
 
 _MASK = np.uint64(0xFFFFFFFFFFFFFFFF)
 
@@ -31,167 +41,151 @@ def uniform(seed, a, b, c):
 
 
 @njit(cache=True)
-def systematic(weights, offset, out):
-    """filterpy's ``systematic_resample`` with the offset given: ``out`` indices, ``weights`` normalised."""
-    n = weights.shape[0]
-    cum = np.cumsum(weights)
-    cum[-1] = 1.0
-    i, j = 0, 0
-    while i < n:
-        if (offset + i) / n < cum[j]:
-            out[i] = j
-            i += 1
-        else:
-            j += 1
+def _fill_uniforms(seed, r, m, out):
+    """(3, P) uniforms of route ``r`` at step ``m``: moves, jumps, resampling."""
+    for k in range(3):
+        for i in range(out.shape[1]):
+            out[k, i] = uniform(seed, r, m, 3 * i + k)
 
 
 @njit(cache=True)
-def propagate(state, prev, logw, indptr, indices, ecode, turn_w, obs_turn, no_uturn, seed, r, m):
-    """Move every particle to a successor, guided by the observed turn (the optimal proposal).
-
-    Successor j of a particle is drawn ∝ P(turn | edge), and the weight gains
-    ``Σ_j P(turn | edge_j) / n_successors`` (uniform motion × turn likelihood).
-    """
-    for i in range(state.shape[0]):
-        if logw[i] == -np.inf:
-            continue
-        s = state[i]
-        lo, hi = indptr[s], indptr[s + 1]
-        n_ok = 0
-        for t in range(lo, hi):
-            if not (no_uturn and indices[t] == prev[i]):
-                n_ok += 1
-        skip_back = no_uturn
-        if n_ok == 0:
-            logw[i] = -np.inf
-            continue
-        tot = 0.0
-        for t in range(lo, hi):
-            if skip_back and indices[t] == prev[i]:
-                continue
-            tot += turn_w[obs_turn, ecode[t]] if obs_turn >= 0 else 1.0
-        if tot == 0.0:
-            logw[i] = -np.inf
-            continue
-        u = uniform(seed, r, m, 2 * i) * tot
-        acc = 0.0
-        pick = -1
-        for t in range(lo, hi):
-            if skip_back and indices[t] == prev[i]:
-                continue
-            acc += turn_w[obs_turn, ecode[t]] if obs_turn >= 0 else 1.0
-            pick = indices[t]
-            if u < acc:
-                break
-        prev[i] = s
-        state[i] = pick
-        logw[i] += np.log(tot / n_ok)
-
-
-@njit(cache=True)
-def sample_states(cdf, seed, r, m, state, prev, logw):
-    """(Re)draw every particle from a state distribution given by its CDF; reset weights."""
-    n = cdf.shape[0]
-    for i in range(state.shape[0]):
-        u = uniform(seed, r, m, 2 * i + 1) * cdf[n - 1]
-        lo, hi = 0, n - 1
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if cdf[mid] > u:
-                hi = mid
-            else:
-                lo = mid + 1
-        state[i] = lo
-        prev[i] = -1
-        logw[i] = 0.0
-
-
-@njit(cache=True)
-def stratified_states(cdf, seed, r, m, state, prev, logw):
-    """Draw particles from a CDF with one uniform per stratum (even coverage); reset weights."""
+def _draw(cdf, uniforms, state, logw):
+    """Stratified draw of every particle from an unnormalised CDF over filter states; weights reset."""
     n, n_p = cdf.shape[0], state.shape[0]
     j = 0
     for i in range(n_p):
-        u = (i + uniform(seed, r, m, 2 * i + 1)) / n_p * cdf[n - 1]
+        u = (i + uniforms[i]) / n_p * cdf[n - 1]
         while j < n - 1 and cdf[j] <= u:
             j += 1
         state[i] = j
-        prev[i] = -1
         logw[i] = 0.0
 
 
 @njit(cache=True)
-def pf_step(state, prev, logw, ll, prior_cdf, prior, indptr, indices, ecode, turn_w, obs_turn, no_uturn,
-            ess_frac, seed, r, m, node):
-    """One step of one route's filter in place. Returns (estimate, max posterior, reinitialised, resampled)."""
+def _start_cdf(start, loc, lik):
+    cdf = np.empty(start.shape[0])
+    acc = 0.0
+    for k in range(start.shape[0]):
+        acc += start[k] * lik[loc[k]]
+        cdf[k] = acc
+    if not acc > 0.0:  # the likelihood excludes every start state: the prior alone
+        acc = 0.0
+        for k in range(start.shape[0]):
+            acc += start[k]
+            cdf[k] = acc
+    return cdf
+
+
+@njit(cache=True)
+def _propagate(state, logw, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd, cond_tab, u_move):
+    """Move each live particle along a transition drawn ∝ prior × evidence; weight × the evidence explained."""
+    for i in range(state.shape[0]):
+        if logw[i] == -np.inf:
+            continue
+        k = state[i]
+        lo, hi = fwd_indptr[k], fwd_indptr[k + 1]
+        z, total = 0.0, 0.0
+        for t in range(lo, hi):
+            wc = w_fwd[t] * cond_tab[cond_fwd[t]]
+            z += wc
+            total += wc * ev_tab[ev_fwd[t]]
+        if z == 0.0 or total == 0.0:  # nowhere to go that explains the measurements
+            logw[i] = -np.inf
+            continue
+        target = u_move[i] * total
+        acc = 0.0
+        pick = indices[hi - 1]
+        for t in range(lo, hi):
+            acc += w_fwd[t] * cond_tab[cond_fwd[t]] * ev_tab[ev_fwd[t]]
+            if target < acc:
+                pick = indices[t]
+                break
+        state[i] = pick
+        logw[i] += np.log(total / z)
+
+
+@njit(cache=True)
+def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd,
+               cond_tab, jump, lik, uniforms, scheme, ess_frac, node):
+    """One step of one route in place. Returns (best graph state, its probability, reinitialised, resampled).
+
+    ``lik`` (N,) likelihood over graph states (exponentiated, maximum 1);
+    ``start_cdf`` (S,) CDF of the start prior (for jumps); ``uniforms`` (3, P);
+    ``node`` (N,) zeroed scratch, left zeroed.
+    """
     n_p = state.shape[0]
     reinit = False
-    if m == 0:  # first step: draw from prior × likelihood (the optimal initial proposal), weights equal
-        hi = -np.inf
-    else:
-        propagate(state, prev, logw, indptr, indices, ecode, turn_w, obs_turn, no_uturn, seed, r, m)
-        hi = -np.inf
+    alive = False
+    if not first:
+        _propagate(state, logw, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd, cond_tab, uniforms[0])
+        if jump > 0.0:
+            total = start_cdf[start_cdf.shape[0] - 1]
+            for i in range(n_p):
+                u = uniforms[1, i]
+                if u < jump and logw[i] > -np.inf:  # u / jump is a fresh uniform given u < jump
+                    target = u / jump * total
+                    j = 0
+                    while j < start_cdf.shape[0] - 1 and start_cdf[j] <= target:
+                        j += 1
+                    state[i] = j
         for i in range(n_p):
-            logw[i] += ll[state[i]]
-            if logw[i] > hi:
-                hi = logw[i]
-    if hi == -np.inf:  # first step, or collapse: (re-)initialise from prior × likelihood
-        top = -np.inf
-        for s in range(ll.shape[0]):
-            if prior[s] > 0 and ll[s] > top:
-                top = ll[s]
-        cdf = np.empty(ll.shape[0])
-        acc = 0.0
-        for s in range(ll.shape[0]):
-            if prior[s] > 0:
-                acc += prior[s] * (np.exp(ll[s] - top) if top > -np.inf else 1.0)
-            cdf[s] = acc
-        stratified_states(cdf, seed, r, m, state, prev, logw)
-        reinit = m > 0
-        hi = 0.0
+            if logw[i] > -np.inf:
+                lv = lik[loc[state[i]]]
+                logw[i] = logw[i] + np.log(lv) if lv > 0.0 else -np.inf
+                if logw[i] > -np.inf:
+                    alive = True
+    if first or not alive:  # first step, or every particle excluded: (re)draw from prior × likelihood
+        _draw(_start_cdf(start, loc, lik), uniforms[2], state, logw)
+        reinit = not first
+    hi = -np.inf
+    for i in range(n_p):
+        if logw[i] > hi:
+            hi = logw[i]
     w = np.empty(n_p)
-    tot, tot2 = 0.0, 0.0
+    tot = 0.0
     for i in range(n_p):
         w[i] = np.exp(logw[i] - hi)
         tot += w[i]
+    sq = 0.0
     for i in range(n_p):
         w[i] /= tot
-        tot2 += w[i] * w[i]
+        sq += w[i] * w[i]
     for i in range(n_p):
-        node[state[i]] += w[i]
-    best, bestp = state[0], -1.0
+        node[loc[state[i]]] += w[i]
+    best, bestp = loc[state[0]], -1.0
     for i in range(n_p):
-        s = state[i]
-        if node[s] > bestp or (node[s] == bestp and s < best):
-            best, bestp = s, node[s]
+        g = loc[state[i]]
+        if node[g] > bestp or (node[g] == bestp and g < best):
+            best, bestp = g, node[g]
     for i in range(n_p):
-        node[state[i]] = 0.0
+        node[loc[state[i]]] = 0.0
     resampled = False
-    if 1.0 / tot2 < ess_frac * n_p:
+    if 1.0 / sq < ess_frac * n_p:
         idx = np.empty(n_p, dtype=np.int64)
-        systematic(w, uniform(seed, r, m, 2 * n_p + 7), idx)
-        s2, p2 = state[idx], prev[idx]
-        state[:] = s2
-        prev[:] = p2
+        resample_indices(w, uniforms[2], scheme, idx)
+        moved = state[idx]
+        state[:] = moved
         logw[:] = 0.0
         resampled = True
     else:
         for i in range(n_p):
-            logw[i] = np.log(w[i]) if w[i] > 0 else -np.inf
+            logw[i] = np.log(w[i]) if w[i] > 0.0 else -np.inf
     return best, bestp, reinit, resampled
 
 
 @njit(cache=True, parallel=True)
-def pf_step_batch(states, prevs, logws, ll, prior_cdf, prior, indptr, indices, ecode, turn_w, turns, no_uturn,
-                  ess_frac, seed, route_ids, m, n_graph):
-    """:func:`pf_step` for a chunk of routes (rows of ``states``), ``ll`` (R, N)."""
-    n_routes = states.shape[0]
+def run_many(states, logws, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tabs, cond_fwd,
+             cond_tabs, jump, liks, scheme, ess_frac, seed, route_ids, m, n_graph):
+    """:func:`route_step` for a chunk of routes (rows of ``states``); ``liks`` (R, N), ``*_tabs`` (R, C)."""
+    n_routes, n_p = states.shape
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
     reinit = np.zeros(n_routes, dtype=np.bool_)
     for k in prange(n_routes):
         node = np.zeros(n_graph)
-        b, p, f, _ = pf_step(states[k], prevs[k], logws[k], ll[k], prior_cdf, prior, indptr, indices, ecode,
-                             turn_w, turns[k], no_uturn, ess_frac, seed, route_ids[k], m, node)
+        u = np.empty((3, n_p))
+        _fill_uniforms(seed, route_ids[k], m, u)
+        b, p, f, _ = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd,
+                                ev_tabs[k], cond_fwd, cond_tabs[k], jump, liks[k], u, scheme, ess_frac, node)
         est[k], pmax[k], reinit[k] = b, p, f
     return est, pmax, reinit

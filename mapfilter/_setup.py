@@ -1,17 +1,29 @@
-"""Validation and preparation shared by the filters and the matcher."""
+"""What every filter and matcher shares: validated models, the chain in both orders, evidence per step.
+
+A filter is a graph, a motion model, any number of observation models and any
+number of transition models. This module turns them into the arrays the
+kernels take, and checks everything a user's model returns: a wrong shape,
+NaN or +inf is a :class:`~maps.errors.DataError` naming the model and the
+offending value. Composition goes through the model protocols only.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
-from mapfilter.motion import LiftedChain, MotionModel, UniformSuccessors
+from mapfilter._histogram_kernel import check_log_likelihood
+from mapfilter.motion import Chain, MotionModel, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel
-from observation_models.fused import FusedModel
-from observation_models.turns import TurnModel
+from observation_models.base import ObservationModel, TransitionModel
+
+_MAX_JOINT_CODES = 1 << 20  # joint code tables up to this size; beyond, weights are materialised per move
+#: with a control input (odometry), states below this share of the largest probability are not moved (speed)
+PRUNE = 1e-12
+_MODEL_METHODS = {ObservationModel: ("log_likelihood", "simulate"), TransitionModel: ("log_likelihood", "simulate")}
 
 
 def check_prior(prior: np.ndarray | None, n: int) -> np.ndarray:
@@ -29,78 +41,304 @@ def check_prior(prior: np.ndarray | None, n: int) -> np.ndarray:
     return p / total
 
 
-def check_model(model: Any) -> ObservationModel:
-    if not isinstance(model, ObservationModel):
-        raise DataError(f"model: expected an ObservationModel, got {type(model).__name__}")
-    return model
+def _as_list(models: Any) -> list[Any]:
+    if models is None:
+        return []
+    if isinstance(models, (list, tuple)):
+        return list(models)
+    return [models]
 
 
-class ChainSetup:
-    """A graph's lifted chain with the turn code of each transition and the turn likelihoods."""
+def check_models(models: Any, protocol: type, what: str) -> list[Any]:
+    """Models of ``protocol`` (one, a sequence, or None), each checked to implement it."""
+    out = _as_list(models)
+    for m in out:
+        if not isinstance(m, protocol):
+            missing = [name for name in _MODEL_METHODS[protocol] if not callable(getattr(m, name, None))]
+            hint = f"; missing {', '.join(missing)}" if missing else ""
+            raise DataError(f"{what}: {type(m).__name__} is not a {protocol.__module__}.{protocol.__name__} "
+                            f"(subclass it and implement {' and '.join(_MODEL_METHODS[protocol])}){hint}")
+    return out
 
-    def __init__(self, graph: LocationGraph, turn_model: TurnModel | None, motion: MotionModel | None) -> None:
-        if turn_model is not None and not isinstance(turn_model, TurnModel):
-            raise DataError(f"turn_model: expected a TurnModel or None, got {type(turn_model).__name__}")
+
+def model_name(model: Any) -> str:
+    return type(model).__name__
+
+
+def checked(values: Any, shape: tuple[int, ...], model: Any, method: str) -> np.ndarray:
+    """``values`` as float64 of ``shape``; a DataError naming the model for a wrong shape, NaN or +inf."""
+    try:
+        arr = np.asarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{model_name(model)}.{method}: expected numbers, got {type(values).__name__}") from exc
+    if arr.shape != shape:
+        raise DataError(f"{model_name(model)}.{method}: expected shape {shape}, got {arr.shape}")
+    flat = arr.reshape(-1)
+    _, i_nan, i_inf = check_log_likelihood(flat)
+    if i_nan >= 0:
+        raise DataError(f"{model_name(model)}.{method}: returned NaN at index {np.unravel_index(i_nan, shape)}")
+    if i_inf >= 0:
+        raise DataError(f"{model_name(model)}.{method}: returned +inf at index {np.unravel_index(i_inf, shape)} "
+                        "(a log-likelihood is at most finite; -inf marks an impossible state)")
+    return arr
+
+
+def per_model(values: Any, n_models: int, what: str) -> list[Any]:
+    """One value per model: the value itself for one model, else a sequence of ``n_models`` (None = not measured)."""
+    if n_models == 1:
+        return [values]
+    if values is None:
+        return [None] * n_models
+    if not isinstance(values, (list, tuple)) or len(values) != n_models:
+        raise DataError(f"{what}: expected a sequence of {n_models} values (one per model, None where "
+                        f"not measured), got {type(values).__name__}")
+    return list(values)
+
+
+class ObservationSetup:
+    """The observation models of a filter on one graph: per-step log-likelihoods over graph states."""
+
+    def __init__(self, graph: LocationGraph, models: Any) -> None:
         self.graph = graph
-        self.turn_model = turn_model
+        self.models = check_models(models, ObservationModel, "observations")
+        n = graph.n_states
+        self.tables: list[np.ndarray | None] = []
+        for m in self.models:
+            t = m.table(graph)
+            if t is not None:
+                t = checked(t, (n, np.shape(t)[1] if np.ndim(t) == 2 else -1), m, "table")
+            self.tables.append(t)
+        self._tables_t: list[np.ndarray | None] = [None] * len(self.models)
+
+    def table_t(self, k: int) -> np.ndarray:
+        """(K, N) contiguous log table of model ``k`` (one row per outcome)."""
+        if self._tables_t[k] is None:
+            self._tables_t[k] = np.ascontiguousarray(np.asarray(self.tables[k]).T)
+        return self._tables_t[k]  # type: ignore[return-value]
+
+    @property
+    def all_tabulated(self) -> bool:
+        return bool(self.models) and all(t is not None for t in self.tables)
+
+    def log_likelihood(self, observation: Any) -> np.ndarray:
+        """(N,) summed log-likelihood of one step's observation(s) (zeros when nothing is observed)."""
+        n = self.graph.n_states
+        total = None
+        for m, k, obs in zip(self.models, range(len(self.models)), per_model(observation, len(self.models),
+                                                                            "observation")):
+            if obs is None:
+                continue
+            if self.tables[k] is not None:
+                ll = self.table_t(k)[int(np.asarray(m.encode(obs)).reshape(-1)[0])]
+            else:
+                ll = checked(m.log_likelihood(obs, self.graph), (n,), m, "log_likelihood")
+            total = ll if total is None else total + ll
+        return np.zeros(n) if total is None else total
+
+    def log_likelihood_many(self, batch: list[Any], routes: Any, step: int, n_routes: int) -> np.ndarray:
+        """(R, N) summed log-likelihoods of the observations of ``routes`` at ``step``."""
+        n = self.graph.n_states
+        total = np.zeros((n_routes, n))
+        for k, (m, b) in enumerate(zip(self.models, batch)):
+            part = m.select(b, routes, step)
+            if self.tables[k] is not None:
+                total += self.table_t(k)[np.asarray(m.encode(part), dtype=np.int64).reshape(n_routes)]
+            else:
+                total += checked(m.log_likelihood_many(part, self.graph), (n_routes, n), m, "log_likelihood_many")
+        return total
+
+    def check_batch(self, batch: Any) -> tuple[list[Any], int, int]:
+        """Observations of R routes × L steps: one batch per model (a list when several); returns them, R, L."""
+        parts = per_model(batch, len(self.models), "observations")
+        shapes = {m.batch_shape(b) for m, b in zip(self.models, parts)}
+        if len(shapes) != 1:
+            raise DataError(f"observations: the models' batches disagree in (routes, steps): {sorted(shapes)}")
+        n_routes, n_steps = shapes.pop()
+        if n_routes < 1 or n_steps < 1:
+            raise DataError("observations: expected at least one route and one step")
+        return parts, n_routes, n_steps
+
+
+def _rows_ascending(values: np.ndarray, indptr: np.ndarray) -> bool:
+    """True when ``values`` never decrease within any CSR row."""
+    if values.size < 2:
+        return True
+    step_down = np.diff(values.astype(np.int64)) < 0
+    row_start = np.zeros(values.size, dtype=bool)
+    row_start[indptr[1:-1][indptr[1:-1] < values.size]] = True
+    return not np.any(step_down & ~row_start[1:])
+
+
+class TransitionSetup:
+    """The transition models of a filter on one chain: per-step weights of every transition.
+
+    Models with move codes are joined into one code per transition and group
+    (evidence / conditional), so a step needs one small table per group; a
+    model without codes makes its group a table of one weight per transition.
+    """
+
+    def __init__(self, chain: Chain, models: Any) -> None:
+        self.chain = chain
+        self.models = check_models(models, TransitionModel, "transitions")
+        n_t = chain.n_transitions
+        self.n_codes: list[int] = []
+        codes: list[np.ndarray | None] = []
+        for m in self.models:
+            c = m.move_codes(chain.moves)
+            if c is not None:
+                c = np.asarray(c)
+                if c.shape != (n_t,) or c.dtype.kind not in "iu" or (n_t and c.min() < 0):
+                    raise DataError(f"{model_name(m)}.move_codes: expected {n_t} non-negative integers, "
+                                    f"got {c.dtype} {c.shape}")
+            codes.append(c)
+            self.n_codes.append(int(c.max()) + 1 if c is not None and n_t else 1)
+        self.groups = {"evidence": [k for k, m in enumerate(self.models) if not m.conditional],
+                       "conditional": [k for k, m in enumerate(self.models) if m.conditional]}
+        self.fwd: dict[str, np.ndarray] = {}
+        self.pull: dict[str, np.ndarray] = {}
+        self.coded: dict[str, bool] = {}
+        for g, ks in self.groups.items():
+            size = int(np.prod([self.n_codes[k] for k in ks])) if ks else 1
+            self.coded[g] = all(codes[k] is not None for k in ks) and size <= _MAX_JOINT_CODES
+            if self.coded[g]:
+                joint = np.zeros(n_t, dtype=np.int64)
+                for k in ks:
+                    joint = joint * self.n_codes[k] + codes[k]  # type: ignore[operator]
+                self.fwd[g] = joint.astype(np.int32)
+            else:
+                self.fwd[g] = np.arange(n_t, dtype=np.int32)
+        self.has_conditional = bool(self.groups["conditional"])
+        # codes ascending within each source's row (odometry: moves sorted by length) let kernels stop at the
+        # last code of non-zero weight
+        self.cond_sorted = bool(self.coded["conditional"] and self.has_conditional
+                                and _rows_ascending(self.fwd["conditional"], chain.indptr))
+
+    def pull_order(self) -> np.ndarray:
+        """Permutation of the transitions into pull order: by destination, then by conditional code."""
+        c = self.chain
+        if self.cond_sorted:
+            return np.lexsort((self.fwd["conditional"], c.indices))
+        return np.argsort(c.indices, kind="stable")
+
+    def set_pull_order(self, order: np.ndarray) -> None:
+        """The codes of every group in pull order (for the materialised groups: the permutation itself)."""
+        for g in self.groups:
+            self.pull[g] = self.fwd[g][order] if self.coded[g] else order.astype(np.int32)
+
+    def measurements(self, between: Any) -> list[Any]:
+        """One checked measurement per model (None where not measured)."""
+        vals = per_model(between, len(self.models), "between")
+        return [None if v is None else m.check(v) for m, v in zip(self.models, vals)]
+
+    def log_tables(self, measured: Sequence[Any]) -> dict[str, np.ndarray]:
+        """Per group, the log weight of each code (coded groups) or of each transition (others)."""
+        out: dict[str, np.ndarray] = {}
+        moves = self.chain.moves
+        for g, ks in self.groups.items():
+            if self.coded[g]:
+                tab = np.zeros(1)
+                for k in ks:
+                    m = self.models[k]
+                    part = (np.zeros(self.n_codes[k]) if measured[k] is None else
+                            checked(m.code_log_likelihood(measured[k], self.n_codes[k]), (self.n_codes[k],), m,
+                                    "code_log_likelihood"))
+                    tab = np.add.outer(tab, part).reshape(-1)
+                out[g] = tab
+            else:
+                tab = np.zeros(self.chain.n_transitions)
+                for k in ks:
+                    if measured[k] is None:
+                        continue
+                    m = self.models[k]
+                    tab = tab + checked(m.log_likelihood(measured[k], moves), (len(moves),), m, "log_likelihood")
+                out[g] = tab
+        return out
+
+    def log_tables_many(self, batches: Sequence[Any] | None, model_rows: Any, n_rows: int, n_meas: int
+                        ) -> dict[str, np.ndarray]:
+        """Per group, (n_rows, n_meas, C) log tables of a chunk of routes' measurements (batch per model)."""
+        moves = self.chain.moves
+        out: dict[str, np.ndarray] = {}
+        flat: list[np.ndarray | None] = []
+        for k, m in enumerate(self.models):
+            b = None if batches is None else batches[k]
+            if b is None:
+                flat.append(None)
+                continue
+            part = np.asarray(m.select(b, model_rows))
+            flat.append(m.check_many(part.reshape((n_rows * n_meas,) + part.shape[2:])))
+        n_flat = n_rows * n_meas
+        for g, ks in self.groups.items():
+            if self.coded[g]:
+                tab = np.zeros((n_flat, 1))
+                for k in ks:
+                    m = self.models[k]
+                    part = (np.zeros((n_flat, self.n_codes[k])) if flat[k] is None else
+                            checked(m.code_log_likelihood_many(flat[k], self.n_codes[k]), (n_flat, self.n_codes[k]),
+                                    m, "code_log_likelihood_many"))
+                    tab = (tab[:, :, None] + part[:, None, :]).reshape(n_flat, -1)
+            else:
+                tab = np.zeros((n_flat, self.chain.n_transitions))
+                for k in ks:
+                    if flat[k] is None:
+                        continue
+                    m = self.models[k]
+                    for i, v in enumerate(flat[k]):  # type: ignore[arg-type]
+                        tab[i] += checked(m.log_likelihood(v, moves), (len(moves),), m, "log_likelihood")
+            out[g] = tab.reshape(n_rows, n_meas, -1)
+        return out
+
+    @staticmethod
+    def linear_many(log_tab: np.ndarray) -> np.ndarray:
+        """:meth:`linear` of every row (last axis) of ``log_tab``."""
+        hi = np.max(log_tab, axis=-1, keepdims=True) if log_tab.shape[-1] else np.zeros(log_tab.shape[:-1] + (1,))
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(hi), np.exp(log_tab - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
+
+    @staticmethod
+    def linear(log_tab: np.ndarray) -> tuple[np.ndarray, float]:
+        """``exp(log_tab - max)`` and the max (0 where every entry is -inf: then all weights are 0)."""
+        hi = float(np.max(log_tab)) if log_tab.size else 0.0
+        if not np.isfinite(hi):
+            return np.zeros_like(log_tab), 0.0
+        return np.exp(log_tab - hi), hi
+
+
+class FilterSetup:
+    """Graph, motion chain (forward and pull order), start prior, observation and transition setups."""
+
+    def __init__(self, graph: LocationGraph, motion: MotionModel | None, observations: Any, transitions: Any,
+                 prior: np.ndarray | None) -> None:
+        if not isinstance(graph, LocationGraph):
+            raise DataError(f"graph: expected a LocationGraph, got {type(graph).__name__}")
+        self.graph = graph
         self.motion = motion if motion is not None else UniformSuccessors()
-        self.chain: LiftedChain = self.motion.chain(graph)
-        if turn_model is not None:
-            self.tcode = turn_model.edge_codes(graph)[self.chain.edge] if graph.n_edges else np.zeros(0, np.int64)
-            self.turn_w = np.exp(turn_model.log_table())
-        else:
-            self.tcode = np.zeros(self.chain.indices.shape[0], dtype=np.int64)
-            self.turn_w = np.ones((1, 1))
-        # transition weight × turn likelihood for each observed code; the last row: no turn observed
-        c = self.turn_w.shape[0]
-        self.trans_w = np.empty((c + 1, self.chain.indices.shape[0]))
-        for code in range(c):
-            self.trans_w[code] = self.chain.weight * self.turn_w[code, self.tcode]
-        self.trans_w[c] = self.chain.weight
+        if not callable(getattr(self.motion, "chain", None)):
+            raise DataError(f"motion: {type(self.motion).__name__} is not a mapfilter.motion.MotionModel")
+        self.jump = float(getattr(self.motion, "jump_probability", 0.0))
+        c = self.chain = self.motion.chain(graph)
+        self.obs = ObservationSetup(graph, observations)
+        self.trans = TransitionSetup(c, transitions)
         # the reversed chain (transitions into each filter state), for pull-style prediction
-        src = np.repeat(np.arange(self.chain.n_states), np.diff(self.chain.indptr))
-        order = np.argsort(self.chain.indices, kind="stable")
-        counts = np.bincount(self.chain.indices, minlength=self.chain.n_states)
+        src = np.repeat(np.arange(c.n_states, dtype=np.int32), np.diff(c.indptr))
+        order = self.trans.pull_order()
+        counts = np.bincount(c.indices, minlength=c.n_states)
         self.pred_indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        self.pred_src = src[order].astype(np.int64)
-        self.pred_tid = order.astype(np.int64)
+        self.pred_src = src[order]
+        self.w_fwd = np.ascontiguousarray(c.weight, dtype=np.float64)
+        self.w_pull = self.w_fwd[order]
+        self.trans.set_pull_order(order)
+        self.prune = PRUNE if self.trans.has_conditional else 0.0
+        self.reset_prior(prior)
 
-    def turn_codes(self, turns: Any, shape: tuple[int, ...]) -> np.ndarray:
-        """Observed turn codes as int64 of ``shape`` (-1 = not observed / no turn model)."""
-        if self.turn_model is None or turns is None:
-            return np.full(shape, -1, dtype=np.int64)
-        arr = np.asarray(turns)
-        if arr.shape != shape:
-            raise DataError(f"turns: expected shape {shape}, got {arr.shape}")
-        return self.turn_model.check(arr).reshape(shape)
+    def reset_prior(self, prior: np.ndarray | None) -> None:
+        self.prior = check_prior(prior, self.graph.n_states)
+        start = self.chain.lift_prior(self.prior)
+        if not start.sum() > 0:
+            raise DataError("prior: no start state of the motion model has prior weight")
+        self.start = start / start.sum()
 
-
-def batch_observations(model: ObservationModel, observations: Any) -> tuple[Any, int, int]:
-    """Validate (R, L, ...) observations (a list of such arrays for a FusedModel); return them, R and L."""
-    parts = list(observations) if isinstance(model, FusedModel) else [observations]
-    if isinstance(model, FusedModel) and len(parts) != len(model.models):
-        raise DataError(f"observations: expected {len(model.models)} arrays (one per fused component), "
-                        f"got {len(parts)}")
-    shapes = set()
-    out = []
-    for p in parts:
-        a = np.asarray(p)
-        if a.ndim < 2:
-            raise DataError(f"observations: expected (routes, steps, ...) arrays, got shape {a.shape}")
-        if a.dtype.kind == "f" and np.isnan(a).any():
-            raise DataError("observations: contain NaN")
-        shapes.add(a.shape[:2])
-        out.append(a)
-    if len(shapes) != 1:
-        raise DataError(f"observations: components disagree in (routes, steps): {sorted(shapes)}")
-    n_routes, n_steps = shapes.pop()
-    if n_steps < 1 or n_routes < 1:
-        raise DataError("observations: expected at least one route and one step")
-    return (out if isinstance(model, FusedModel) else out[0]), n_routes, n_steps
-
-
-def step_slice(model: ObservationModel, observations: Any, m: int) -> Any:
-    """Observations of step ``m`` for every route."""
-    if isinstance(model, FusedModel):
-        return [o[:, m] for o in observations]
-    return observations[:, m]
+    @property
+    def identity(self) -> bool:
+        """Filter states are the graph states (a first-order chain)."""
+        return self.chain.n_states == self.graph.n_states

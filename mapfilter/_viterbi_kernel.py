@@ -9,13 +9,16 @@ _TIE_TOL = 1e-9
 
 
 @njit(cache=True)
-def viterbi_route(cost, loc, start_cost, indptr, indices, tcost, tcode, turn_ok, turns, use_tcost):
+def viterbi_route(cost, loc, start_cost, indptr, indices, w_log, ev_fwd, ev_logs, cond_fwd, cond_logs, has_cond,
+                  use_prior):
     """Best route after every step of one route.
 
     ``cost`` (L, N) per-step cost of each graph state; ``start_cost`` (S,) cost of
-    starting in each filter state (inf: cannot start there); ``tcost`` (T,)
-    transition costs; ``turn_ok`` (C, C) cost of an observed turn given the
-    edge's code (inf: impossible); ``turns`` (L-1,) observed codes (-1: none).
+    starting in each filter state (inf: cannot start there); ``w_log`` (T,) log
+    prior transition probabilities (used when ``use_prior``); ``ev_logs`` /
+    ``cond_logs`` (max(L-1, 1), C) log evidence / conditional weight of each
+    transition code at each step (``ev_fwd``, ``cond_fwd``: the codes). A
+    conditional weight is normalised over the source's transitions.
     Returns routes (L, L) int64 (-1 padded; all -1 when nothing is feasible),
     best cost (L,) and tie (L,) bool (another route reaches the same cost).
     """
@@ -35,17 +38,23 @@ def viterbi_route(cost, loc, start_cost, indptr, indices, tcost, tcode, turn_ok,
         if m > 0:
             nd[:] = np.inf
             ntie[:] = False
-            obs = turns[m - 1]
+            ev_log, cond_log = ev_logs[m - 1], cond_logs[m - 1]
             for k in range(s_count):
                 if d[k] == np.inf:
                     continue
+                log_z = 0.0
+                if has_cond:
+                    z = 0.0
+                    for t in range(indptr[k], indptr[k + 1]):
+                        z += np.exp(w_log[t] + cond_log[cond_fwd[t]])
+                    if not z > 0.0:
+                        continue
+                    log_z = np.log(z)
                 for t in range(indptr[k], indptr[k + 1]):
-                    c = d[k]
-                    if use_tcost:
-                        c += tcost[t]
-                    if obs >= 0:
-                        c += turn_ok[obs, tcode[t]]
-                    if c == np.inf:
+                    c = d[k] - ev_log[ev_fwd[t]] - cond_log[cond_fwd[t]] + log_z
+                    if use_prior:
+                        c -= w_log[t]
+                    if c == np.inf or c != c:
                         continue
                     j = indices[t]
                     if c < nd[j] - _TIE_TOL:
@@ -77,9 +86,10 @@ def viterbi_route(cost, loc, start_cost, indptr, indices, tcost, tcode, turn_ok,
 
 
 @njit(cache=True, parallel=True)
-def viterbi_batch_table(table_cost_t, codes, loc, start_cost, indptr, indices, tcost, tcode, turn_ok, turns,
-                        use_tcost):
-    """:func:`viterbi_route` for R routes of discrete observations; ``table_cost_t`` (K, N) cost per outcome."""
+def viterbi_batch_table(table_cost_t, codes, loc, start_cost, indptr, indices, w_log, ev_fwd, ev_logs, cond_fwd,
+                        cond_logs, has_cond, use_prior):
+    """:func:`viterbi_route` for R routes of discrete observations; ``table_cost_t`` (K, N) cost per outcome,
+    ``ev_logs`` / ``cond_logs`` (R, max(L-1, 1), C)."""
     n_routes, n_steps = codes.shape
     n = table_cost_t.shape[1]
     out = np.empty((n_routes, n_steps, n_steps), dtype=np.int64)
@@ -89,8 +99,8 @@ def viterbi_batch_table(table_cost_t, codes, loc, start_cost, indptr, indices, t
         cost = np.empty((n_steps, n))
         for m in range(n_steps):
             cost[m] = table_cost_t[codes[r, m]]
-        routes, c, t = viterbi_route(cost, loc, start_cost, indptr, indices, tcost, tcode, turn_ok, turns[r],
-                                     use_tcost)
+        routes, c, t = viterbi_route(cost, loc, start_cost, indptr, indices, w_log, ev_fwd, ev_logs[r], cond_fwd,
+                                     cond_logs[r], has_cond, use_prior)
         out[r] = routes
         costs[r] = c
         ties[r] = t

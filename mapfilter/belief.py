@@ -1,4 +1,4 @@
-"""The belief a filter reports after each step."""
+"""The belief a filter reports after each step, on sparse and dense maps alike."""
 
 from __future__ import annotations
 
@@ -6,6 +6,9 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
+
+from maps.geodesy import offset_latlon
+from maps.location_graph import LocationGraph
 
 
 @dataclass(frozen=True, eq=False)
@@ -21,7 +24,11 @@ class Belief:
     reinitialised
         True when the evidence excluded every state and the filter restarted from its prior.
     log_evidence
-        ``log p(observation_t | observations_<t)`` (-inf when reinitialised).
+        ``log p(observation_t, measurement_t | past)`` (-inf when reinitialised).
+    graph
+        The graph the belief is over (needed for positions: :meth:`mode_position`).
+    best
+        The most probable state when the filter already knows it (else computed).
 
     Examples
     --------
@@ -35,11 +42,13 @@ class Belief:
     step: int
     reinitialised: bool = False
     log_evidence: float = 0.0
+    graph: LocationGraph | None = None
+    best: int | None = None
 
     @property
     def argmax(self) -> int:
         """Most probable graph state (lowest index on ties)."""
-        return int(np.argmax(self.probabilities))
+        return int(np.argmax(self.probabilities)) if self.best is None else int(self.best)
 
     @property
     def max_probability(self) -> float:
@@ -67,3 +76,39 @@ class Belief:
     def log_posterior(self) -> np.ndarray:
         with np.errstate(divide="ignore"):
             return np.log(self.probabilities)
+
+    def mode(self, radius_m: float = 10.0) -> tuple[np.ndarray, float]:
+        """States of the best mode (within ``radius_m`` of the most probable one) and the mode's mass."""
+        g = self._graph()
+        head = self.argmax
+        if radius_m <= 0 or not g.positions_known:
+            return np.array([head]), self.max_probability
+        near = np.flatnonzero(np.sum((g.xy - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m)
+        return near, float(self.probabilities[near].sum())
+
+    def mode_xy(self, radius_m: float = 10.0) -> np.ndarray:
+        """(2,) posterior mean position (metres) of the best mode.
+
+        The mean of the best mode, not of the whole posterior: a multi-modal
+        belief would average to a point between the modes.
+        """
+        g = self._graph()
+        near, mass = self.mode(radius_m)
+        w = self.probabilities[near]
+        if not mass > 0:
+            return g.xy[self.argmax].copy()
+        return (g.xy[near] * w[:, None]).sum(axis=0) / w.sum()
+
+    def mode_position(self, radius_m: float = 10.0) -> np.ndarray:
+        """(2,) latitude/longitude of the best mode's mean when the graph has them, else its metric xy."""
+        g = self._graph()
+        xy = self.mode_xy(radius_m)
+        if g.latlon is None:
+            return xy
+        head = self.argmax
+        return offset_latlon(g.latlon[head], xy - g.xy[head])  # metres → degrees about the most probable state
+
+    def _graph(self) -> LocationGraph:
+        if self.graph is None:
+            raise ValueError("this belief carries no graph: positions are unknown")
+        return self.graph

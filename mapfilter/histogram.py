@@ -1,10 +1,13 @@
-"""The histogram filter: the exact discrete Bayes filter over every state of a location graph.
+"""The histogram filter: the exact discrete Bayes filter over every state of a location graph, sparse or dense.
 
-Per step: predict through the motion model's chain (uniform over successors by
-default), weight each transition by the turn model, multiply by the
-observation likelihood and normalise (log-sum-exp: no underflow). When the
-evidence excludes every state (all-zero posterior) the filter restarts from
-its prior times the current likelihood and flags the step; it never returns NaN.
+Per step: move through the motion model's chain (uniform over successors by
+default; :class:`~mapfilter.odometry.OdometryMotion` on a dense map), weigh
+every move by the transition models (turn code, heading change, odometry),
+multiply by the observation models' likelihoods and normalise (the largest
+log-likelihood is subtracted first: no underflow). When the evidence excludes
+every state the filter restarts from its prior times the current likelihood
+and flags the step; it never returns NaN. A model that returns NaN or +inf is
+refused with a :class:`~maps.errors.DataError` naming it.
 
 Examples
 --------
@@ -14,144 +17,174 @@ Examples
 >>> ip, ix = csr_from_lists([[1], [2], [0]])
 >>> bits = np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]])
 >>> g = LocationGraph(np.zeros((3, 2)), np.zeros(3), ip, ix, bits)
->>> hf = HistogramFilter(g, BSDModel(0.9))
+>>> hf = HistogramFilter(g, observations=BSDModel(0.9))
 >>> [b.argmax for b in hf.run(bits[[1, 2, 0]])]
 [1, 2, 0]
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from mapfilter import _histogram_kernel as K
-from mapfilter._setup import ChainSetup, batch_observations, check_model, check_prior, step_slice
+from mapfilter._base import FilterBase
 from mapfilter.belief import Belief
+from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
-from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel
-from observation_models.turns import TurnModel
+
+_BATCH_BYTES = 256 << 20  # memory for per-route transition tables in one chunk of routes
+_MAX_WEIGHT_ROWS = 64  # distinct evidence tables precomputed as per-transition weights (run_many_rows)
 
 
-@dataclass(frozen=True)
-class BatchResult:
-    """Per-step summaries of a batch of routes.
-
-    Attributes
-    ----------
-    estimates
-        (R, L) most probable current state after each observation.
-    max_probability
-        (R, L) its posterior probability.
-    reinitialised
-        (R, L) bool, steps where the filter restarted from its prior.
-    """
-
-    estimates: np.ndarray
-    max_probability: np.ndarray
-    reinitialised: np.ndarray
-
-
-class HistogramFilter:
+class HistogramFilter(FilterBase):
     """Exact Bayes filter over all states of ``graph``.
 
     Parameters
     ----------
     graph
-        The location graph.
-    model
-        Observation model (any :class:`~observation_models.base.ObservationModel`).
-    turn_model
-        Optional :class:`~observation_models.turns.TurnModel` acting on transitions.
+        The location graph (a sparse 10–15 m map or a dense 1–2 m one).
+    observations
+        Observation model(s) (:class:`~observation_models.base.ObservationModel`): one, or a sequence.
+    transitions
+        Transition model(s) (:class:`~observation_models.base.TransitionModel`) scoring what is
+        measured between observations: turn codes, heading change, odometry.
     motion
         Motion model (default :class:`~mapfilter.motion.UniformSuccessors`).
     prior
         (N,) initial weights over graph states (default uniform).
     """
 
-    def __init__(self, graph: LocationGraph, model: ObservationModel, turn_model: TurnModel | None = None,
+    def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
-        self.graph = graph
-        self.model = check_model(model)
-        self.setup = ChainSetup(graph, turn_model, motion)
-        self._table_t: np.ndarray | None = None
-        self._node = np.empty(graph.n_states)
-        self.reset(prior)
+        super().__init__(graph, observations, transitions, motion, prior)
+        self._lik_t: list[np.ndarray | None] = [None] * len(self.setup.obs.models)
 
     # ------------------------------------------------------------- one route
     def reset(self, prior: np.ndarray | None = None) -> None:
-        """Restart from ``prior`` (N,) over graph states (uniform if None)."""
-        self.prior = check_prior(prior, self.graph.n_states)
-        start = self.setup.chain.lift_prior(self.prior)
-        self._start = start / start.sum()
-        self._belief = self._start.copy()
+        """Restart from ``prior`` (N,) over graph states (the filter's prior if None)."""
+        if prior is not None:
+            self.setup.reset_prior(prior)
+        self._belief = self.setup.start.copy()
+        self._scratch = np.empty_like(self._belief)
+        self._scale = np.empty_like(self._belief) if self.setup.trans.has_conditional else self._scratch
         self.t = 0
 
-    def step(self, observation: Any, turn: int | None = None) -> Belief:
-        """Absorb one observation (and the turn observed since the previous one, if any)."""
-        ll = self.model.log_likelihood(observation, self.graph)
-        ll = np.asarray(ll, dtype=np.float64)
-        if ll.shape != (self.graph.n_states,) or np.isnan(ll).any():
-            raise DataError(f"{type(self.model).__name__}.log_likelihood: expected ({self.graph.n_states},) "
-                            f"without NaN, got shape {ll.shape}")
-        c = self.setup.chain
-        if self.t > 0:
-            code = -1 if turn is None or self.setup.turn_model is None else int(self.setup.turn_model.check(turn))
-            tmp = np.empty_like(self._belief)
-            K.predict(self._belief, c.indptr, c.indices, self.setup.trans_w, code, tmp)
-            self._belief = tmp
-        log_ev, flag = K.update(self._belief, c.loc, ll, self._start)
-        node = np.zeros(self.graph.n_states)
-        K.marginal(self._belief, c.loc, self.graph.n_states, node)
-        belief = Belief(node, step=self.t, reinitialised=bool(flag), log_evidence=float(log_ev))
+    def step(self, observation: Any = None, between: Any = None) -> Belief:
+        """Absorb one observation and what was measured since the previous one.
+
+        Parameters
+        ----------
+        observation
+            The observation of the (single) observation model, or a sequence with
+            one entry per model (None where a sensor gave nothing this step).
+        between
+            The measurement of the (single) transition model since the previous
+            observation, or a sequence with one per model (None: not measured).
+            Ignored at the first step.
+        """
+        s = self.setup
+        ll = s.obs.log_likelihood(observation)
+        hi, _, _ = K.check_log_likelihood(ll)
+        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
+        first = self.t == 0
+        ev, cond, ev_hi = self._step_tables(None if first else between)
+        # one serial fused pass: on a loaded machine parallel regions per step cost more than they save
+        total, flag, best, best_v = K._route_step(
+            self._belief, 1.0, self._scratch, self._scale, first, s.chain.loc, s.start, s.chain.indptr, s.w_fwd,
+            s.pred_indptr, s.pred_src, s.w_pull, s.trans.pull["evidence"], ev, s.trans.fwd["conditional"],
+            s.trans.pull["conditional"], cond, s.trans.has_conditional, 0.0 if first else s.jump, lik,
+            s.trans.cond_sorted, s.prune)
+        self._scratch *= 1.0 / total
+        self._belief, self._scratch = self._scratch, self._belief
+        if not s.trans.has_conditional:
+            self._scale = self._scratch
+        if s.identity:
+            probs = self._belief.copy()
+        else:
+            probs = np.bincount(s.chain.loc, weights=self._belief, minlength=self.graph.n_states)
+            best = int(np.argmax(probs))
+        log_ev = -np.inf if flag else float(np.log(total) + hi + ev_hi)
+        belief = Belief(probs, step=self.t, reinitialised=bool(flag), log_evidence=log_ev, graph=self.graph,
+                        best=int(best))
         self.t += 1
         return belief
 
-    def run(self, observations: Iterable[Any], turns: Iterable[int | None] | None = None) -> Iterator[Belief]:
-        """Iterate :meth:`step` over a route (from the current belief); ``turns[m-1]`` precedes ``observations[m]``."""
-        turn_list = None if turns is None else list(turns)
-        for m, obs in enumerate(observations):
-            turn = None if (m == 0 or turn_list is None) else turn_list[m - 1]
-            yield self.step(obs, turn)
-
     # ---------------------------------------------------------- many routes
-    def run_batch(self, observations: Any, turns: np.ndarray | None = None) -> BatchResult:
+    def run_batch(self, observations: Any, between: Any = None,
+                  collect: Sequence[Collector] | None = None) -> BatchResult:
         """Filter many routes from the prior, in parallel (numba ``prange`` over routes).
 
         Parameters
         ----------
         observations
-            (R, L, ...) observations (for a FusedModel: a list of such arrays).
-        turns
-            (R, L-1) observed turn codes (ignored without a turn model).
+            (R, L, ...) observations of the observation model (a list with one
+            batch per model when there are several).
+        between
+            (R, L-1, ...) measurements of the transition model (a list with one per model), or None.
+        collect
+            Per-step summaries (:mod:`mapfilter.collect`); default: estimate,
+            max probability, reinitialised, computed inside the kernel. Others
+            need the whole belief and run route by route through :meth:`step`.
         """
-        obs, n_routes, n_steps = batch_observations(self.model, observations)
-        codes_t = self.setup.turn_codes(turns, (n_routes, max(n_steps - 1, 0)))
-        c, s = self.setup.chain, self.setup
-        n = self.graph.n_states
-        table = self.model.table(self.graph)
-        if table is not None:
-            if self._table_t is None:  # likelihood per outcome, scaled to a maximum of 1 (no exp in the kernel)
-                t = np.asarray(table.T, dtype=np.float64)
-                hi = t.max(axis=1, keepdims=True)
-                self._table_t = np.ascontiguousarray(np.exp(t - np.where(np.isfinite(hi), hi, 0.0)))
-            codes = np.ascontiguousarray(self.model.encode(obs), dtype=np.int64)
-            est, pmax, reinit = K.run_batch_table(c.loc, self._start, s.pred_indptr, s.pred_src, s.pred_tid,
-                                                  s.trans_w, self._table_t, codes, codes_t, n)
-            return BatchResult(est, pmax, reinit)
-        beliefs = np.tile(self._start, (n_routes, 1))
+        s = self.setup
+        obs, n_routes, n_steps = s.obs.check_batch(observations)
+        trans = self._check_between(between, n_routes, n_steps)
+        if collect is not None and any(not c.in_kernel for c in collect):
+            return collect_steps(self, obs, trans, n_routes, n_steps, collect)
         est = np.empty((n_routes, n_steps), dtype=np.int64)
         pmax = np.empty((n_routes, n_steps))
         reinit = np.zeros((n_routes, n_steps), dtype=bool)
+        width = max(s.trans.fwd["evidence"].shape[0], 1) if not all(s.trans.coded.values()) else 1
+        chunk = max(1, min(n_routes, _BATCH_BYTES // (8 * width * max(n_steps, 1))))
+        for lo in range(0, n_routes, chunk):
+            rows = slice(lo, min(lo + chunk, n_routes))
+            est[rows], pmax[rows], reinit[rows] = self._run_chunk(obs, trans, rows, rows.stop - lo, n_steps)
+        return BatchResult({"estimates": est, "max_probability": pmax, "reinitialised": reinit})
+
+    def _run_chunk(self, obs: list[Any], trans: list[Any] | None, rows: slice, n_rows: int, n_steps: int):
+        s = self.setup
+        ev, cond = self._batch_tables(trans, rows, n_rows, n_steps)
+        ev, cond = np.ascontiguousarray(ev), np.ascontiguousarray(cond)
+        n = self.graph.n_states
+        if len(s.obs.models) == 1 and s.obs.all_tabulated:
+            m = s.obs.models[0]
+            codes = np.ascontiguousarray(np.asarray(m.encode(m.select(obs[0], rows)), dtype=np.int64))
+            if not s.trans.has_conditional:
+                rows_ev, row_of = np.unique(ev.reshape(-1, ev.shape[-1]), axis=0, return_inverse=True)
+                if rows_ev.shape[0] <= _MAX_WEIGHT_ROWS:  # few distinct tables (turn codes): one gather per move
+                    w_rows = np.ascontiguousarray(s.w_pull[None, :] * rows_ev[:, s.trans.pull["evidence"]])
+                    return K.run_many_rows(s.chain.loc, s.start, s.pred_indptr, s.pred_src, w_rows,
+                                           np.ascontiguousarray(row_of.reshape(ev.shape[:2]), dtype=np.int64),
+                                           s.jump, self._likelihood_table(0), codes, n)
+            return K.run_many_tables(s.chain.loc, s.start, s.chain.indptr, s.w_fwd, s.pred_indptr, s.pred_src, s.w_pull,
+                                     s.trans.pull["evidence"], ev, s.trans.fwd["conditional"],
+                                     s.trans.pull["conditional"], cond, s.trans.has_conditional, s.jump,
+                                     self._likelihood_table(0), codes, n, s.trans.cond_sorted, s.prune)
+        beliefs = np.tile(s.start, (n_rows, 1))
+        est = np.empty((n_rows, n_steps), dtype=np.int64)
+        pmax = np.empty((n_rows, n_steps))
+        reinit = np.zeros((n_rows, n_steps), dtype=bool)
         for m in range(n_steps):
-            ll = np.ascontiguousarray(self.model.log_likelihood_many(step_slice(self.model, obs, m), self.graph))
-            if ll.shape != (n_routes, n) or np.isnan(ll).any():
-                raise DataError(f"log_likelihood_many: expected ({n_routes}, {n}) without NaN, got {ll.shape}")
-            turn_m = codes_t[:, m - 1] if m > 0 else np.full(n_routes, -1, dtype=np.int64)
-            est[:, m], pmax[:, m], reinit[:, m] = K.step_batch(beliefs, c.loc, self._start, c.indptr, c.indices,
-                                                               s.trans_w, ll, turn_m, m == 0, n)
-        return BatchResult(est, pmax, reinit)
+            ll = np.ascontiguousarray(s.obs.log_likelihood_many(obs, rows, m, n_rows))
+            mm = max(m - 1, 0)
+            est[:, m], pmax[:, m], reinit[:, m] = K.step_many(
+                beliefs, m == 0, s.chain.loc, s.start, s.chain.indptr, s.w_fwd, s.pred_indptr, s.pred_src, s.w_pull,
+                s.trans.pull["evidence"], np.ascontiguousarray(ev[:, mm]), s.trans.fwd["conditional"],
+                s.trans.pull["conditional"], np.ascontiguousarray(cond[:, mm]), s.trans.has_conditional,
+                0.0 if m == 0 else s.jump, ll, n, s.trans.cond_sorted, s.prune)
+            if (est[:, m] < 0).any():  # a model's output held NaN / +inf: name it
+                r = int(np.flatnonzero(est[:, m] < 0)[0])
+                self._explain_bad_likelihood(obs, rows, m, r)
+        return est, pmax, reinit
+
+    def _likelihood_table(self, k: int) -> np.ndarray:
+        """(K, N) likelihood per outcome of tabulated model ``k``, each row scaled to a maximum of 1."""
+        if self._lik_t[k] is None:
+            t = self.setup.obs.table_t(k)
+            hi = t.max(axis=1, keepdims=True)
+            self._lik_t[k] = np.ascontiguousarray(np.exp(t - np.where(np.isfinite(hi), hi, 0.0)))
+        return self._lik_t[k]  # type: ignore[return-value]

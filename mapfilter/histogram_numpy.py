@@ -1,6 +1,6 @@
 """The histogram filter in plain numpy: the reference the numba kernels are checked and timed against.
 
-Same model, same chain, same normalisation as :class:`~mapfilter.histogram.HistogramFilter`,
+Same models, same chain, same normalisation as :class:`~mapfilter.histogram.HistogramFilter`,
 one route at a time, predict as a scatter-add (``np.bincount``) over the transitions.
 """
 
@@ -10,11 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from mapfilter._setup import ChainSetup, check_model, check_prior
+from mapfilter._setup import FilterSetup
 from mapfilter.motion import MotionModel
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel
-from observation_models.turns import TurnModel
 
 
 class NumpyHistogramFilter:
@@ -32,37 +30,41 @@ class NumpyHistogramFilter:
     2
     """
 
-    def __init__(self, graph: LocationGraph, model: ObservationModel, turn_model: TurnModel | None = None,
+    def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
-        self.graph, self.model = graph, check_model(model)
-        s = ChainSetup(graph, turn_model, motion)
-        c = s.chain
-        self.chain, self.setup = c, s
+        self.graph = graph
+        self.setup = FilterSetup(graph, motion, observations, transitions, prior)
+        c = self.setup.chain
         self.src = np.repeat(np.arange(c.n_states), np.diff(c.indptr))
-        start = c.lift_prior(check_prior(prior, graph.n_states))
-        self.start = start / start.sum()
 
-    def run_route(self, observations: Any, turns: np.ndarray | None = None) -> list[np.ndarray]:
+    def run_route(self, observations: Any, between: Any = None) -> list[np.ndarray]:
         """Posteriors over graph states (one (N,) array per step) of one route."""
-        c, s, n = self.chain, self.setup, self.graph.n_states
-        codes = s.turn_codes(turns, (len(observations) - 1,)) if turns is not None else None
-        b = self.start.copy()
+        s, c, n = self.setup, self.setup.chain, self.graph.n_states
+        b = s.start.copy()
         out = []
         for m, obs in enumerate(observations):
             if m > 0:
-                w = c.weight * b[self.src]
-                if codes is not None and codes[m - 1] >= 0:
-                    w = w * s.turn_w[codes[m - 1], s.tcode]
-                b = np.bincount(c.indices, weights=w, minlength=c.n_states)
-            ll = self.model.log_likelihood(obs, self.graph)[c.loc]
-            live = b > 0
-            hi = ll[live].max() if live.any() else -np.inf
-            b = np.where(live, b * np.exp(ll - hi), 0.0) if np.isfinite(hi) else np.zeros_like(b)
+                w = c.weight.copy()
+                if between is not None and s.trans.models:
+                    logs = s.trans.log_tables(s.trans.measurements(between[m - 1]))
+                    w = w * np.exp(logs["evidence"][s.trans.fwd["evidence"]])
+                    cond = np.exp(logs["conditional"][s.trans.fwd["conditional"]])
+                    z = np.bincount(self.src, weights=c.weight * cond, minlength=c.n_states)
+                    w = w * cond / np.where(z > 0, z, np.inf)[self.src]
+                moved = np.bincount(c.indices, weights=w * b[self.src], minlength=c.n_states)
+                if s.jump > 0:
+                    total = moved.sum()
+                    moved = (1 - s.jump) * (moved / total if total > 0 else 0.0) + s.jump * s.start
+                b = moved
+            ll = s.obs.log_likelihood(obs)[c.loc]
+            hi = ll.max()
+            b = b * np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(b)
             total = b.sum()
             if not total > 0:  # collapse: restart from the prior × likelihood
-                hi = ll[self.start > 0].max()
-                b = self.start * (np.exp(ll - hi) if np.isfinite(hi) else 1.0)
+                b = s.start * (np.exp(ll - hi) if np.isfinite(hi) else 1.0)
+                if not b.sum() > 0:
+                    b = s.start.copy()
                 total = b.sum()
-            b /= total
+            b = b / total
             out.append(np.bincount(c.loc, weights=b, minlength=n))
         return out

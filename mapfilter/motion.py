@@ -1,6 +1,9 @@
-"""Motion models: how the walker moves between graph states, as a (possibly lifted) Markov chain.
+"""Motion models: how the walker may move between two observations, as a (possibly lifted) Markov chain.
 
 A filter runs on *filter states*; each maps to one graph state (``loc``).
+Every transition of the chain is a :class:`~observation_models.base.Moves`
+entry (start and end graph state, path length), which the transition models
+(turns, heading change, odometry) score.
 
 * :class:`UniformSuccessors` — filter states are the graph states; the walker
   moves to each successor with equal probability (the default).
@@ -10,9 +13,18 @@ A filter runs on *filter states*; each maps to one graph state (``loc``).
   This is the part of the published search's no-revisit rule a filter can keep
   exactly, with memory linear in states + edges. Where the only way on is
   back, the walk ends there (as a route search candidate does).
+* :class:`mapfilter.odometry.OdometryMotion` — on a dense map: any state
+  reachable within a distance along the roads (the odometry model then says
+  how far).
 
-Subclass :class:`MotionModel` and override :meth:`MotionModel.edge_weights` for
-other successor preferences (e.g. favouring straight on).
+Every motion model may add a *jump*: with probability ``jump_probability``
+per step the walker is anywhere the prior allows (a road missing from the
+map, a one-way street walked the wrong way, a position off the mapped
+roads), so a filter locked onto a wrong track recovers.
+
+Subclass :class:`MotionModel` and override :meth:`MotionModel.edge_weights`
+for other successor preferences (e.g. favouring straight on), or
+:meth:`MotionModel.build_chain` for another chain.
 """
 
 from __future__ import annotations
@@ -21,11 +33,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
+from observation_models.base import Moves
 
 
-@dataclass(frozen=True)
-class LiftedChain:
+@dataclass(frozen=True, eq=False)
+class Chain:
     """A Markov chain over filter states, in CSR form.
 
     Attributes
@@ -37,9 +51,9 @@ class LiftedChain:
     indptr, indices
         Transitions: filter state ``k`` moves to ``indices[indptr[k]:indptr[k+1]]``.
     weight
-        (T,) transition probabilities (each row sums to 1, or 0 at dead ends).
-    edge
-        (T,) index of the graph edge each transition travels (its turn code).
+        (T,) prior transition probabilities (each row sums to 1, or 0 at dead ends).
+    moves
+        (T,) the move each transition makes on the graph.
     """
 
     loc: np.ndarray
@@ -47,36 +61,66 @@ class LiftedChain:
     indptr: np.ndarray
     indices: np.ndarray
     weight: np.ndarray
-    edge: np.ndarray
+    moves: Moves
 
     @property
     def n_states(self) -> int:
         return int(self.loc.shape[0])
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.indices.shape[0])
 
     def lift_prior(self, prior: np.ndarray) -> np.ndarray:
         """(S,) initial belief from an (N,) prior over graph states (on the start states only)."""
         return np.where(self.start, prior[self.loc], 0.0)
 
 
+def edge_moves(graph: LocationGraph) -> Moves:
+    """The edges of ``graph`` as moves (length: the straight distance between the states)."""
+    src = graph.edge_sources()
+    dst = graph.succ_indices
+    length = np.linalg.norm(graph.xy[dst] - graph.xy[src], axis=1) if graph.n_edges else np.zeros(0)
+    return Moves(graph, src.astype(np.int64), dst.astype(np.int64), length)
+
+
 class MotionModel:
-    """Base motion model: first-order, successors weighted by :meth:`edge_weights`."""
+    """Base motion model: first-order, successors weighted by :meth:`edge_weights`.
+
+    Parameters
+    ----------
+    jump_probability
+        Probability per step of a move the map cannot explain (mass spread over the prior), in [0, 1).
+    """
+
+    def __init__(self, jump_probability: float = 0.0) -> None:
+        if not (np.isfinite(jump_probability) and 0.0 <= jump_probability < 1.0):
+            raise DataError(f"jump_probability: expected a probability in [0, 1), got {jump_probability}")
+        self.jump_probability = float(jump_probability)
+        self._chains: tuple[LocationGraph, Chain] | None = None
 
     def edge_weights(self, graph: LocationGraph) -> np.ndarray:
         """(E,) unnormalised preference of each edge; default uniform."""
         return np.ones(graph.n_edges)
 
-    def chain(self, graph: LocationGraph) -> LiftedChain:
-        """The chain over filter states for ``graph``."""
+    def chain(self, graph: LocationGraph) -> Chain:
+        """The chain over filter states for ``graph`` (built once per graph: graphs are immutable)."""
+        if self._chains is None or self._chains[0] is not graph:
+            self._chains = (graph, self.build_chain(graph))
+        return self._chains[1]
+
+    def build_chain(self, graph: LocationGraph) -> Chain:
         n = graph.n_states
         w = self.edge_weights(graph).astype(np.float64)
         src = graph.edge_sources()
         tot = np.bincount(src, weights=w, minlength=n)
-        return LiftedChain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool),
-                           indptr=graph.succ_indptr.astype(np.int64), indices=graph.succ_indices.astype(np.int64),
-                           weight=w / np.where(tot[src] > 0, tot[src], 1.0), edge=np.arange(graph.n_edges))
+        return Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool),
+                     indptr=graph.succ_indptr.astype(np.int64), indices=graph.succ_indices.astype(np.int64),
+                     weight=w / np.where(tot[src] > 0, tot[src], 1.0), moves=edge_moves(graph))
 
     def __repr__(self) -> str:
-        return f"{type(self).__name__}()"
+        jump = f"jump_probability={self.jump_probability:g}" if self.jump_probability else ""
+        return f"{type(self).__name__}({jump})"
 
 
 class UniformSuccessors(MotionModel):
@@ -100,44 +144,30 @@ class NoUTurn(MotionModel):
     via edge e". Successors of an arrival exclude the edge's source.
     """
 
-    def chain(self, graph: LocationGraph) -> LiftedChain:
+    def build_chain(self, graph: LocationGraph) -> Chain:
         n, e_count = graph.n_states, graph.n_edges
-        ip, ix = graph.succ_indptr, graph.succ_indices.astype(np.int64)
+        ip, ix = graph.succ_indptr.astype(np.int64), graph.succ_indices.astype(np.int64)
         src = graph.edge_sources().astype(np.int64)
         pref = self.edge_weights(graph).astype(np.float64)
-        rows_i: list[np.ndarray] = []
-        rows_e: list[np.ndarray] = []
-        rows_w: list[np.ndarray] = []
-        counts = np.zeros(n + e_count, dtype=np.int64)
-        for s in range(n):  # start states: any successor
-            out = np.arange(ip[s], ip[s + 1])
-            tot = pref[out].sum()
-            rows_i.append(n + out)
-            rows_e.append(out)
-            rows_w.append(pref[out] / tot if tot > 0 else pref[out])
-            counts[s] = out.size
-        for e in range(e_count):  # arrivals: successors of dst[e] except a return to src[e] (a revisit)
-            b = ix[e]
-            out = np.arange(ip[b], ip[b + 1])
-            keep = out[ix[out] != src[e]]
-            tot = pref[keep].sum()
-            rows_i.append(n + keep)
-            rows_e.append(keep)
-            rows_w.append(pref[keep] / tot if tot > 0 else pref[keep])
-            counts[n + e] = keep.size
-        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        cat = (lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt))
-        loc = np.concatenate([np.arange(n), ix]).astype(np.int64)
-        start = np.concatenate([np.ones(n, bool), np.zeros(e_count, bool)])
-        return LiftedChain(loc=loc, start=start, indptr=indptr, indices=cat(rows_i, np.int64),
-                           weight=cat(rows_w, np.float64), edge=cat(rows_e, np.int64))
+        # start states: any successor; arrival via e: successors of dst[e] except the way back to src[e]
+        rows = [np.arange(ip[s], ip[s + 1]) for s in range(n)]
+        for e in range(e_count):
+            out = np.arange(ip[ix[e]], ip[ix[e] + 1])
+            rows.append(out[ix[out] != src[e]])
+        counts = np.array([r.size for r in rows], dtype=np.int64)
+        edge = np.concatenate(rows).astype(np.int64) if rows else np.zeros(0, np.int64)
+        owner = np.repeat(np.arange(n + e_count), counts)
+        tot = np.bincount(owner, weights=pref[edge], minlength=n + e_count)
+        weight = pref[edge] / np.where(tot[owner] > 0, tot[owner], 1.0)
+        return Chain(loc=np.concatenate([np.arange(n), ix]).astype(np.int64),
+                     start=np.concatenate([np.ones(n, bool), np.zeros(e_count, bool)]),
+                     indptr=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), indices=n + edge,
+                     weight=weight, moves=edge_moves(graph).take(edge))
 
 
-def motion_by_name(name: str) -> MotionModel:
+def motion_by_name(name: str, jump_probability: float = 0.0) -> MotionModel:
     """``"uniform"`` or ``"no-uturn"``."""
-    from maps.errors import DataError
-
     table = {"uniform": UniformSuccessors, "no-uturn": NoUTurn}
     if name not in table:
         raise DataError(f"motion model: expected one of {sorted(table)}, got {name!r}")
-    return table[name]()
+    return table[name](jump_probability=jump_probability)

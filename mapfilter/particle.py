@@ -1,23 +1,21 @@
-"""The particle filter: a sampled Bayes filter over the graph.
+"""The particle filter: a sampled Bayes filter over the graph, sparse or dense.
 
-Two kinds of particles:
-
-* ``mode="discrete"`` — each particle is a graph state; each step it moves to a
-  successor drawn ∝ the turn likelihood of the edge (the optimal proposal,
-  which keeps hard turn constraints from killing particles) and never straight
-  back to the state it came from (``no_uturn``).
-* ``mode="continuous"`` — each particle is a position in metres along a
-  directed edge; each step it advances by the odometry (distance travelled)
-  times ``1 + odometry_noise · N(0, 1)``, crossing locations and choosing
-  successors uniformly; it observes from the nearer end of its edge.
+Each particle is a filter state of the motion model's chain (a graph state;
+the edge just travelled under :class:`~mapfilter.motion.NoUTurn`; any state on
+a dense map under :class:`~mapfilter.odometry.OdometryMotion`). Each step it
+moves along a transition drawn in proportion to the prior move probability ×
+the transition models' evidence (the optimal proposal for the measurements
+between observations), its importance weight gaining the evidence it
+explained, then weighs by the observation models. With the motion's jump
+probability a particle is redrawn from the prior instead (re-localisation).
 
 Weights live in log space; when the effective sample size falls below
-``ess_threshold · n_particles`` the particles are resampled with
-``filterpy.monte_carlo`` (``systematic``, ``stratified``, ``residual`` or
-``multinomial``) driven by the filter's own seeded generator. The first
-particles are drawn from prior × first likelihood (the optimal initial
-proposal). When every weight is zero the filter re-initialises from its prior
-times the current likelihood and flags the step.
+``ess_threshold · n_particles`` the particles are resampled (systematic,
+stratified, residual or multinomial: :mod:`mapfilter.resampling`) with
+uniforms from the filter's own seeded generator only. The first particles are
+drawn from prior × first likelihood (the optimal initial proposal). When every
+weight is zero the filter re-initialises from its prior times the current
+likelihood and flags the step.
 
 Examples
 --------
@@ -34,247 +32,123 @@ Examples
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterable, Iterator
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from filterpy import monte_carlo
-from filterpy.monte_carlo import resampling as _fp_resampling
 
+from mapfilter import _histogram_kernel as HK
 from mapfilter import _particle_kernel as K
-from mapfilter._setup import ChainSetup, batch_observations, check_model, check_prior, step_slice
+from mapfilter._base import FilterBase
 from mapfilter.belief import Belief
-from mapfilter.histogram import BatchResult
+from mapfilter.collect import BatchResult, Collector, collect_steps
+from mapfilter.motion import MotionModel
+from mapfilter.resampling import check_scheme
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel
-from observation_models.turns import TurnModel
-
-RESAMPLERS = {"systematic": monte_carlo.systematic_resample, "stratified": monte_carlo.stratified_resample,
-              "residual": monte_carlo.residual_resample, "multinomial": monte_carlo.multinomial_resample}
 
 
-@contextlib.contextmanager
-def _filterpy_random(rng: np.random.Generator) -> Iterator[None]:
-    """Make filterpy's resamplers draw from ``rng`` (they call the module-level ``numpy.random.random``)."""
-    saved = _fp_resampling.random
-    _fp_resampling.random = rng.random
-    try:
-        yield
-    finally:
-        _fp_resampling.random = saved
-
-
-class ParticleFilter:
+class ParticleFilter(FilterBase):
     """Sequential Monte Carlo over a location graph.
 
     Parameters
     ----------
-    graph
-        The location graph.
-    model
-        Observation model.
+    graph, observations, transitions, motion, prior
+        As for :class:`~mapfilter.histogram.HistogramFilter`.
     n_particles
         Number of particles (positive).
-    turn_model
-        Optional turn model on transitions.
-    mode
-        ``"discrete"`` or ``"continuous"`` (needs metric positions).
-    no_uturn
-        Never step straight back to the previous state (a particle whose only way on is back dies).
     resampling
-        One of :data:`RESAMPLERS`.
+        One of :data:`mapfilter.resampling.SCHEMES`.
     ess_threshold
         Resample when ESS < ``ess_threshold · n_particles``.
-    odometry_noise
-        Relative standard deviation of the travelled distance (continuous mode).
     seed
-        Seed of the filter's generator.
-    prior
-        (N,) initial weights over graph states.
+        Seed of the filter's generator (``reset`` restarts it).
     """
 
-    def __init__(self, graph: LocationGraph, model: ObservationModel, n_particles: int = 10000,
-                 turn_model: TurnModel | None = None, mode: str = "discrete", no_uturn: bool = True,
-                 resampling: str = "systematic", ess_threshold: float = 0.5, odometry_noise: float = 0.1,
-                 seed: int = 0, prior: np.ndarray | None = None) -> None:
-        if int(n_particles) != n_particles or n_particles < 1:
+    def __init__(self, graph: LocationGraph, observations: Any = None, n_particles: int = 10000,
+                 transitions: Any = None, motion: MotionModel | None = None, resampling: str = "systematic",
+                 ess_threshold: float = 0.5, seed: int = 0, prior: np.ndarray | None = None) -> None:
+        if isinstance(n_particles, bool) or int(n_particles) != n_particles or n_particles < 1:
             raise DataError(f"n_particles: expected a positive count, got {n_particles}")
-        if mode not in ("discrete", "continuous"):
-            raise DataError(f"mode: expected 'discrete' or 'continuous', got {mode!r}")
-        if resampling not in RESAMPLERS:
-            raise DataError(f"resampling: expected one of {sorted(RESAMPLERS)}, got {resampling!r}")
-        if not 0.0 <= ess_threshold <= 1.0:
+        if not (np.isfinite(ess_threshold) and 0.0 <= ess_threshold <= 1.0):
             raise DataError(f"ess_threshold: expected a fraction in [0, 1], got {ess_threshold}")
-        if mode == "continuous" and not graph.positions_known:
-            raise DataError("mode='continuous': the graph has no metric positions (xy contains NaN)")
-        self.graph, self.model = graph, check_model(model)
-        self.n_particles, self.mode, self.no_uturn = int(n_particles), mode, bool(no_uturn)
-        self.resampling, self.ess_threshold, self.odometry_noise = resampling, float(ess_threshold), odometry_noise
+        self.n_particles, self.resampling, self.ess_threshold = int(n_particles), resampling, float(ess_threshold)
+        self._scheme = check_scheme(resampling)
         self.seed = int(seed)
-        self.setup = ChainSetup(graph, turn_model, None)  # first-order chain: edge order = graph edges
-        self.ecode = self.setup.tcode
-        src = graph.edge_sources()
-        self.edge_length = np.linalg.norm(graph.xy[graph.succ_indices] - graph.xy[src], axis=1) \
-            if graph.positions_known else np.ones(graph.n_edges)
-        self.reset(prior)
+        super().__init__(graph, observations, transitions, motion, prior)
 
-    # ---------------------------------------------------------------- state
     def reset(self, prior: np.ndarray | None = None) -> None:
-        """Draw fresh particles from ``prior`` (uniform if None) at the first step."""
-        self.prior = check_prior(prior, self.graph.n_states)
+        """Restart from ``prior`` (the filter's prior if None) and restart the generator from the seed."""
+        if prior is not None:
+            self.setup.reset_prior(prior)
         self.rng = np.random.default_rng(self.seed)
-        self.t = 0
-        n = self.n_particles
-        self.state = np.zeros(n, dtype=np.int64)
-        self.prev = np.full(n, -1, dtype=np.int64)
-        self.edge = np.full(n, -1, dtype=np.int64)  # continuous: edge travelled (-1: at a location)
-        self.offset = np.zeros(n)
-        self.logw = np.zeros(n)
+        self.state = np.zeros(self.n_particles, dtype=np.int64)
+        self.logw = np.zeros(self.n_particles)
+        self._start_cdf = np.cumsum(self.setup.start)
+        self._node = np.zeros(self.graph.n_states)
         self.n_resampled = 0
-
-    def _draw(self, weights: np.ndarray) -> None:
-        cdf = np.cumsum(weights)
-        self.state = np.minimum(np.searchsorted(cdf, self.rng.random(self.n_particles) * cdf[-1], side="right"),
-                                self.graph.n_states - 1).astype(np.int64)
-        self.prev[:] = -1
-        self.edge[:] = -1
-        self.offset[:] = 0.0
-        self.logw[:] = 0.0
+        self.t = 0
 
     @property
     def locations(self) -> np.ndarray:
-        """(P,) graph state each particle observes from."""
-        if self.mode == "discrete":
-            return self.state
-        ix = self.graph.succ_indices
-        on_edge = self.edge >= 0
-        far = on_edge & (self.offset > 0.5 * self.edge_length[np.maximum(self.edge, 0)])
-        return np.where(far, ix[np.maximum(self.edge, 0)], self.state)
+        """(P,) graph state of each particle."""
+        return self.setup.chain.loc[self.state]
 
-    def _move_continuous(self, odometry: float) -> None:
-        g = self.graph
-        ip, ix = g.succ_indptr, g.succ_indices
-        dist = odometry * (1.0 + self.odometry_noise * self.rng.standard_normal(self.n_particles))
-        self.offset += np.maximum(dist, 0.0)
-        alive = np.isfinite(self.logw)
-        for _ in range(10000):  # each pass crosses at most one location per particle
-            need = alive & ((self.edge < 0) | (self.offset >= self.edge_length[np.maximum(self.edge, 0)]))
-            if not need.any():
-                break
-            i = np.flatnonzero(need)
-            arrived = self.edge[i] >= 0
-            self.offset[i[arrived]] -= self.edge_length[self.edge[i[arrived]]]
-            came = np.where(arrived, self.state[i], -1)
-            here = np.where(arrived, ix[np.maximum(self.edge[i], 0)], self.state[i])
-            deg = ip[here + 1] - ip[here]
-            pick = np.floor(self.rng.random(i.size) * deg).astype(np.int64)
-            e = ip[here] + np.minimum(pick, np.maximum(deg - 1, 0))
-            back = self.no_uturn & (deg > 1) & (ix[np.minimum(e, max(g.n_edges - 1, 0))] == came)
-            e = np.where(back, ip[here] + (pick + 1) % np.maximum(deg, 1), e)  # skip the edge back
-            only_back = self.no_uturn & (deg == 1) & (ix[np.minimum(e, max(g.n_edges - 1, 0))] == came)
-            dead = (deg == 0) | only_back
-            self.logw[i[dead]] = -np.inf
-            alive[i[dead]] = False
-            ok = ~dead
-            self.prev[i[ok]] = came[ok]
-            self.state[i[ok]] = here[ok]
-            self.edge[i[ok]] = e[ok]
-
-    # ----------------------------------------------------------------- step
-    def step(self, observation: Any, turn: int | None = None, odometry: float | None = None) -> Belief:
-        """Absorb one observation; ``turn`` observed since the previous one; ``odometry`` metres (continuous)."""
-        ll = np.asarray(self.model.log_likelihood(observation, self.graph), dtype=np.float64)
-        if ll.shape != (self.graph.n_states,) or np.isnan(ll).any():
-            raise DataError(f"log_likelihood: expected ({self.graph.n_states},) without NaN, got {ll.shape}")
-        tm = self.setup.turn_model
-        code = -1 if (turn is None or tm is None) else int(tm.check(turn))
+    def step(self, observation: Any = None, between: Any = None) -> Belief:
+        """Absorb one observation and what was measured since the previous one (see HistogramFilter.step)."""
+        s = self.setup
+        ll = s.obs.log_likelihood(observation)
+        hi, _, _ = HK.check_log_likelihood(ll)
+        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
         first = self.t == 0
-        if first:  # draw from prior × likelihood (the optimal initial proposal): equal weights
-            fin = np.isfinite(ll) & (self.prior > 0)
-            self._draw(self.prior * np.exp(ll - ll[fin].max()) if fin.any() else self.prior)
-        elif self.mode == "discrete":
-            K.propagate(self.state, self.prev, self.logw, self.graph.succ_indptr, self.graph.succ_indices,
-                        self.ecode, self.setup.turn_w, code, self.no_uturn, self.seed, 0, self.t)
-        else:
-            if odometry is None or not np.isfinite(odometry) or odometry < 0:
-                raise DataError(f"odometry: continuous mode needs a non-negative distance, got {odometry}")
-            before = self.locations.copy()
-            self._move_continuous(float(odometry))
-            if code >= 0:
-                codes = tm.codes_between(self.graph.heading[before], self.graph.heading[self.locations])
-                with np.errstate(divide="ignore"):
-                    self.logw += np.log(self.setup.turn_w[code, codes])
-        loc = self.locations
-        if not first:
-            self.logw = self.logw + ll[loc]
-        reinit = not np.isfinite(self.logw.max())
-        if reinit:  # every particle excluded: restart from prior × likelihood
-            fin = np.isfinite(ll) & (self.prior > 0)
-            w = self.prior * np.exp(ll - ll[fin].max()) if fin.any() else self.prior
-            self._draw(w)
-            loc = self.locations
-        w = np.exp(self.logw - self.logw.max())
-        w /= w.sum()
-        probs = np.bincount(loc, weights=w, minlength=self.graph.n_states)
-        if 1.0 / np.sum(w * w) < self.ess_threshold * self.n_particles:
-            with _filterpy_random(self.rng):
-                idx = np.asarray(RESAMPLERS[self.resampling](w), dtype=np.int64)
-            for name in ("state", "prev", "edge", "offset"):
-                setattr(self, name, getattr(self, name)[idx])
-            self.logw = np.zeros(self.n_particles)
-            self.n_resampled += 1
-        else:
-            with np.errstate(divide="ignore"):
-                self.logw = np.log(w)
-        belief = Belief(probs, step=self.t, reinitialised=bool(reinit))
+        ev, cond, _ = self._step_tables(None if first else between)
+        best, _, reinit, resampled = K.route_step(
+            self.state, self.logw, first, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
+            s.w_fwd, s.trans.fwd["evidence"], ev, s.trans.fwd["conditional"], cond, 0.0 if first else s.jump, lik,
+            self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node)
+        self.n_resampled += int(resampled)
+        w = np.ones(self.n_particles) if resampled else np.exp(self.logw - self.logw.max())
+        probs = np.bincount(self.locations, weights=w / w.sum(), minlength=self.graph.n_states)
+        belief = Belief(probs, step=self.t, reinitialised=bool(reinit), graph=self.graph, best=int(best))
         self.t += 1
         return belief
 
-    def run(self, observations: Iterable[Any], turns: Iterable[int | None] | None = None,
-            odometry: Iterable[float] | None = None) -> Iterator[Belief]:
-        """Iterate :meth:`step`; ``turns[m-1]`` and ``odometry[m-1]`` lead to ``observations[m]``."""
-        tl = None if turns is None else list(turns)
-        ol = None if odometry is None else list(odometry)
-        for m, obs in enumerate(observations):
-            yield self.step(obs, None if (m == 0 or tl is None) else tl[m - 1],
-                            None if (m == 0 or ol is None) else ol[m - 1])
+    def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,
+                  chunk: int = 64) -> BatchResult:
+        """Filter many routes in parallel with numba (same algorithm as :meth:`step`).
 
-    def run_batch(self, observations: Any, turns: np.ndarray | None = None, chunk: int = 64) -> BatchResult:
-        """Filter many routes (discrete mode) in parallel with numba; systematic resampling.
-
-        The same algorithm as :meth:`step` (filterpy's systematic scheme,
-        re-implemented in the kernel), with a counter-based generator so the
-        result depends only on ``seed``.
+        Uniforms come from a counter-based generator seeded from the filter's
+        generator, so the result depends only on ``seed`` (not on the number
+        of threads or the chunking).
         """
-        if self.mode != "discrete":
-            raise DataError("run_batch: only mode='discrete' (continuous particles need odometry per route)")
-        obs, n_routes, n_steps = batch_observations(self.model, observations)
-        codes_t = self.setup.turn_codes(turns, (n_routes, max(n_steps - 1, 0)))
-        g, n = self.graph, self.graph.n_states
-        table = self.model.table(g)
-        table_t = None if table is None else np.ascontiguousarray(table.T)
-        codes = None if table is None else self.model.encode(obs)
-        prior_cdf = np.cumsum(self.prior)
+        s = self.setup
+        obs, n_routes, n_steps = s.obs.check_batch(observations)
+        trans = self._check_between(between, n_routes, n_steps)
+        if collect is not None and any(not c.in_kernel for c in collect):
+            return collect_steps(self, obs, trans, n_routes, n_steps, collect)
+        seed = int(np.random.default_rng(self.seed).integers(2**62))
+        n = self.graph.n_states
         est = np.empty((n_routes, n_steps), dtype=np.int64)
         pmax = np.empty((n_routes, n_steps))
         reinit = np.zeros((n_routes, n_steps), dtype=bool)
         for lo in range(0, n_routes, chunk):
-            hi = min(lo + chunk, n_routes)
-            k = hi - lo
+            rows = slice(lo, min(lo + chunk, n_routes))
+            k = rows.stop - lo
+            ev_all, cond_all = self._batch_tables(trans, rows, k, n_steps)
             states = np.zeros((k, self.n_particles), dtype=np.int64)
-            prevs = np.full((k, self.n_particles), -1, dtype=np.int64)
             logws = np.zeros((k, self.n_particles))
-            ids = np.arange(lo, hi, dtype=np.int64)
+            ids = np.arange(lo, rows.stop, dtype=np.int64)
             for m in range(n_steps):
-                if table_t is not None:
-                    ll = table_t[codes[lo:hi, m]]
-                else:
-                    part = [o[lo:hi] for o in obs] if isinstance(obs, list) else obs[lo:hi]
-                    ll = np.ascontiguousarray(self.model.log_likelihood_many(step_slice(self.model, part, m), g))
-                turn_m = codes_t[lo:hi, m - 1] if m > 0 else np.full(k, -1, dtype=np.int64)
-                est[lo:hi, m], pmax[lo:hi, m], reinit[lo:hi, m] = K.pf_step_batch(
-                    states, prevs, logws, ll, prior_cdf, self.prior, g.succ_indptr, g.succ_indices, self.ecode,
-                    self.setup.turn_w, turn_m, self.no_uturn, self.ess_threshold, self.seed, ids, m, n)
-        return BatchResult(est, pmax, reinit)
+                ll = s.obs.log_likelihood_many(obs, rows, m, k)
+                hi = ll.max(axis=1, keepdims=True)
+                if np.isnan(ll).any() or np.isposinf(ll).any():
+                    self._explain_bad_likelihood(obs, rows, m, 0)
+                liks = np.where(np.isfinite(hi), np.exp(ll - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
+                mm = max(m - 1, 0)
+                est[rows, m], pmax[rows, m], reinit[rows, m] = K.run_many(
+                    states, logws, m == 0, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
+                    s.w_fwd, s.trans.fwd["evidence"], np.ascontiguousarray(ev_all[:, mm]),
+                    s.trans.fwd["conditional"], np.ascontiguousarray(cond_all[:, mm]), 0.0 if m == 0 else s.jump,
+                    liks, self._scheme, self.ess_threshold, seed, ids, m, n)
+        return BatchResult({"estimates": est, "max_probability": pmax, "reinitialised": reinit})
+

@@ -1,8 +1,9 @@
 """The Viterbi matcher: the exact best route of length L by dynamic programming (no enumeration).
 
 It minimises the accumulated cost ``Σ_t -log p(z_t | s_t) - log P(s_t | s_t-1) -
-log P(turn_t | s_t-1 → s_t)`` over all routes (min-sum on the motion model's
-chain), in O(L · (states + transitions)) time. With ``model=None`` the cost is
+log p(u_t | s_t-1 → s_t)`` over all routes (min-sum on the motion model's
+chain; ``u_t`` what the transition models measured between the observations),
+in O(L · (states + transitions)) time. Without observation models the cost is
 the Hamming distance between observed and map BSD bits with free transitions
 (the published route search's cost), turns acting as hard constraints.
 
@@ -31,13 +32,11 @@ from typing import Any
 import numpy as np
 
 from mapfilter import _viterbi_kernel as K
-from mapfilter._setup import ChainSetup, batch_observations, check_model, check_prior
+from mapfilter._setup import FilterSetup, per_model
 from mapfilter.motion import MotionModel
+from maps.descriptors import bsd_codes, check_bsd, hamming_table
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel
-from observation_models.bsd import check_bsd
-from observation_models.turns import TurnModel
 
 
 @dataclass(frozen=True)
@@ -76,79 +75,88 @@ class ViterbiMatcher:
     ----------
     graph
         The location graph.
-    model
-        Observation model (cost ``-log p``); None = Hamming distance on BSD bits.
-    turn_model
-        Optional turn model (eps = 0: hard constraint).
+    observations
+        Observation model(s) (cost ``-log p``); None = Hamming distance on BSD bits.
+    transitions
+        Transition model(s); their ``-log`` weights add to the cost (``TurnModel`` with eps = 0: a hard
+        constraint, as in the published search).
     motion
         Motion model (default uniform successors).
     prior
         (N,) prior over the first state (ignored for the Hamming cost).
     """
 
-    def __init__(self, graph: LocationGraph, model: ObservationModel | None = None,
-                 turn_model: TurnModel | None = None, motion: MotionModel | None = None,
-                 prior: np.ndarray | None = None) -> None:
+    def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
+                 motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
         self.graph = graph
-        self.model = None if model is None else check_model(model)
-        self.setup = ChainSetup(graph, turn_model, motion)
+        self.setup = FilterSetup(graph, motion, observations, transitions, prior)
+        self.hamming = not self.setup.obs.models
         c = self.setup.chain
-        probabilistic = self.model is not None
-        self.use_tcost = probabilistic
-        self.tcost = _log_safe(c.weight)
-        start_p = c.lift_prior(check_prior(prior, graph.n_states)) if probabilistic else c.start.astype(float)
-        self.start_cost = _log_safe(start_p) if probabilistic else np.where(c.start, 0.0, np.inf)
-        self.turn_cost = _log_safe(self.setup.turn_w)
+        self.w_log = -_log_safe(c.weight)
+        start_p = self.setup.start if not self.hamming else c.start.astype(float)
+        self.start_cost = _log_safe(start_p) if not self.hamming else np.where(c.start, 0.0, np.inf)
 
-    def _cost_table_t(self) -> np.ndarray | None:
-        if self.model is None:
-            from observation_models.bsd import _OUTCOME_BITS
-
-            return (_OUTCOME_BITS[:, None, :] != self.graph.bsd[None, :, :]).sum(axis=2).astype(np.float64)
-        table = self.model.table(self.graph)
-        return None if table is None else np.ascontiguousarray(-table.T)
-
-    def _codes(self, obs: np.ndarray) -> np.ndarray:
-        if self.model is None:
-            return (check_bsd(obs).astype(np.int64) * (1 << np.arange(4))).sum(-1)
-        return self.model.encode(obs)
-
-    def match(self, observations: Any, turns: np.ndarray | None = None) -> ViterbiResult:
-        """Best routes for one observation sequence (L, ...) and its (L-1,) observed turns."""
-        batch = [np.asarray(o)[None] for o in observations] if isinstance(observations, (list, tuple)) \
-            else np.asarray(observations)[None]
-        routes, cost, tie = self._run(batch, None if turns is None else np.asarray(turns)[None])
+    def match(self, observations: Any, between: Any = None) -> ViterbiResult:
+        """Best routes for one observation sequence (L, ...) and its (L-1, ...) measurements between."""
+        models = self.setup.obs.models
+        if len(models) > 1:
+            batch: Any = [np.asarray(o)[None] for o in observations]
+        else:
+            batch = np.asarray(observations)[None]
+        trans = None
+        if between is not None:
+            parts = per_model(between, len(self.setup.trans.models), "between")
+            trans = [None if b is None else np.asarray(b)[None] for b in parts]
+            trans = trans if len(trans) > 1 else trans[0]
+        routes, cost, tie = self._run(batch, trans)
         return ViterbiResult(routes[0], cost[0], tie[0])
 
-    def match_batch(self, observations: Any, turns: np.ndarray | None = None) -> np.ndarray:
+    def match_batch(self, observations: Any, between: Any = None) -> np.ndarray:
         """(R, L, L) best routes of R observation sequences (R, L, ...)."""
-        return self._run(observations, turns)[0]
+        return self._run(observations, between)[0]
 
-    def _run(self, observations: Any, turns: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if self.model is None:
-            obs = check_bsd(observations, "observations")
-            if obs.ndim != 3:
-                raise DataError(f"observations: expected (routes, steps, 4) bits, got shape {obs.shape}")
-            n_routes, n_steps = obs.shape[:2]
+    def _run(self, observations: Any, between: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        s = self.setup
+        if self.hamming:
+            obs_bits = check_bsd(observations, "observations")
+            if obs_bits.ndim != 3:
+                raise DataError(f"observations: expected (routes, steps, 4) bits, got shape {obs_bits.shape}")
+            n_routes, n_steps = obs_bits.shape[:2]
+            obs = [obs_bits]
         else:
-            obs, n_routes, n_steps = batch_observations(self.model, observations)
-        codes_t = self.setup.turn_codes(turns, (n_routes, max(n_steps - 1, 0)))
-        c, s = self.setup.chain, self.setup
-        table_t = self._cost_table_t()
-        if table_t is not None:
-            codes = np.ascontiguousarray(self._codes(obs), dtype=np.int64)
-            return K.viterbi_batch_table(table_t, codes, c.loc, self.start_cost, c.indptr, c.indices, self.tcost,
-                                         s.tcode, self.turn_cost, codes_t, self.use_tcost)
-        assert self.model is not None
+            obs, n_routes, n_steps = s.obs.check_batch(observations)
+        trans = None
+        if between is not None and s.trans.models:
+            trans = per_model(between, len(s.trans.models), "between")
+            for m, b in zip(s.trans.models, trans):
+                if b is not None and m.batch_shape(b) != (n_routes, max(n_steps - 1, 0)):
+                    raise DataError(f"between: {type(m).__name__} expected ({n_routes}, {max(n_steps - 1, 0)}) "
+                                    f"measurements, got {m.batch_shape(b)}")
+        c, tr = s.chain, s.trans
+        rows = slice(0, n_routes)
+        if trans is None or n_steps < 2:
+            ev = np.zeros((n_routes, 1, tr.fwd["evidence"].max(initial=0) + 1))
+            cond = np.zeros((n_routes, 1, tr.fwd["conditional"].max(initial=0) + 1))
+            ev = np.repeat(ev, max(n_steps - 1, 1), axis=1)
+            cond = np.repeat(cond, max(n_steps - 1, 1), axis=1)
+        else:
+            logs = tr.log_tables_many(trans, rows, n_routes, n_steps - 1)
+            ev, cond = logs["evidence"], logs["conditional"]
+        ev, cond = np.ascontiguousarray(ev), np.ascontiguousarray(cond)
+        args = (c.loc, self.start_cost, c.indptr, c.indices, self.w_log, tr.fwd["evidence"], ev, tr.fwd["conditional"],
+                cond, tr.has_conditional, not self.hamming)
+        if self.hamming:
+            return K.viterbi_batch_table(hamming_table(self.graph.bsd), bsd_codes(obs[0]), *args)
+        if len(s.obs.models) == 1 and s.obs.all_tabulated:
+            m = s.obs.models[0]
+            codes = np.ascontiguousarray(np.asarray(m.encode(obs[0]), dtype=np.int64))
+            return K.viterbi_batch_table(np.ascontiguousarray(-s.obs.table_t(0)), codes, *args)
         out = np.empty((n_routes, n_steps, n_steps), dtype=np.int64)
         costs = np.empty((n_routes, n_steps))
         ties = np.empty((n_routes, n_steps), dtype=bool)
         for r in range(n_routes):
-            route_obs = [o[r] for o in obs] if isinstance(obs, list) else obs[r]
-            cost = -np.ascontiguousarray(self.model.log_likelihood_many(route_obs, self.graph))
-            if np.isnan(cost).any():
-                raise DataError("log_likelihood_many returned NaN")
-            out[r], costs[r], ties[r] = K.viterbi_route(cost, c.loc, self.start_cost, c.indptr, c.indices,
-                                                        self.tcost, s.tcode, self.turn_cost, codes_t[r],
-                                                        self.use_tcost)
+            cost = -np.stack([s.obs.log_likelihood_many(obs, [r], m, 1)[0] for m in range(n_steps)])
+            out[r], costs[r], ties[r] = K.viterbi_route(cost, c.loc, self.start_cost, c.indptr, c.indices, self.w_log,
+                                                        tr.fwd["evidence"], ev[r], tr.fwd["conditional"], cond[r],
+                                                        tr.has_conditional, not self.hamming)
         return out, costs, ties

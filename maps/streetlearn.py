@@ -264,6 +264,25 @@ class StreetLearnArea:
         return np.array(rows, dtype=np.float64)
 
     @functools.cached_property
+    def panorama_ids(self) -> np.ndarray | None:
+        """(N,) original StreetLearn panorama index of each location (``graph.mat`` field ``oidx``), if present."""
+        gpath = self.folder / "graph.mat"
+        routes = _routes_struct(gpath, ("gsv_yaw", "neighbor"))
+        if "oidx" not in (routes.dtype.names or ()):
+            return None
+        return _stack_rows(routes, "oidx", 1, gpath)[:, 0].astype(np.int64)
+
+    def fingerprint(self) -> dict[str, Any]:
+        """What identifies this area's panoramas (for leakage checks): their ids and their rounded positions."""
+        out: dict[str, Any] = {}
+        ids = self.panorama_ids
+        if ids is not None:
+            out["oidx"] = sorted(set(ids.tolist()))
+        if self.latlon is not None:
+            out["latlon_1e5"] = sorted(set(position_keys(self.latlon).tolist()))
+        return out
+
+    @functools.cached_property
     def highway(self) -> np.ndarray | None:
         """(N,) bool highway flags, or None where the area lacks ``highway_flags.mat``."""
         path = self.folder / "highway_flags.mat"
@@ -347,3 +366,27 @@ class StreetLearnArea:
         if stem is None or f"{stem}_{suffix}" not in self.reference_names():
             return None
         return self.reference(f"{stem}_{suffix}")
+
+
+def shares_panoramas(a: StreetLearnArea, b: StreetLearnArea | dict[str, Any]) -> bool:
+    """True when two areas (or an area and a stored fingerprint) may hold a panorama in common.
+
+    Fitting a model on ``b`` and evaluating it on ``a`` is then leakage: a
+    backup copy of the test area, or an area cut from the same panoramas.
+    Panoramas are compared by id and by position (rounded to 1e-5°, about
+    1 m); when the two share no way to compare, they are taken to overlap.
+    """
+    if isinstance(b, StreetLearnArea) and a.folder.resolve() == b.folder.resolve():
+        return True
+    fa = a.fingerprint()
+    fb = b.fingerprint() if isinstance(b, StreetLearnArea) else b
+    common = [k for k in fa if k in fb]
+    if not common:
+        return True
+    return any(not set(fa[key]).isdisjoint(fb[key]) for key in common)
+
+
+def position_keys(latlon: np.ndarray) -> np.ndarray:
+    """One integer per position rounded to 1e-5° (about 1 m): equal keys, the same place."""
+    q = np.rint(np.asarray(latlon, dtype=np.float64) * 1e5).astype(np.int64)
+    return (q[:, 0] + 9_000_000) * 36_000_001 + (q[:, 1] + 18_000_000)

@@ -56,7 +56,20 @@ class _BitTableModel(ObservationModel):
         return self.table(graph)[:, self.encode(observations)].T
 
     def simulate(self, state: int, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
-        return (rng.random(N_BSD_BITS) < self.p_one(graph)[state]).astype(np.uint8)
+        return self.simulate_many(np.array([state]), graph, rng)[0]
+
+    def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
+        """Observed bits at ``states`` (any shape): each map bit is kept with probability P(observed = map bit).
+
+        One uniform per bit, drawn in one call, so virtual users are the same
+        for every model that keeps bits with the same probabilities (for
+        :class:`BSDModel` ``q``: each bit flipped with probability ``1 - q``).
+        """
+        states = np.asarray(states, dtype=np.int64)
+        p1 = self.p_one(graph)[states]
+        bits = graph.bsd[states]
+        keep = np.where(bits == 1, p1, 1.0 - p1)
+        return np.where(rng.random(bits.shape) < keep, bits, 1 - bits).astype(np.uint8)
 
 
 class BSDModel(_BitTableModel):
@@ -65,7 +78,8 @@ class BSDModel(_BitTableModel):
     Parameters
     ----------
     q
-        Classifier accuracy, in (0.5, 1] (q = 1: only exact matches are possible).
+        Classifier accuracy, in [0.5, 1] (q = 1: only exact matches are possible; q = 0.5: the bits carry
+        no information, as a simulated classifier at chance level).
 
     Examples
     --------
@@ -74,8 +88,8 @@ class BSDModel(_BitTableModel):
     """
 
     def __init__(self, q: float = 0.8) -> None:
-        if not (0.5 < float(q) <= 1.0):
-            raise DataError(f"q: expected a classifier accuracy in (0.5, 1], got {q}")
+        if not (0.5 <= float(q) <= 1.0):
+            raise DataError(f"q: expected a classifier accuracy in [0.5, 1], got {q}")
         self.q = float(q)
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:
@@ -186,12 +200,28 @@ class RawConfusionBSDModel(_BitTableModel):
         ``prior_strength`` pseudo-observations, so sparse bins stay sensible;
         ``smoothing`` is the Laplace pseudo-count of that plain confusion.
         """
-        obs = check_bsd(observed_bits, "observed bits")
-        if obs.shape != (graph.n_states, N_BSD_BITS):
-            raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, got {obs.shape}")
-        cats, n_cat = raw_categories(graph)
+        return cls.fit_pooled([(graph, observed_bits)], prior_strength, smoothing)
+
+    @classmethod
+    def fit_pooled(cls, pairs: list[tuple[LocationGraph, np.ndarray]], prior_strength: float = 10.0,
+                   smoothing: float = 1.0) -> RawConfusionBSDModel:
+        """:meth:`fit` on several training areas at once: (graph, observed bits at every state) pairs."""
+        cats_all, obs_all, bits_all = [], [], []
+        n_cat = 0
+        for graph, observed_bits in pairs:
+            obs = check_bsd(observed_bits, "observed bits")
+            if obs.shape != (graph.n_states, N_BSD_BITS):
+                raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, "
+                                f"got {obs.shape}")
+            cats, n_cat = raw_categories(graph)
+            cats_all.append(cats)
+            obs_all.append(obs)
+            bits_all.append(graph.bsd)
+        if not cats_all:
+            raise DataError("fit: expected at least one training area")
+        cats, obs = np.concatenate(cats_all), np.concatenate(obs_all)
         n_bins = n_cat // 2
-        plain = ConfusionBSDModel.fit(graph.bsd, obs, smoothing=smoothing)
+        plain = ConfusionBSDModel.fit(np.concatenate(bits_all), obs, smoothing=smoothing)
         p1 = np.empty((N_BSD_BITS, n_cat))
         for k in range(N_BSD_BITS):
             base = np.where(np.arange(n_cat) // n_bins == 1, plain.tpr[k], 1.0 - plain.tnr[k])

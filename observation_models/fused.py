@@ -53,6 +53,24 @@ class FusedModel(ObservationModel):
     def simulate(self, state: int, graph: LocationGraph, rng: np.random.Generator) -> tuple[Any, ...]:
         return tuple(m.simulate(state, graph, rng) for m in self.models)
 
+    def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> list[Any]:
+        """One batch per component (the batch form of a fused model)."""
+        return [m.simulate_many(states, graph, rng) for m in self.models]
+
+    def batch_shape(self, batch: Any) -> tuple[int, int]:
+        """(routes, steps) shared by the components' batches."""
+        parts = self._split(batch)
+        shapes = {m.batch_shape(b) for m, b in zip(self.models, parts)}
+        if len(shapes) != 1:
+            raise DataError(f"FusedModel: components disagree in (routes, steps): {sorted(shapes)}")
+        return shapes.pop()
+
+    def select(self, batch: Any, routes: Any = slice(None), step: int | None = None) -> list[Any]:
+        return [m.select(b, routes, step) for m, b in zip(self.models, self._split(batch))]
+
+    def item(self, batch: Any, route: int, step: int) -> tuple[Any, ...]:
+        return tuple(m.item(b, route, step) for m, b in zip(self.models, self._split(batch)))
+
     def __repr__(self) -> str:
         return f"FusedModel({self.models!r})"
 

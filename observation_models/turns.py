@@ -1,25 +1,28 @@
-"""Turn observations, acting on the transitions (edges) of the graph.
+"""Turn codes observed between consecutive locations: a transition model.
 
-A turn is observed between consecutive locations: ``binary`` (0 none, 1 turn,
+A turn is observed between two observations: ``binary`` (0 none, 1 turn,
 ``|Δheading| > threshold``) or ``lr`` (0 none, 1 left, 2 right). The model
-says how likely the observed code is given the code of the edge travelled:
-``1 - eps`` when they agree, ``eps`` spread over the other codes; ``eps = 0``
-is the hard constraint of the published route search.
+says how likely the observed code is given the code of the move made (from
+the heading change along it): ``1 - eps`` when they agree, ``eps`` spread
+over the other codes; ``eps = 0`` is the hard constraint of the published
+route search.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from maps.errors import DataError
-from maps.location_graph import LocationGraph
-from maps.turns import PUBLISHED_THRESHOLD_DEG, classify_turns, edge_turns, heading_change
+from maps.turns import PUBLISHED_THRESHOLD_DEG, classify_turns
+from observation_models.base import Moves, TransitionModel
 
 TURN_CLASSES = {"binary": 2, "lr": 3}
 
 
-class TurnModel:
-    """``P(observed turn code | code of the edge travelled)`` with error rate ``eps``.
+class TurnModel(TransitionModel):
+    """``P(observed turn code | code of the move)`` with error rate ``eps``.
 
     Parameters
     ----------
@@ -46,31 +49,30 @@ class TurnModel:
             raise DataError(f"turn mode: expected one of {sorted(TURN_CLASSES)}, got {mode!r}")
         if not (0.0 <= float(eps) < 1.0):
             raise DataError(f"turn eps: expected an error rate in [0, 1), got {eps}")
-        if not np.isfinite(threshold) or threshold < 0:
-            raise DataError(f"turn threshold: expected non-negative degrees, got {threshold}")
+        if not np.isfinite(threshold) or not 0 <= threshold < 180:
+            raise DataError(f"turn threshold: expected degrees in [0, 180), got {threshold}")
         self.mode, self.eps, self.threshold = mode, float(eps), float(threshold)
         self.n_classes = TURN_CLASSES[mode]
-
-    def log_table(self) -> np.ndarray:
-        """(C, C) ``log P(observed = i | edge code = j)``; -inf off the diagonal when eps = 0."""
         c = self.n_classes
         p = np.full((c, c), self.eps / (c - 1))
         np.fill_diagonal(p, 1.0 - self.eps)
         with np.errstate(divide="ignore"):
-            return np.log(p)
+            self._log_table = np.log(p)
+        self._log_table.flags.writeable = False
 
-    def edge_codes(self, graph: LocationGraph) -> np.ndarray:
-        """(E,) turn code of every directed edge of ``graph`` (aligned with ``succ_indices``)."""
-        return edge_turns(graph.heading, graph.edge_sources(), graph.succ_indices, self.mode,
-                          self.threshold).astype(np.int64)
+    def log_table(self) -> np.ndarray:
+        """(C, C) ``log P(observed = i | move code = j)``; -inf off the diagonal when eps = 0."""
+        return self._log_table
 
-    def codes_between(self, heading_from: np.ndarray, heading_to: np.ndarray) -> np.ndarray:
-        """Turn codes between arbitrary headings (degrees)."""
-        return classify_turns(heading_change(heading_from, heading_to), self.mode, self.threshold).astype(np.int64)
+    def codes_of(self, heading_change_deg: np.ndarray) -> np.ndarray:
+        """Turn codes of signed heading changes (degrees)."""
+        return classify_turns(np.asarray(heading_change_deg), self.mode, self.threshold).astype(np.int64)
 
-    def check(self, turn: int | np.ndarray) -> np.ndarray:
+    def check(self, measurement: Any) -> np.ndarray:
         """Validate observed turn code(s); raise :class:`DataError` otherwise."""
-        arr = np.asarray(turn)
+        arr = np.asarray(measurement)
+        if arr.dtype.kind not in "biuf":
+            raise DataError(f"turn: expected integer codes, got {arr.dtype}")
         if arr.dtype.kind == "f" and np.isnan(arr).any():
             raise DataError("turn: contains NaN")
         if not np.all((arr >= 0) & (arr < self.n_classes) & (arr == np.round(arr))):
@@ -78,14 +80,30 @@ class TurnModel:
                             f"got {np.unique(arr)[:5].tolist()}")
         return arr.astype(np.int64)
 
-    def log_likelihood(self, turn: int, graph: LocationGraph) -> np.ndarray:
-        """(E,) ``log P(turn | edge)`` for every edge of ``graph``."""
-        code = int(self.check(turn))
-        return self.log_table()[code][self.edge_codes(graph)]
+    def check_many(self, measurements: Any) -> np.ndarray:
+        return self.check(measurements)
 
-    def simulate(self, edge_code: int, rng: np.random.Generator) -> int:
-        """An observed turn code given the true code of the edge travelled."""
-        return int(rng.choice(self.n_classes, p=np.exp(self.log_table()[:, edge_code])))
+    def move_codes(self, moves: Moves) -> np.ndarray:
+        return self.codes_of(moves.heading_change_deg)
+
+    def code_log_likelihood(self, measurement: Any, n_codes: int) -> np.ndarray:
+        return self.code_log_likelihood_many(np.atleast_1d(self.check(measurement)), n_codes)[0]
+
+    def code_log_likelihood_many(self, measurements: np.ndarray, n_codes: int) -> np.ndarray:
+        rows = self._log_table[np.asarray(measurements, dtype=np.int64)][:, :n_codes]  # codes beyond never occur
+        return np.concatenate([rows, np.full((rows.shape[0], max(n_codes - rows.shape[1], 0)), -np.inf)], axis=1)
+
+    def log_likelihood(self, measurement: Any, moves: Moves) -> np.ndarray:
+        return self._log_table[int(self.check(measurement))][self.move_codes(moves)]
+
+    def simulate(self, moves: Moves, rng: np.random.Generator) -> np.ndarray:
+        """Observed codes along the true moves: the move's code, wrong with probability ``eps``."""
+        true = self.move_codes(moves)
+        if self.eps == 0.0:
+            return true
+        wrong = rng.random(true.shape) < self.eps
+        other = (true + 1 + rng.integers(0, self.n_classes - 1, true.shape)) % self.n_classes
+        return np.where(wrong, other, true)
 
     def __repr__(self) -> str:
         return f"TurnModel({self.mode!r}, eps={self.eps:g}, threshold={self.threshold:g})"

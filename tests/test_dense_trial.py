@@ -7,14 +7,17 @@ import json
 import numpy as np
 import pytest
 
-from evaluation.simulate import dense_sequences
-from evaluation.trial import haversine_m, score
-from mapfilter.dense import DenseHistogramFilter, DenseParticleFilter
+from evaluation.simulate import dense_walks
+from evaluation.trial import TrialSequence, haversine_m, localise_sequence, score
+from mapfilter import HistogramFilter, NumpyHistogramFilter, ParticleFilter
 from mapfilter.odometry import OdometryMotion
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
 from maps.synthetic import synthetic_city
+from observation_models.base import Moves
 from observation_models.bsd import BSDModel
+from observation_models.odometry import OdometryModel
+from observation_models.turns import TurnModel
 
 
 def line_graph(n: int = 30, spacing: float = 2.0) -> LocationGraph:
@@ -30,77 +33,109 @@ def dense_city():
     return synthetic_city(seed=2, spacing=2.0)
 
 
-def test_motion_moves_mass_by_the_travelled_distance():
+def _flat(graph: LocationGraph) -> HistogramFilter:
+    """A filter with uninformative observations, moved by odometry alone."""
+    from _filter_graphs import Flat
+
+    return HistogramFilter(graph, Flat(), OdometryModel(sigma_rel=0.0, sigma_min_m=1.0),
+                           OdometryMotion(max_distance_m=30.0))
+
+
+def test_odometry_moves_mass_by_the_travelled_distance():
     g = line_graph()
-    motion = OdometryMotion(g, max_distance_m=30.0, sigma_rel=0.0, sigma_min_m=1.0)
-    belief = np.zeros(g.n_states)
-    belief[2] = 1.0
-    out = motion.predict(belief, 10.0)
+    prior = np.zeros(g.n_states)
+    prior[2] = 1.0
+    hf = _flat(g)
+    hf.reset(prior)
+    hf.step(0)
+    out = hf.step(0, 10.0).probabilities
     assert out.sum() == pytest.approx(1.0)
     assert int(np.argmax(out)) == 7  # 10 m = 5 states of 2 m ahead
     assert out[6] == pytest.approx(out[8], rel=1e-6)  # symmetric about the travelled distance
     assert out[:2].sum() == 0.0  # never backwards on a one-way road
     # near the end of the road the mass piles onto the states that remain (normalised per source)
-    belief = np.zeros(g.n_states)
-    belief[-2] = 1.0
-    assert motion.predict(belief, 10.0).sum() == pytest.approx(1.0)
+    prior = np.zeros(g.n_states)
+    prior[-2] = 1.0
+    hf.reset(prior)
+    hf.step(0)
+    assert hf.step(0, 10.0).argmax == g.n_states - 1
 
 
-def test_reachable_pairs_are_shortest_path_lengths_sorted(dense_city):
-    motion = OdometryMotion(dense_city, max_distance_m=25.0)
+def test_reachable_moves_are_shortest_path_lengths_sorted(dense_city):
+    chain = OdometryMotion(max_distance_m=25.0).chain(dense_city)
     for s in (0, 100, 500):
-        seg = slice(motion.ptr[s], motion.ptr[s + 1])
-        lengths = motion.length[seg]
-        assert np.all(np.diff(lengths) >= 0) and lengths[0] == 0.0 and motion.dst[seg][0] == s
-        assert lengths.max() <= 25.0
+        seg = slice(chain.indptr[s], chain.indptr[s + 1])
+        lengths = chain.moves.length_m[seg]
+        assert np.all(np.diff(lengths) >= 0) and lengths[0] == 0.0 and chain.indices[seg][0] == s
+        assert lengths.max() <= 25.0 and np.all(chain.moves.src[seg] == s)
     # a successor is reached at its straight-line distance
     t = dense_city.successors(100)[0]
-    seg = slice(motion.ptr[100], motion.ptr[101])
-    got = motion.length[seg][motion.dst[seg] == t][0]
+    seg = slice(chain.indptr[100], chain.indptr[101])
+    got = chain.moves.length_m[seg][chain.indices[seg] == t][0]
     assert got == pytest.approx(np.linalg.norm(dense_city.xy[t] - dense_city.xy[100]), rel=1e-5)
 
 
-def test_push_and_pull_kernels_agree(dense_city):
-    motion = OdometryMotion(dense_city, max_distance_m=30.0)
+def test_numba_step_equals_the_numpy_formula_on_a_dense_map(dense_city):
     rng = np.random.default_rng(0)
-    dense_belief = rng.random(dense_city.n_states)
-    sparse_belief = np.where(rng.random(dense_city.n_states) < 0.03, dense_belief, 0.0)  # takes the push path
-    for belief in (dense_belief, sparse_belief):
-        a = motion.predict(belief, 12.0, turn=1, turn_mode="lr", turn_threshold=60.0, prune=0.0)
-        # reference: the formula written out over the stored pairs
-        ref = np.zeros_like(a)
-        turn_codes = motion.pair_turns("lr", 60.0)
-        sigma = motion.sigma(12.0)
-        for s in np.flatnonzero(belief):
-            seg = slice(motion.ptr[s], motion.ptr[s + 1])
-            keep = motion.length[seg] <= 12.0 + 4 * sigma
-            w = np.exp(-0.5 * ((motion.length[seg][keep] - 12.0) / sigma) ** 2)
-            lik = np.where(turn_codes[seg][keep] == 1, 0.95, 0.025)
-            np.add.at(ref, motion.dst[seg][keep], belief[s] * w / w.sum() * lik)
-        assert np.allclose(a, ref, rtol=0.03, atol=1e-12)  # the Gaussian is tabulated every 1/64 m
+    model = BSDModel(0.8)
+    models = ([model, OdometryModel(0.15, 2.0), TurnModel("lr", 0.05, 60.0)], OdometryMotion(max_distance_m=30.0))
+    hf = HistogramFilter(dense_city, models[0][0], models[0][1:], models[1])
+    ref = NumpyHistogramFilter(dense_city, models[0][0], models[0][1:], models[1])
+    walk = dense_walks(dense_city, 1, 6, rng)[0]
+    obs = model.simulate_many(walk["states"], dense_city, rng)
+    between = list(zip(walk["steps_m"], [int(t) for t in rng.integers(0, 3, 5)]))
+    loop = [b.probabilities for b in hf.run(obs, between)]
+    want = ref.run_route(obs, between)
+    for m in range(6):
+        np.testing.assert_allclose(loop[m], want[m], rtol=1e-9, atol=1e-14)
 
 
-def test_turn_mismatch_suppresses_the_pair():
+def test_turn_mismatch_suppresses_the_move():
+    from _filter_graphs import Flat
+
     g = line_graph()
-    motion = OdometryMotion(g, max_distance_m=30.0)
-    belief = np.zeros(g.n_states)
-    belief[2] = 1.0
-    straight = motion.predict(belief, 10.0, turn=0, turn_mode="binary", turn_threshold=30.0).sum()
-    turned = motion.predict(belief, 10.0, turn=1, turn_mode="binary", turn_threshold=30.0).sum()
-    assert turned == pytest.approx(straight * 0.05 / 0.95)
+    prior = np.zeros(g.n_states)
+    prior[2] = 1.0
+    hf = HistogramFilter(g, Flat(), [OdometryModel(0.15, 2.0), TurnModel("binary", 0.05, 30.0)],
+                         OdometryMotion(max_distance_m=30.0), prior=prior)
+    hf.step(0)
+    straight = hf.step(0, (10.0, 0)).log_evidence
+    hf.reset()
+    hf.step(0)
+    turned = hf.step(0, (10.0, 1)).log_evidence
+    assert np.exp(turned - straight) == pytest.approx(0.05 / 0.95)  # the road never turns: evidence against
 
 
 def test_bad_motion_input():
     g = line_graph()
-    motion = OdometryMotion(g, max_distance_m=20.0)
+    hf = HistogramFilter(g, BSDModel(0.8), OdometryModel(), OdometryMotion(max_distance_m=20.0))
+    hf.step(g.bsd[0])
     with pytest.raises(DataError, match="exceeds"):
-        motion.predict(np.ones(g.n_states), 25.0)
+        hf.step(g.bsd[0], 25.0)
     with pytest.raises(DataError, match="finite distance"):
-        motion.predict(np.ones(g.n_states), -1.0)
+        hf.step(g.bsd[0], -1.0)
     no_xy = LocationGraph(xy=np.full((2, 2), np.nan), heading=np.zeros(2), succ_indptr=np.array([0, 1, 1]),
                           succ_indices=np.array([1]), bsd=np.zeros((2, 4)))
     with pytest.raises(DataError, match="metric positions"):
-        OdometryMotion(no_xy)
+        OdometryMotion().chain(no_xy)
+
+
+def test_reachability_keeps_every_push_on_a_branchy_graph():
+    """A dense grid makes the depth-first search push far more states than a small stack holds."""
+    n = 40
+    idx = np.arange(n * n).reshape(n, n)
+    succ = [[int(idx[i + di, j + dj]) for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+             if 0 <= i + di < n and 0 <= j + dj < n] for i in range(n) for j in range(n)]
+    ip, ix = csr_from_lists(succ)
+    xy = np.stack(np.meshgrid(np.arange(n), np.arange(n), indexing="ij"), axis=-1).reshape(-1, 2).astype(float)
+    g = LocationGraph(xy=xy, heading=np.zeros(n * n), succ_indptr=ip, succ_indices=ix, bsd=np.zeros((n * n, 4)))
+    chain = OdometryMotion(max_distance_m=10.0).chain(g)
+    centre = int(idx[20, 20])
+    seg = slice(chain.indptr[centre], chain.indptr[centre + 1])
+    want = {int(idx[i, j]) for i in range(n) for j in range(n) if abs(i - 20) + abs(j - 20) <= 10}
+    assert set(chain.indices[seg].tolist()) == want  # every state within 10 m (Manhattan distance) is reached
+    np.testing.assert_allclose(np.sort(chain.moves.length_m[seg]),
+                               np.sort([abs(s // n - 20) + abs(s % n - 20) for s in want]))
 
 
 def test_haversine():
@@ -108,23 +143,33 @@ def test_haversine():
     assert haversine_m(np.array([51.5, 0.0]), np.array([51.5, 0.0])) == 0.0
 
 
+def _virtual_sequences(graph: LocationGraph, n: int, length: int, rng: np.random.Generator) -> list[TrialSequence]:
+    """Dense virtual users observed through the models (bits at 0.9, 5 % odometry, exact lr turns)."""
+    bits, odo, turns = BSDModel(0.9), OdometryModel(0.05, 0.0), TurnModel("lr", 0.0, 60.0)
+    out = []
+    for walk in dense_walks(graph, n, length, rng):
+        moves = Moves(graph, walk["states"][:-1], walk["states"][1:], walk["steps_m"])
+        out.append(TrialSequence(truth_latlon=walk["latlon"], observations=[bits.simulate_many(walk["states"], graph, rng)],
+                                 between=[odo.simulate(moves, rng), turns.simulate(moves, rng)],
+                                 travelled_m=np.concatenate([[0.0], np.cumsum(walk["steps_m"])])))
+    return out
+
+
 @pytest.mark.parametrize("method", ["bayes", "particle"])
 def test_dense_filters_localise_simulated_panoramas_within_5m(dense_city, method):
-    """Issue 7 item 6: the whole pipeline on the synthetic city with positions between map locations."""
+    """The whole pipeline on the synthetic city with positions between map locations."""
     rng = np.random.default_rng(1)
-    seqs = dense_sequences(dense_city, 12, 30, rng, accuracy=0.9, turn_mode="lr", turn_threshold=60.0,
-                           odometry_noise=0.05)
+    seqs = _virtual_sequences(dense_city, 12, 30, rng)
     # observations fall between map locations
     d_truth = [np.min(haversine_m(s.truth_latlon[5], dense_city.latlon)) for s in seqs]
     assert np.median(d_truth) > 0.05
-    motion = OdometryMotion(dense_city, max_distance_m=30.0)
-    model = BSDModel(0.9)
+    motion = OdometryMotion(max_distance_m=30.0, jump_probability=1e-3)
+    trans = [OdometryModel(0.15, 2.0), TurnModel("lr", 0.05, 60.0)]
     if method == "bayes":
-        filt = DenseHistogramFilter(dense_city, motion, model, "lr", 60.0)
-        runs = [filt.run(s.bits, s.odometry_m, s.turns) for s in seqs]
+        filt = HistogramFilter(dense_city, BSDModel(0.9), trans, motion)
     else:
-        pf = DenseParticleFilter(dense_city, motion, model, 4000, "lr", 60.0)
-        runs = [pf.run(s.bits, s.odometry_m, s.turns, np.random.default_rng(0)) for s in seqs]
+        filt = ParticleFilter(dense_city, BSDModel(0.9), 4000, trans, motion, seed=0)
+    runs = [localise_sequence(filt, s) for s in seqs]
     result = score(runs, seqs)
     assert result["within_5m"][-1] >= 0.75
     assert result["within_5m"][0] < 0.3  # one observation cannot localise a user in a city
@@ -132,16 +177,16 @@ def test_dense_filters_localise_simulated_panoramas_within_5m(dense_city, method
     assert not any(np.isnan(r.estimate_latlon).any() for r in runs)
 
 
-def test_dense_filter_rejects_bad_sequences(dense_city):
-    motion = OdometryMotion(dense_city, max_distance_m=20.0)
-    filt = DenseHistogramFilter(dense_city, motion, BSDModel(0.8), "binary", 30.0)
-    bits = dense_city.bsd[:3]
-    with pytest.raises(DataError, match="odometry"):
-        filt.run(bits, np.array([10.0]))
-    with pytest.raises(DataError, match="turn codes"):
-        filt.run(bits, np.array([10.0, 10.0]))
-    with pytest.raises(DataError, match="particles"):
-        DenseParticleFilter(dense_city, motion, BSDModel(0.8), n_particles=0)
+def test_dense_filter_rejects_bad_measurements(dense_city):
+    hf = HistogramFilter(dense_city, BSDModel(0.8), [OdometryModel(), TurnModel("binary", 0.05, 30.0)],
+                         OdometryMotion(max_distance_m=20.0))
+    hf.step(dense_city.bsd[0])
+    with pytest.raises(DataError, match="one per model"):
+        hf.step(dense_city.bsd[1], 10.0)  # two transition models: two measurements
+    with pytest.raises(DataError, match="turn"):
+        hf.step(dense_city.bsd[1], (10.0, 7))
+    with pytest.raises(DataError, match="n_particles"):
+        ParticleFilter(dense_city, BSDModel(0.8), n_particles=0)
 
 
 def test_trial_cli_bad_input(tmp_path, capsys):

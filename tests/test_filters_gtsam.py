@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _filter_graphs import random_graph, random_walk
+
 from mapfilter import HistogramFilter, ViterbiMatcher
+from mapfilter.motion import edge_moves
 from maps.turns import route_turns
 from observation_models import BSDModel, TurnModel
 
@@ -21,7 +22,7 @@ def factor_graph(graph, model, turn_model, obs, turns):
     trans = np.zeros((n, n))
     deg = graph.out_degree()
     src = graph.edge_sources()
-    codes = turn_model.edge_codes(graph)
+    codes = turn_model.move_codes(edge_moves(graph))
     tw = np.exp(turn_model.log_table())
     for t in range(n_steps):
         lik = np.exp(model.log_likelihood(obs[t], graph))
@@ -68,12 +69,15 @@ def test_viterbi_route_equals_max_product(seed, n, steps):
     g = random_graph(n, seed=seed)
     rng = np.random.default_rng(seed)
     model, tm = BSDModel(0.7), TurnModel("binary", eps=0.1, threshold=30)
-    route = random_walk(g, steps, rng)
-    obs = np.stack([model.simulate(s, g, rng) for s in route])
-    turns = route_turns(g.heading, route, "binary", 30)
-    fg, keys = factor_graph(g, model, tm, obs, turns)
-    res = ViterbiMatcher(g, model, tm).match(obs, turns)
+    for _ in range(20):  # the oracle needs a unique best route: draw until the instance has one
+        route = random_walk(g, steps, rng)
+        obs = np.stack([model.simulate(s, g, rng) for s in route])
+        turns = route_turns(g.heading, route, "binary", 30)
+        res = ViterbiMatcher(g, model, tm).match(obs, turns)
+        if not res.tie[-1]:
+            break
     assert not res.tie[-1]
+    fg, keys = factor_graph(g, model, tm, obs, turns)
     for assignment in (fg.optimize(), fg.maxProduct().argmax()):
         want = [assignment[k] for k, _ in keys]
         assert res.route.tolist() == want

@@ -42,13 +42,13 @@ def test_second_step_by_hand_without_and_with_turns():
     tm = TurnModel("binary", eps=0.0, threshold=30)
     pred = np.array([p0[2], 0.0, p0[0] / 2])
     want = pred * np.array([HIT2, HIT4, HIT4])
-    got = list(HistogramFilter(fork(), BSDModel(Q), tm).run(obs, turns=[1]))[-1]
+    got = list(HistogramFilter(fork(), BSDModel(Q), tm).run(obs, between=[1]))[-1]
     np.testing.assert_allclose(got.probabilities, want / want.sum())
     # soft turns (eps = 0.1) and three-class turns: right = code 2 on 0→2
     tm = TurnModel("lr", eps=0.1, threshold=30)
     pred = np.array([p0[1] * 0.05 + p0[2] * 0.05, p0[0] / 2 * 0.05, p0[0] / 2 * 0.9])  # observed: right
     want = pred * np.array([HIT2, HIT4, HIT4])
-    got = list(HistogramFilter(fork(), BSDModel(Q), tm).run(obs, turns=[2]))[-1]
+    got = list(HistogramFilter(fork(), BSDModel(Q), tm).run(obs, between=[2]))[-1]
     np.testing.assert_allclose(got.probabilities, want / want.sum())
 
 
@@ -66,7 +66,7 @@ def test_collapse_reinitialises_and_never_nan():
     g = fork()
     hf = HistogramFilter(g, BSDModel(Q), TurnModel("lr", eps=0.0, threshold=30), prior=np.array([0.0, 1.0, 0.0]))
     hf.step(np.array([0, 1, 0, 0]))
-    b = hf.step(np.array([1, 0, 0, 0]), turn=2)  # from state 1 only a straight move exists: impossible
+    b = hf.step(np.array([1, 0, 0, 0]), between=2)  # from state 1 only a straight move exists: impossible
     assert b.reinitialised and np.all(np.isfinite(b.probabilities))
     np.testing.assert_allclose(b.probabilities, [0.0, 1.0, 0.0])  # the prior (× likelihood)
     assert np.isfinite(b.entropy) and b.log_evidence == -np.inf
@@ -93,9 +93,9 @@ def test_bad_observations_and_turns():
         hf.step(np.array([1, 0, 0]))
     hf.step(np.array([1, 0, 0, 0]))
     with pytest.raises(DataError, match="turn"):
-        hf.step(np.array([1, 0, 0, 0]), turn=3)
+        hf.step(np.array([1, 0, 0, 0]), between=3)
     with pytest.raises(DataError):
-        hf.run_batch(np.zeros((2, 3, 4)), turns=np.zeros((2, 5)))
+        hf.run_batch(np.zeros((2, 3, 4)), between=np.zeros((2, 5)))
     with pytest.raises(DataError):
         HistogramFilter(fork(), "not a model")  # type: ignore[arg-type]
 

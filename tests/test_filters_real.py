@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from evaluation.evaluate import dataset_task, evaluate_task
-from evaluation.filter_methods import calibration_area, task_model
+from evaluation.filter_methods import task_calibration, task_model
 from mapfilter import HammingRouteMatcher, NoUTurn, ViterbiMatcher
 from maps.errors import DataError
 from observation_models import TurnModel
@@ -19,7 +19,8 @@ AREAS = ("unionsquare5k", "wallstreet5k")
 def test_bayes_at_or_above_published_route_search(streetlearn_dir, area):
     """Item 7: bsd:resnet18, binary turns at 30°: top-1 (current) >= published top-1 (last 5) for every L >= 5."""
     task, sl = dataset_task(streetlearn_dir / area, "bsd:resnet18", "binary", None)
-    assert calibration_area(task).name != area  # fitted on the other area: no leakage
+    calib = task_calibration(task, "bsd:resnet18")
+    assert area not in calib.areas and calib.areas  # a shipped fit that saw none of this area: no leakage
     ref = sl.reference_for("bsd:resnet18", "binary")
     payload = evaluate_task(task, "bayes", area, "bsd:resnet18", ref.top1_hits).payload
     ours, published = np.array(payload["top1"]), np.array(payload["published_top1_last5"])
@@ -54,11 +55,28 @@ def test_hamming_viterbi_matches_published_search_on_real_routes(streetlearn_dir
 
 
 @pytest.mark.slow
+def test_calibration_never_leaks(streetlearn_dir, tmp_path):
+    """A calibration area holding the evaluated panoramas (the area itself, or a copy) is refused."""
+    import shutil
+
+    copy = tmp_path / "backup_of_union"
+    shutil.copytree(streetlearn_dir / "unionsquare5k", copy)
+    for calib in (streetlearn_dir / "unionsquare5k", copy):
+        task, _ = dataset_task(streetlearn_dir / "unionsquare5k", "bsd:resnet18", "binary", 5,
+                               options={"calibration": str(calib)})
+        with pytest.raises(DataError, match="leaks"):
+            task_model(task)
+    # the copy is itself an unseen folder: its default is the fit that left its panoramas out
+    task, _ = dataset_task(copy, "bsd:resnet18", "binary", 5)
+    assert task_calibration(task, "bsd:resnet18").areas == ("wallstreet5k",)
+
+
+@pytest.mark.slow
 def test_missing_source_and_fused_sources(streetlearn_dir):
     with pytest.raises(DataError, match="bsd:nonet"):
         dataset_task(streetlearn_dir / "unionsquare5k", "bsd:nonet", "binary", 5)
     task, _ = dataset_task(streetlearn_dir / "unionsquare5k", "fused:bsd:resnet18+es:s1", "binary", 20)
-    model, obs, info = task_model(task)
-    assert info["model"].startswith("FusedModel") and len(obs) == 2
+    models, obs, info = task_model(task)
+    assert len(models) == 2 and len(obs) == 2
     payload = evaluate_task(task, "bayes", "unionsquare5k", "fused").payload
     assert payload["top1"][-1] > 0.8

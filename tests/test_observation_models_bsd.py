@@ -5,10 +5,19 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from mapfilter.motion import edge_moves
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
-from observation_models import (BSDModel, ConfusionBSDModel, EmbeddingModel, FusedModel, ObservationModel,
-                                RawConfusionBSDModel, Tempered, TurnModel)
+from observation_models import (
+    BSDModel,
+    ConfusionBSDModel,
+    EmbeddingModel,
+    FusedModel,
+    ObservationModel,
+    RawConfusionBSDModel,
+    Tempered,
+    TurnModel,
+)
 
 
 def tiny_graph() -> LocationGraph:
@@ -48,7 +57,7 @@ def test_q_one_allows_only_exact_matches():
     assert ll[0] == pytest.approx(0.0, abs=1e-9) and np.all(ll[1:] < -20)
 
 
-@pytest.mark.parametrize("q", [0.5, 0.3, 1.01, -1.0, float("nan")])
+@pytest.mark.parametrize("q", [0.49, 0.3, 1.01, -1.0, float("nan")])
 def test_q_outside_range_is_rejected(q):
     with pytest.raises(DataError, match="q"):
         BSDModel(q)
@@ -101,11 +110,11 @@ def test_turn_model_tables_and_edges():
     g = tiny_graph()
     hard = TurnModel("binary", eps=0.0, threshold=30)
     # edges: 0->1 (0°), 1->2 (90°, turn), 1->3 (-10°), 2->0 (-90°, turn), 3->0 (10°)
-    np.testing.assert_array_equal(hard.edge_codes(g), [0, 1, 0, 1, 0])
-    ll = hard.log_likelihood(1, g)
+    np.testing.assert_array_equal(hard.move_codes(edge_moves(g)), [0, 1, 0, 1, 0])
+    ll = hard.log_likelihood(1, edge_moves(g))
     assert np.all(np.isneginf(ll[[0, 2, 4]])) and np.all(ll[[1, 3]] == 0.0)
     lr = TurnModel("lr", eps=0.2, threshold=30)
-    np.testing.assert_array_equal(lr.edge_codes(g), [0, 2, 0, 1, 0])
+    np.testing.assert_array_equal(lr.move_codes(edge_moves(g)), [0, 2, 0, 1, 0])
     np.testing.assert_allclose(np.exp(lr.log_table()).sum(axis=0), 1.0)
     assert np.exp(lr.log_table())[1, 1] == pytest.approx(0.8)
     with pytest.raises(DataError):

@@ -48,13 +48,13 @@ def load_case(dataset: str | None, n_routes: int) -> tuple[Any, np.ndarray, np.n
         obs = area.observations("bsd:resnet18").query[routes]
         name = area.name
     else:
-        from evaluation.simulate import corrupt_bits, random_routes
+        from evaluation.simulate import random_routes
         from maps.synthetic import synthetic_city
 
         g = synthetic_city(seed=0)
         rng = np.random.default_rng(0)
         routes = random_routes(g, n_routes, 40, rng)
-        obs = corrupt_bits(g.bsd[routes], 0.8, rng)
+        obs = BSDModel(0.8).simulate_many(routes, g, rng)
         name = g.name
     turns = np.stack([route_turns(g.heading, r, "binary", 30) for r in routes]).astype(np.int64)
     return g, routes, obs, turns, name

@@ -20,8 +20,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", help="StreetLearn area folder (published test routes and observations)")
     src.add_argument("--map", help="built map .npz: virtual users with simulated observations")
-    p.add_argument("--observations", default="bsd:resnet18",
-                   help="bsd:<net> | bsd:all | es:<scale> | mes:<variant> | fused:<a>+<b> (dataset only)")
+    p.add_argument("--observations", action="append", default=None, metavar="SPEC",
+                   help="with --dataset: the source, bsd:<net> | bsd:all | es:<scale> | mes:<variant> | "
+                        "fused:<a>+<b> (default bsd:resnet18); with --map: the virtual users' observation model, "
+                        "a registered name (bsd, compass, ...) or module:Class[:json-kwargs], repeatable "
+                        "(default bsd: the map bits at accuracy --alpha)")
+    p.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+                   help="with --map: a transition model of the virtual users besides the turns (heading-change, "
+                        "odometry, module:Class[:json-kwargs]), repeatable")
     p.add_argument("--method", default="hamming", help=f"localisation method ({', '.join(available_methods())})")
     p.add_argument("--turns", default="none", choices=TURN_CHOICES)
     p.add_argument("--turn-threshold", type=float, default=None,
@@ -34,7 +40,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--q", type=float, default=None,
                    help="bayes/particle/viterbi: plain BSD model with accuracy q instead of the calibrated one")
     p.add_argument("--calibration", default=None,
-                   help="bayes/particle/viterbi: area folder to fit observation models on (default: the other area)")
+                   help="bayes/particle/viterbi: area folder to fit observation models on (default: the fit shipped "
+                        "with mapfilter that saw none of the evaluated panoramas)")
     p.add_argument("--json", help="write the scores here")
     p.add_argument("--plot", help="write the accuracy plot here (PNG)")
 
@@ -54,15 +61,19 @@ def run(args: argparse.Namespace) -> int:
         options["particles"] = args.particles
     published = None
     if args.dataset:
-        task, area = dataset_task(args.dataset, args.observations, args.turns, args.routes, args.turn_threshold,
-                                  options)
-        ref = area.reference_for(args.observations, args.turns) if task.turn_threshold == 30 else None
+        if args.observations and len(args.observations) > 1:
+            raise DataError("--observations: give one source with --dataset (fused:<a>+<b> for several)")
+        if args.transitions:
+            raise DataError("--transitions: only with --map (a dataset's measurements are its own)")
+        source = args.observations[0] if args.observations else "bsd:resnet18"
+        task, area = dataset_task(args.dataset, source, args.turns, args.routes, args.turn_threshold, options)
+        ref = area.reference_for(source, args.turns) if task.turn_threshold == 30 else None
         published = None if ref is None else ref.top1_hits
-        name, obs_name = area.name, args.observations
+        name, obs_name = area.name, source
     else:
         n_routes = 200 if args.routes is None else args.routes
         task = simulated_task(args.map, args.alpha, args.turns, n_routes, args.length, args.seed,
-                              args.turn_threshold, options)
+                              args.turn_threshold, options, args.observations or ("bsd",), args.transitions)
         name, obs_name = Path(args.map).stem, task.tables[0].source
     result = evaluate_task(task, args.method, name, obs_name, published)
     payload = result.payload

@@ -16,6 +16,7 @@ from evaluation.experiments.runner import (
     method_options,
     parse_floats,
     run_and_plot,
+    sensor_specs,
     write_result,
 )
 
@@ -36,7 +37,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_map(args.map, need_turns=args.turns != "none")
     conds = [Condition(label=f"{m} α={a:g}" if len(methods) > 1 else f"α={a:g}", alpha=a, turn_mode=args.turns,
                        method=m, n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args), **sensor_specs(args))
              for m in methods for a in alphas]
     title = f"Fig {FIGURE} · {graph.name} · turns {args.turns} · {args.routes} routes"
     curves = run_and_plot(args, graph, conds, conds[0], NAME, title)

@@ -42,38 +42,74 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=1)
     p.add_argument("--scheduler", default=None)
+    p.add_argument("--sensor", action="append", default=[], metavar="SPEC",
+                   help="add a simulated observation model (registered name or module:Class[:json]), repeatable")
+    p.add_argument("--between-sensor", action="append", default=[], metavar="SPEC",
+                   help="add a simulated transition model (registered name or module:Class[:json]), repeatable")
+
+
+def _sensors(cfg: dict[str, Any]) -> tuple[list, list, list, list]:
+    """(simulated observation models, simulated transition models, the filter's observation and transition models).
+
+    The users observe through ``BSDModel(α)`` (plus the ``--sensor`` models);
+    the filter models the bits with the same accuracy (clipped to 0.51–0.99),
+    the odometry more tolerantly than it is simulated, turns with a 5 % error.
+    """
+    from evaluation.model_specs import load_models
+    from observation_models import BSDModel, TurnModel
+    from observation_models.base import ObservationModel, TransitionModel
+    from observation_models.odometry import OdometryModel
+
+    users_obs = load_models(cfg["sensors"], ObservationModel)
+    users_between = load_models(cfg["between_sensors"], TransitionModel)
+    sim_obs = [BSDModel(cfg["alpha"]), *users_obs]
+    filt_obs = [BSDModel(min(max(cfg["alpha"], 0.51), 0.99)), *users_obs]
+    sim_between: list = [OdometryModel(sigma_rel=cfg["odometry_noise"], sigma_min_m=0.0)]
+    filt_between: list = [OdometryModel(sigma_rel=0.15, sigma_min_m=2.0)]
+    if cfg["turns"] != "none":
+        sim_between.append(TurnModel(cfg["turns"], 0.0, cfg["turn_threshold"]))
+        filt_between.append(TurnModel(cfg["turns"], 0.05, cfg["turn_threshold"]))
+    return sim_obs, sim_between + users_between, filt_obs, filt_between + users_between
 
 
 def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
-    from evaluation.simulate import dense_sequences
+    """The virtual users, regenerated from the seed (every method sees the same)."""
+    from evaluation.simulate import dense_walks
+    from evaluation.trial import TrialSequence
+    from observation_models.base import Moves
 
     rng = np.random.default_rng(cfg["seed"])
-    return dense_sequences(graph, cfg["routes"], cfg["length"], rng, cfg["alpha"], cfg["step"],
-                           cfg["odometry_noise"], cfg["turns"], cfg["turn_threshold"])
+    sim_obs, sim_between, _, _ = _sensors(cfg)
+    out = []
+    for k, walk in enumerate(dense_walks(graph, cfg["routes"], cfg["length"], rng, cfg["step"])):
+        # the truth is the map itself: the states passed, and the distance walked between observations
+        states = walk["states"]
+        obs = [m.simulate_many(states, graph, rng) for m in sim_obs]
+        moves = Moves(graph, states[:-1], states[1:], walk["steps_m"])
+        between = [np.asarray(m.simulate(moves, rng)) for m in sim_between]
+        out.append(TrialSequence(truth_latlon=walk["latlon"], observations=obs, between=between,
+                                 travelled_m=np.concatenate([[0.0], np.cumsum(walk["steps_m"])]), name=f"virtual-{k}",
+                                 truth_heading_deg=graph.heading[states]))
+    return out
 
 
 def run_dense_method(map_path: str, method: str, cfg: dict[str, Any]) -> dict[str, Any]:
     """One method on the experiment's virtual users (regenerated from the seed: every method sees the same)."""
-    from evaluation.trial import score
-    from mapfilter.dense import DenseHistogramFilter, DenseParticleFilter
-    from mapfilter.odometry import OdometryMotion
+    from evaluation.trial import localise_sequence, score
+    from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
     from maps.location_graph import LocationGraph
-    from observation_models.bsd import BSDModel
 
     graph = LocationGraph.load(map_path)
     seqs = _sequences(graph, cfg)
-    longest = max(float(s.odometry_m.max(initial=0.0)) for s in seqs)
-    motion = OdometryMotion(graph, max_distance_m=longest * 1.5 + 6.0)
-    q = min(max(cfg["alpha"], 0.51), 0.99)  # the filter's model of the classifier: its accuracy
-    model = BSDModel(q)
-    t0 = time.perf_counter()
+    _, _, filt_obs, filt_between = _sensors(cfg)
+    longest = max(float(s.between[0].max(initial=0.0)) for s in seqs)
+    motion = OdometryMotion(max_distance_m=longest * 1.5 + 6.0, jump_probability=1e-3)
     if method == "bayes":
-        filt = DenseHistogramFilter(graph, motion, model, cfg["turns"], cfg["turn_threshold"])
-        runs = [filt.run(s.bits, s.odometry_m, s.turns) for s in seqs]
+        filt = HistogramFilter(graph, filt_obs, filt_between, motion)
     else:
-        pf = DenseParticleFilter(graph, motion, model, cfg["particles"], cfg["turns"], cfg["turn_threshold"])
-        rng = np.random.default_rng(cfg["seed"] + 1)
-        runs = [pf.run(s.bits, s.odometry_m, s.turns, rng) for s in seqs]
+        filt = ParticleFilter(graph, filt_obs, cfg["particles"], filt_between, motion, seed=cfg["seed"] + 1)
+    t0 = time.perf_counter()
+    runs = [localise_sequence(filt, s) for s in seqs]
     seconds = time.perf_counter() - t0
     result = score(runs, seqs)
     travelled = result.pop("travelled_m")
@@ -110,7 +146,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise DataError(f"{args.map}: locations are {spacing:.1f} m apart; build a dense map (build-map --spacing 2)")
     cfg = {"alpha": args.alpha, "turns": args.turns, "turn_threshold": args.turn_threshold, "routes": args.routes,
            "length": args.length, "step": step, "odometry_noise": args.odometry_noise,
-           "particles": args.particles, "seed": args.seed}
+           "particles": args.particles, "seed": args.seed, "sensors": list(args.sensor),
+           "between_sensors": list(args.between_sensor)}
+    _sensors(cfg)  # every model spec resolves before anything is written
     out = Path(args.out)
     with Runner(args.workers, args.scheduler) as runner:
         _save_sequences(_sequences(graph, cfg), out / "routes.npz")
@@ -125,11 +163,14 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _save_sequences(seqs: list, target: Path) -> None:
+    arrays = {"truth_latlon": np.stack([s.truth_latlon for s in seqs]),
+              "travelled_m": np.stack([s.travelled_m for s in seqs])}
+    for k in range(len(seqs[0].observations)):
+        arrays[f"observed_{k}"] = np.stack([np.asarray(s.observations[k]) for s in seqs])
+    for k in range(len(seqs[0].between)):
+        arrays[f"between_{k}"] = np.stack([np.asarray(s.between[k]) for s in seqs])
     with atomic_path(target, suffix=".npz") as tmp:
-        np.savez_compressed(tmp, truth_latlon=np.stack([s.truth_latlon for s in seqs]),
-                            bits=np.stack([s.bits for s in seqs]), odometry_m=np.stack([s.odometry_m for s in seqs]),
-                            travelled_m=np.stack([s.travelled_m for s in seqs]),
-                            turns=np.stack([s.turns for s in seqs]) if seqs[0].turns is not None else np.zeros(0))
+        np.savez_compressed(tmp, **arrays)
 
 
 def _plot(curves: dict[str, dict[str, Any]], name: str, cfg: dict[str, Any], target: Path) -> None:

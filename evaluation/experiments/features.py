@@ -11,9 +11,22 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from evaluation.experiments.runner import (ALL_BITS, Condition, Runner, add_common_arguments, check_alpha, check_common,
-                                           load_map, method_list, method_options, parse_floats, run_conditions,
-                                           save_condition_routes, write_result)
+from evaluation.experiments.runner import (
+    ALL_BITS,
+    Condition,
+    Runner,
+    add_common_arguments,
+    check_alpha,
+    check_common,
+    load_map,
+    method_list,
+    method_options,
+    parse_floats,
+    run_conditions,
+    save_condition_routes,
+    sensor_specs,
+    write_result,
+)
 
 NAME = "features"
 FIGURE = "5.16"
@@ -42,7 +55,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     out = Path(args.out)
     conds = [Condition(label=f"{fs} α={a:g}", alpha=a, turn_mode=args.turns, bits=bits, method=method,
                        n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args), **sensor_specs(args))
              for a in alphas for fs, bits in FEATURE_SETS.items()]
     per_map: dict[str, Any] = {}
     with Runner(args.workers, args.scheduler) as runner:

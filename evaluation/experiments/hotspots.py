@@ -2,11 +2,10 @@
 
 Images of the posterior at L = 2, 24, 48 (bright = probable), with the true
 position marked, and an animated GIF over the whole route. The posterior is
-:class:`mapfilter.HistogramFilter`'s when that filter is available, else a
-forward recursion on the location graph with the same model (uniform
-transition to the successors whose turn matches the observed turn, BSD
-likelihood ``α`` per agreeing bit and ``1 - α`` per disagreeing bit).
-Over ``--routes`` routes the MAP estimate gives the usual top-1 / localised curves.
+:class:`mapfilter.HistogramFilter`'s (uniform successors, the users' own
+observation models, hard turn constraints), the virtual users simulated
+through the models. Over ``--routes`` routes the MAP estimate gives the
+usual top-1 / localised curves.
 """
 
 from __future__ import annotations
@@ -16,19 +15,24 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 
-from evaluation.evaluate import simulated_task_on_graph
-from evaluation.experiments.runner import (Runner, add_common_arguments, cached_graph, check_common, load_map,
-                                           write_result)
-from evaluation.localisation import localisation
-from evaluation.metrics import top1_current
+from evaluation.experiments.runner import (
+    Condition,
+    Runner,
+    add_common_arguments,
+    cached_graph,
+    check_common,
+    load_map,
+    masked_task,
+    save_condition_routes,
+    sensor_specs,
+    write_result,
+)
+from evaluation.metrics import localisation, top1_current
 from evaluation.plots import plot_accuracy_curves
-from evaluation.simulate import save_routes
 from maps.atomic import atomic_path, save_figure
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from maps.turns import edge_turns
 
 NAME = "hotspots"
 FIGURE = "6.12"
@@ -44,62 +48,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gif-fps", type=float, default=4.0)
 
 
-def forward_posteriors(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray, alpha: float, turn_mode: str,
-                       turn_threshold: float) -> np.ndarray:
-    """(L, N) posterior after each observation (forward recursion, exact turn match)."""
-    n = graph.n_states
-    src = graph.edge_sources()
-    dst = graph.succ_indices
-    codes = (np.zeros(graph.n_edges, dtype=np.int64) if turn_mode == "none"
-             else edge_turns(graph.heading, src, dst, turn_mode, turn_threshold).astype(np.int64))
-    deg = np.maximum(graph.out_degree(), 1).astype(np.float64)
-    eps = 1e-6
-    la, lb = np.log(max(alpha, eps)), np.log(max(1.0 - alpha, eps))
-    out = np.empty((obs.shape[0], n))
-    belief = np.full(n, 1.0 / n)
-    mats: dict[int, sp.csr_matrix] = {}
-    for m in range(obs.shape[0]):
-        if m > 0:
-            code = int(turns[m - 1])
-            if code not in mats:
-                keep = codes == code
-                mats[code] = sp.csr_matrix((1.0 / deg[src[keep]], (dst[keep], src[keep])), shape=(n, n))
-            belief = mats[code] @ belief
-        agree = (graph.bsd == obs[m][None, :]).sum(axis=1)
-        loglik = agree * la + (graph.bsd.shape[1] - agree) * lb
-        w = belief * np.exp(loglik - loglik.max())
-        total = w.sum()
-        belief = w / total if total > 0 else np.full(n, 1.0 / n)
-        out[m] = belief
-    return out
+def route_posteriors(map_path: str, cond: Condition, route_index: int, keep: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    """One route (a picklable job): MAP estimates (L,) and, if ``keep``, the (L, N) posteriors."""
+    from mapfilter.histogram import HistogramFilter
+    from observation_models import TurnModel
 
-
-def _histogram_filter_posteriors(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray, alpha: float,
-                                 turn_mode: str, turn_threshold: float) -> np.ndarray | None:
-    """(L, N) posteriors of :class:`mapfilter.histogram.HistogramFilter` (None while it is not installed)."""
-    try:
-        from mapfilter.histogram import HistogramFilter
-        from observation_models import BSDModel, TurnModel
-    except ImportError:
-        return None
-    # BSDModel needs q > 0.5; at α = 0.5 the bits carry no information either way
-    model = BSDModel(max(alpha, 0.5 + 1e-6))
-    turn_model = None if turn_mode == "none" else TurnModel(turn_mode, eps=0.0, threshold=turn_threshold)
-    hf = HistogramFilter(graph, model, turn_model=turn_model)
-    steps = hf.run(obs, None if turn_model is None else [int(t) for t in turns])
-    return np.stack([b.probabilities for b in steps])
-
-
-def route_posteriors(map_path: str, obs: np.ndarray, turns: np.ndarray, alpha: float, turn_mode: str,
-                     turn_threshold: float, keep: bool) -> tuple[np.ndarray, str, np.ndarray | None]:
-    """One route (a picklable job): MAP estimates (L,), the posterior's source, the (L, N) posteriors if ``keep``."""
     graph = cached_graph(map_path)
-    source = "mapfilter.HistogramFilter"
-    post = _histogram_filter_posteriors(graph, obs, turns, alpha, turn_mode, turn_threshold)
-    if post is None:
-        source = "forward recursion (evaluation.experiments.hotspots)"
-        post = forward_posteriors(graph, obs, turns, alpha, turn_mode, turn_threshold)
-    return post.argmax(axis=1), source, (post if keep else None)
+    task = masked_task(graph, cond)
+    assert task.observation_models is not None and task.observed is not None
+    trans = [] if task.turn_mode == "none" else [TurnModel(task.turn_mode, 0.0, task.turn_threshold)]
+    hf = HistogramFilter(graph, task.observation_models, trans + list(task.transition_models))
+    models = hf.observation_models
+    obs = [m.item(b, route_index, step) for step in range(task.routes.shape[1]) for m, b in zip(models, task.observed)]
+    n_obs = len(models)
+    steps = [obs[i:i + n_obs] for i in range(0, len(obs), n_obs)]
+    between_all = [task.turns, *task.between] if trans else list(task.between)
+    between = None if not hf.transition_models else [
+        [b[route_index][m] for b in between_all] for m in range(task.routes.shape[1] - 1)]
+    beliefs = hf.run([s[0] if n_obs == 1 else s for s in steps],
+                     None if between is None else [v[0] if len(v) == 1 else v for v in between])
+    post = np.stack([b.probabilities for b in beliefs])
+    return post.argmax(axis=1), (post if keep else None)
 
 
 def location_mass(graph: LocationGraph, post: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,19 +111,17 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     if not 0 <= args.route_index < args.routes:
         raise DataError(f"--route-index {args.route_index}: expected 0 … {args.routes - 1}")
     graph = load_map(args.map, need_turns=args.turns != "none")
-    task = simulated_task_on_graph(graph, args.alpha, args.turns, args.routes, args.length, args.seed)
-    assert task.observed is not None
+    cond = Condition(label=NAME, alpha=args.alpha, turn_mode=args.turns, n_routes=args.routes, length=args.length,
+                     seed=args.seed, **sensor_specs(args))
+    task = masked_task(graph, cond)
     out = Path(args.out)
-    keep = np.arange(args.routes) == args.route_index
-    jobs = [(str(Path(args.map).resolve()), task.observed[0][r], task.turns[r], args.alpha, args.turns,
-             task.turn_threshold, bool(keep[r])) for r in range(args.routes)]
+    jobs = [(str(Path(args.map).resolve()), cond, r, r == args.route_index) for r in range(args.routes)]
     with Runner(args.workers, args.scheduler) as runner:
-        save_routes(out / "routes.npz", task.routes, task.observed[0], task.turns, alpha=args.alpha,
-                    turns_mode=args.turns, seed=args.seed)
+        save_condition_routes(graph, cond, out / "routes.npz")
         results = runner.map(route_posteriors, jobs, desc="posteriors")
     estimates = np.stack([r[0] for r in results])
-    source = results[0][1]
-    shown = results[args.route_index][2]
+    source = "mapfilter.HistogramFilter"
+    shown = results[args.route_index][1]
     assert shown is not None
     route = task.routes[args.route_index]
     xy, mass = location_mass(graph, shown)

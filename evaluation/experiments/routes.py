@@ -14,6 +14,7 @@ from evaluation.experiments.runner import (
     method_list,
     method_options,
     run_and_plot,
+    sensor_specs,
     write_result,
 )
 from maps.errors import DataError
@@ -40,7 +41,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_map(args.map, need_turns=args.turns != "none")
     conds = [Condition(label=f"{n} routes", alpha=args.alpha, turn_mode=args.turns, method=method, n_routes=n,
                        length=args.length, seed=args.seed,
-                       options=method_options(args)) for n in counts]
+                       options=method_options(args), **sensor_specs(args)) for n in counts]
     title = f"Fig {FIGURE} · {graph.name} · {method} · α = {args.alpha:g} · turns {args.turns}"
     curves = run_and_plot(args, graph, conds, conds[counts.index(max(counts))], NAME, title)
     out = Path(args.out)

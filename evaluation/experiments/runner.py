@@ -25,13 +25,12 @@ import numpy as np
 from tqdm import tqdm
 
 from evaluation.evaluate import simulated_task_on_graph
-from evaluation.localisation import localisation
 from evaluation.methods import EvaluationTask, get_method
-from evaluation.metrics import top1_current
+from evaluation.metrics import localisation, top1_current
 from evaluation.plots import plot_accuracy_curves
 from evaluation.simulate import save_routes
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.location_graph import LocationGraph
 from maps.streetlearn import ObservationTable
 from maps.turns import DEFAULT_THRESHOLD_DEG, edge_turns
 
@@ -53,6 +52,8 @@ class Condition:
     length: int = 40
     seed: int = 0
     options: tuple[tuple[str, Any], ...] = field(default_factory=tuple)
+    observations: tuple[str, ...] = ("bsd",)
+    transitions: tuple[str, ...] = ()
 
 
 # ------------------------------------------------------------------ checks
@@ -85,17 +86,26 @@ def load_map(path: str | os.PathLike[str], need_turns: bool) -> LocationGraph:
 
 # ------------------------------------------------------------------ one condition
 def masked_task(graph: LocationGraph, cond: Condition) -> EvaluationTask:
-    """The virtual users of ``cond``; unused BSD bits are zeroed in the map and the observations alike."""
-    task = simulated_task_on_graph(graph, cond.alpha, cond.turn_mode, cond.n_routes, cond.length, cond.seed,
-                                   options=dict(cond.options))
+    """The virtual users of ``cond``; unused BSD bits are zeroed in the map and in the observed bits alike.
+
+    The users observe through ``cond.observations`` (model specs; ``bsd`` is
+    :class:`BSDModel` at accuracy α); the bit mask applies to the first
+    observation source, which must then be BSD bits.
+    """
     if all(cond.bits):
-        return task
+        return simulated_task_on_graph(graph, cond.alpha, cond.turn_mode, cond.n_routes, cond.length, cond.seed,
+                                       options=dict(cond.options), observations=cond.observations,
+                                       transitions=cond.transitions)
     mask = np.asarray(cond.bits, dtype=np.uint8)
     masked = dataclasses.replace(graph, bsd=graph.bsd * mask)
-    table = ObservationTable(source=f"{task.tables[0].source}:bits={''.join(str(b) for b in mask)}", kind="bsd",
-                             query=masked.bsd)
+    task = simulated_task_on_graph(masked, cond.alpha, cond.turn_mode, cond.n_routes, cond.length, cond.seed,
+                                   options=dict(cond.options), observations=cond.observations,
+                                   transitions=cond.transitions)
     assert task.observed is not None
-    return dataclasses.replace(task, graph=masked, tables=[table], observed=[task.observed[0] * mask])
+    bits = task.bsd_bits("bit masks")
+    label = f"{task.tables[0].source}:bits={''.join(str(b) for b in mask)}"
+    table = ObservationTable(source=label, kind="bsd", query=masked.bsd)
+    return dataclasses.replace(task, tables=[table, *task.tables[1:]], observed=[bits * mask, *task.observed[1:]])
 
 
 _GRAPHS: dict[str, tuple[float, LocationGraph]] = {}
@@ -131,6 +141,7 @@ def run_condition(map_path: str, cond: Condition) -> dict[str, Any]:
         "seconds_per_route": round(out.seconds / cond.n_routes, 6),
     }
     curve.update({k: v for k, v in out.extra.items() if k not in curve and np.isscalar(v)})
+    curve["observations"] = list(cond.observations)
     return curve
 
 
@@ -200,7 +211,8 @@ class Runner:
                     results[i] = fn(*job)
                     bar.update(1)
             else:
-                from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
+                from concurrent.futures import ProcessPoolExecutor
+                from concurrent.futures import as_completed as cf_completed
 
                 with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker) as pool:
                     futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
@@ -222,11 +234,12 @@ def run_conditions(map_path: str | os.PathLike[str], conditions: Sequence[Condit
 
 # ------------------------------------------------------------------ output
 def save_condition_routes(graph: LocationGraph, cond: Condition, target: Path) -> None:
-    """Save the virtual users (routes, observed bits, turns) of ``cond`` beside the results."""
+    """Save the virtual users (routes, every sensor's batch) of ``cond`` beside the results."""
     task = masked_task(graph, cond)
     assert task.observed is not None
-    save_routes(target, task.routes, task.observed[0], task.turns, alpha=cond.alpha, turns_mode=cond.turn_mode,
-                seed=cond.seed, turn_threshold_deg=task.turn_threshold)
+    save_routes(target, task.routes, task.observed, [task.turns, *task.between], alpha=cond.alpha,
+                turns_mode=cond.turn_mode, seed=cond.seed, turn_threshold_deg=task.turn_threshold,
+                observations=" ".join(cond.observations))
 
 
 def run_and_plot(args: argparse.Namespace, graph: LocationGraph, conditions: Sequence[Condition],
@@ -274,6 +287,11 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
     p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (runs the jobs there)")
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
+    p.add_argument("--observations", action="append", default=None, metavar="SPEC",
+                   help="observation model of the virtual users (default bsd: BSD bits at accuracy α); a registered "
+                        "name or module:Class[:json-kwargs], repeatable")
+    p.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+                   help="transition model of the virtual users besides the turns (e.g. heading-change), repeatable")
 
 
 def method_options(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
@@ -294,6 +312,12 @@ def method_options(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
     return tuple(out)
 
 
+def sensor_specs(args: argparse.Namespace) -> dict[str, tuple[str, ...]]:
+    """``observations`` / ``transitions`` keyword arguments of :class:`Condition` from the command line."""
+    return {"observations": tuple(getattr(args, "observations", None) or ("bsd",)),
+            "transitions": tuple(getattr(args, "transitions", None) or ())}
+
+
 def check_common(args: argparse.Namespace) -> None:
     """Validate the shared arguments (DataError on bad input)."""
     if getattr(args, "alpha", None) is not None:
@@ -302,6 +326,12 @@ def check_common(args: argparse.Namespace) -> None:
         raise DataError(f"--routes {args.routes}: expected >= 1")
     if args.length < 2:
         raise DataError(f"--length {args.length}: expected >= 2")
+    from evaluation.model_specs import load_models
+    from observation_models.base import ObservationModel, TransitionModel
+
+    specs = sensor_specs(args)  # every model resolves before anything is written
+    load_models(list(specs["observations"]), ObservationModel, defaults={"q": 0.75})
+    load_models(list(specs["transitions"]), TransitionModel)
 
 
 def method_list(text: str) -> list[str]:
@@ -322,6 +352,3 @@ def write_result(out: Path, name: str, payload: dict[str, Any]) -> None:
     write_json(out / f"{name}.json", payload)
 
 
-def bits_label(bits: Sequence[bool]) -> str:
-    """e.g. ``F-B-`` for junction bits only (order F R B L)."""
-    return "".join(c if b else "-" for c, b in zip("FRBL", bits[:N_BSD_BITS]))

@@ -16,6 +16,7 @@ from evaluation.experiments.runner import (
     method_list,
     method_options,
     run_and_plot,
+    sensor_specs,
     write_result,
 )
 
@@ -43,7 +44,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_map(args.map, need_turns=True)
     conds = [Condition(label=label, alpha=args.alpha, turn_mode=mode, bits=bits, method=method,
                        n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args), **sensor_specs(args))
              for label, (bits, mode) in SETTINGS.items()]
     title = f"Fig {FIGURE} · {graph.name} · {method} · α = {args.alpha:g} · {args.routes} routes"
     curves = run_and_plot(args, graph, conds, conds[-1], NAME, title)

@@ -37,7 +37,7 @@ from tqdm import tqdm
 
 from maps.atomic import atomic_path
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.location_graph import N_BSD_BITS
 from observation_models.images.backbones import Backbone, default_device, load_backbone
 from observation_models.images.proposals import read_image
 

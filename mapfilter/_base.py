@@ -1,0 +1,88 @@
+"""What the histogram and the particle filter share: models, the step-by-step interface, batch inputs."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Iterator
+from typing import Any
+
+import numpy as np
+
+from mapfilter._setup import FilterSetup, TransitionSetup, checked, per_model
+from mapfilter.belief import Belief
+from mapfilter.motion import MotionModel
+from maps.errors import DataError
+from maps.location_graph import LocationGraph
+
+
+class FilterBase:
+    """A Bayes filter over a graph: motion model, observation models, transition models, prior.
+
+    Subclasses implement :meth:`reset`, :meth:`step` and ``run_batch``.
+    """
+
+    def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
+                 motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
+        self.setup = FilterSetup(graph, motion, observations, transitions, prior)
+        self.graph = graph
+        self.reset()
+
+    def reset(self, prior: np.ndarray | None = None) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def step(self, observation: Any = None, between: Any = None) -> Belief:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def observation_models(self) -> list[Any]:
+        return self.setup.obs.models
+
+    @property
+    def transition_models(self) -> list[Any]:
+        return self.setup.trans.models
+
+    def run(self, observations: Iterable[Any], between: Iterable[Any] | None = None) -> Iterator[Belief]:
+        """Iterate :meth:`step` over a route (from the current belief); ``between[m-1]`` precedes ``observations[m]``."""
+        between_list = None if between is None else list(between)
+        for m, obs in enumerate(observations):
+            yield self.step(obs, None if (m == 0 or between_list is None) else between_list[m - 1])
+
+    def _step_tables(self, between: Any) -> tuple[np.ndarray, np.ndarray, float]:
+        """Linear evidence and conditional tables of one step (ones when nothing is measured)."""
+        tr = self.setup.trans
+        if between is None or not tr.models:
+            return np.ones(tr.fwd["evidence"].max(initial=0) + 1), np.ones(tr.fwd["conditional"].max(initial=0) + 1), 0.0
+        logs = tr.log_tables(tr.measurements(between))
+        ev, ev_hi = TransitionSetup.linear(logs["evidence"])
+        cond, _ = TransitionSetup.linear(logs["conditional"])
+        return ev, cond, ev_hi
+
+    def _check_between(self, between: Any, n_routes: int, n_steps: int) -> list[Any] | None:
+        tr = self.setup.trans
+        if between is None or not tr.models:
+            return None
+        parts = per_model(between, len(tr.models), "between")
+        for m, b in zip(tr.models, parts):
+            if b is not None and m.batch_shape(b) != (n_routes, max(n_steps - 1, 0)):
+                raise DataError(f"between: {type(m).__name__} expected ({n_routes}, {max(n_steps - 1, 0)}) "
+                                f"measurements, got {m.batch_shape(b)}")
+        return parts
+
+    def _batch_tables(self, trans: list[Any] | None, rows: slice, n_rows: int, n_steps: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """(R, max(L-1, 1), C) linear evidence and conditional tables of a chunk of routes."""
+        tr = self.setup.trans
+        if trans is None or n_steps < 2:
+            ones_ev, ones_cond, _ = self._step_tables(None)
+            n_meas = max(n_steps - 1, 1)
+            return (np.broadcast_to(ones_ev, (n_rows, n_meas, ones_ev.size)),
+                    np.broadcast_to(ones_cond, (n_rows, n_meas, ones_cond.size)))
+        logs = tr.log_tables_many(trans, rows, n_rows, n_steps - 1)
+        return TransitionSetup.linear_many(logs["evidence"]), TransitionSetup.linear_many(logs["conditional"])
+
+    def _explain_bad_likelihood(self, obs: list[Any], rows: slice, m: int, r: int) -> None:
+        for model, b in zip(self.setup.obs.models, obs):
+            part = model.select(b, rows, m)
+            checked(model.log_likelihood_many(part, self.graph), (rows.stop - rows.start, self.graph.n_states),
+                    model, "log_likelihood_many")
+        raise DataError(f"observations: route {rows.start + r} step {m}: the summed log-likelihood holds NaN or +inf")
+
