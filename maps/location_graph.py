@@ -167,16 +167,17 @@ class LocationGraph:
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         return indptr, src[order].astype(np.int32), order.astype(np.int64)
 
-    def to_networkx(self):  # noqa: ANN201 - networkx is an optional view
-        """The graph as a ``networkx.DiGraph`` with node attributes heading, x, y and bsd."""
-        import networkx as nx
+    def to_networkx(self, crs: str | None = None):  # noqa: ANN201 - networkx is imported lazily
+        """The states as a ``networkx.MultiDiGraph`` that osmnx can plot and save (GraphML, GeoPackage).
 
-        g = nx.DiGraph(name=self.name)
-        for i in range(self.n_states):
-            g.add_node(i, heading=float(self.heading[i]), x=float(self.xy[i, 0]), y=float(self.xy[i, 1]),
-                       bsd=tuple(int(b) for b in self.bsd[i]))
-        g.add_edges_from(zip(self.edge_sources().tolist(), self.succ_indices.tolist()))
-        return g
+        Node attributes ``x``/``y`` (lon/lat with ``crs="EPSG:4326"`` where the
+        graph has lat/lon), ``x_m``/``y_m`` (metres), ``heading``, ``bsd``
+        (e.g. ``"1010"``) and one 0/1 attribute per bit; edges carry ``length``
+        in metres. See :func:`maps.networkx_io.graph_to_networkx`.
+        """
+        from maps.networkx_io import graph_to_networkx
+
+        return graph_to_networkx(self, crs=crs)
 
     # ---------------------------------------------------------------- file I/O
     def save(self, path: str | os.PathLike[str]) -> None:
