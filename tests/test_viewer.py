@@ -197,3 +197,33 @@ def test_minimal_page_without_truth_or_posterior(tmp_path: Path, browser, city) 
     assert browser.find_element("id", "error-now").text == "no truth"
     assert browser.execute_script("return document.body.dataset.jsErrors") == "0"
     assert _severe(browser) == []
+
+
+@pytest.mark.slow
+def test_real_map_page_is_small_and_loads(tmp_path: Path, browser) -> None:
+    """A wallstreet5k test route (as a sequence file) over the lower-Manhattan OSM map, with 1,000-point posteriors."""
+    from conftest import shared_path
+    from evaluation.sequence_files import read_sequence, streetlearn_to_sequences
+    from maps.osm import read_osm
+    from maps.streetlearn import StreetLearnArea
+
+    osm = read_osm(shared_path("osm", "manhattan_lower_financial_district.osm.pbf"))
+    area = StreetLearnArea(shared_path("streetlearn", "wallstreet5k"))
+    seq = read_sequence(streetlearn_to_sequences(area, "bsd:resnet18", tmp_path, routes=[5])[0])
+    rng = np.random.default_rng(0)
+    n = seq.n_steps
+    post = [seq.truth_latlon[i] + rng.normal(0.0, 2e-4, (1000, 2)) for i in range(n)]
+    weights = [rng.dirichlet(np.full(1000, 0.3)) for _ in range(n)]
+    view = TrialView(estimate_latlon=seq.truth_latlon, truth_latlon=seq.truth_latlon, posterior_latlon=post,
+                     posterior_weight=weights, observed_bits=seq.bits, map_bits=seq.bits, error_m=np.zeros(n),
+                     time_s=seq.time_s, title=seq.name)
+    page = tmp_path / "real.html"
+    write_trial_html(page, view, Basemap.from_osm(osm))
+    data = _embedded(page.read_text())
+    assert 50 < len(data["buildings"]) < len(osm.buildings) / 5  # cropped to the route's surroundings
+    assert page.stat().st_size < 1_000_000
+    _open(browser, page)
+    browser.execute_script("const s = document.getElementById('step'); s.value = '39';"
+                           "s.dispatchEvent(new Event('input', {bubbles: true}));")
+    assert _marker(browser, "estimate-marker")["data-step"] == "39"
+    assert browser.execute_script("return document.body.dataset.jsErrors") == "0" and _severe(browser) == []
