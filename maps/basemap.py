@@ -134,7 +134,7 @@ class Basemap:
         allpts = [a for a in self.roads + self.buildings]
         if not allpts:
             return self
-        lat0, scale = _metres_frame(np.concatenate(allpts))
+        _, scale = _metres_frame(np.concatenate(allpts))
 
         def simplify(a: np.ndarray, ring: bool) -> np.ndarray | None:
             xy = np.asarray(a) * scale

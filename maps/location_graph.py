@@ -20,11 +20,15 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from maps.atomic import atomic_path
 from maps.errors import DataError
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 FRONT_JUNCTION, RIGHT_GAP, BACK_JUNCTION, LEFT_GAP = 0, 1, 2, 3
 BSD_BIT_NAMES: tuple[str, ...] = ("front_junction", "right_gap", "back_junction", "left_gap")
@@ -167,7 +171,7 @@ class LocationGraph:
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         return indptr, src[order].astype(np.int32), order.astype(np.int64)
 
-    def to_networkx(self, crs: str | None = None):  # noqa: ANN201 - networkx is imported lazily
+    def to_networkx(self, crs: str | None = None) -> nx.MultiDiGraph:
         """The states as a ``networkx.MultiDiGraph`` that osmnx can plot and save (GraphML, GeoPackage).
 
         Node attributes ``x``/``y`` (lon/lat with ``crs="EPSG:4326"`` where the

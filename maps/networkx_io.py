@@ -321,7 +321,7 @@ def roads_from_osmnx(G: nx.Graph, network: str | None = "drive", projection: Loc
                         edge_v=np.array([index[n] for n in seg_v], dtype=np.int64), edge_geometry=geom_xy,
                         oneway=np.array(seg_oneway, dtype=bool), to_latlon=projection.to_latlon, name=name)
     stats["road_segments"] = roads.n_edges
-    stats["junctions"] = int(len(roads.junction_xy()))
+    stats["junctions"] = len(roads.junction_xy())
     return roads, projection, stats
 
 
@@ -480,11 +480,10 @@ def osm_to_xml(source: str | os.PathLike[str], target: str | os.PathLike[str], b
                 need.update(nd.ref for nd in obj.nodes)
         if not ways:
             raise DataError(f"{source}: no complete highway or building way" + (f" in bbox {bbox}" if bbox else ""))
-        with atomic_path(target, suffix=".osm") as tmp:
-            with osmium.SimpleWriter(str(tmp), overwrite=True) as writer:
-                for obj in osmium.FileProcessor(str(source), osmium.osm.NODE | osmium.osm.WAY):
-                    if obj.id in (need if obj.is_node() else ways):
-                        writer.add(obj)
+        with atomic_path(target, suffix=".osm") as tmp, osmium.SimpleWriter(str(tmp), overwrite=True) as writer:
+            for obj in osmium.FileProcessor(str(source), osmium.osm.NODE | osmium.osm.WAY):
+                if obj.id in (need if obj.is_node() else ways):
+                    writer.add(obj)
     except RuntimeError as exc:  # libosmium reports corrupt/unknown input as RuntimeError
         raise DataError(f"{source}: not a readable OSM file ({exc})") from exc
     return target

@@ -14,7 +14,6 @@ from maps.errors import DataError
 from maps.networkx_io import osm_map_from_osmnx, osm_to_xml
 from maps.osm import read_osm
 from maps.plot import pattern_histogram
-from maps.roads import Buildings
 from maps.synthetic import synthetic_city
 
 from _osm_extracts import DLAT, DLON, LAT0, LON0, crossing_xml

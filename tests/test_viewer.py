@@ -33,16 +33,16 @@ def route(city):
 
 
 def _embedded(html: str) -> dict:
-    m = re.search(r'<script id="trial-data" type="application/json">(.*?)</script>', html, re.S)
+    m = re.search(r'<script id="trial-data" type="application/json">(.*?)</script>', html, re.DOTALL)
     assert m is not None
     return json.loads(m.group(1))
 
 
 def test_page_is_self_contained_and_capped(city, route) -> None:
-    graph, base = city
+    _, base = city
     view, _ = route
     html = render_trial_html(view, base, max_posterior=50)
-    assert not re.search(r"(https?:)?//[a-z0-9.-]+\.[a-z]{2,}/", html, re.I)  # no URL to fetch anything from
+    assert not re.search(r"(https?:)?//[a-z0-9.-]+\.[a-z]{2,}/", html, re.IGNORECASE)  # no URL to fetch anything from
     assert "<link" not in html and "src=" not in html and "@import" not in html
     data = _embedded(html)  # "</script>" in the info was escaped: the JSON still parses whole
     assert data["info"]["note"] == "</script> is escaped"
@@ -144,7 +144,7 @@ def test_page_in_headless_chromium(tmp_path: Path, browser, city, route) -> None
     from PIL import Image
     from selenium.webdriver.common.keys import Keys
 
-    graph, base = city
+    _, base = city
     view, _ = route
     page = tmp_path / "trial.html"
     write_trial_html(page, view, base)
