@@ -402,6 +402,16 @@ def smooth_track(inputs: Iterable[StepInput], causal: bool = True, **smoother_op
         to ``lag`` later observations (a delayed, better estimate).
     **smoother_options
         Passed to :class:`FixedLagSmoother`.
+
+    Examples
+    --------
+    A walk east whose modes are 6 m off along the road at every other step:
+
+    >>> steps = [StepInput(xy=[12.0 * k + (6.0 if k % 2 else 0.0), 0.0], road_heading_deg=90.0,
+    ...                    odometry_m=None if k == 0 else 12.0) for k in range(8)]
+    >>> track = smooth_track(steps, causal=False, lag=5)
+    >>> bool(abs(track[4, 0] - 48.0) < 3.0)
+    True
     """
     smoother = FixedLagSmoother(**smoother_options)  # type: ignore[arg-type]
     out: list[np.ndarray] = []

@@ -274,3 +274,23 @@ def test_bad_steps():
         sm.add(StepInput(xy=[0.0, 10.0], road_heading_deg=0.0, odometry_m=-1.0))
     with pytest.raises(DataError, match="inputs"):
         smooth_track([])
+
+
+def test_lag_study_runs_and_delayed_refinement_helps(tmp_path):
+    from evaluation.studies.smoother_lag import main
+
+    assert main(["--walks", "3", "--steps", "20", "--json", str(tmp_path / "s.json"), "--quiet"]) == 0
+    import json
+
+    result = json.loads((tmp_path / "s.json").read_text())
+    for case in result["cases"]:
+        assert case["delayed"][-1]["rms_along_m"] <= case["causal"][-1]["rms_along_m"]
+        if case["rho"] == 0.0:  # independent mode errors: a clear gain; correlated ones: little (see the study)
+            assert case["causal"][-1]["rms_along_m"] < 0.7 * case["raw"]["rms_along_m"]
+
+
+def test_filter_fed_study_runs(tmp_path):
+    from evaluation.studies.smoother_on_filter import main
+
+    assert main(["--routes", "2", "--accuracy", "0.9", "--json", str(tmp_path / "f.json")]) == 0
+    assert (tmp_path / "f.json").stat().st_size > 0

@@ -1,0 +1,117 @@
+"""Study: the fixed-lag smoother fed by a real filter's output, on the project's synthetic dense city.
+
+:mod:`evaluation.studies.smoother_lag` measures the smoother on simulated
+modes with independent errors. Here the modes come from the dense histogram
+filter itself (virtual users of :func:`evaluation.simulate.dense_sequences`,
+bits at ``--accuracy``, lr turns, 10 % odometry): the best mode's mean
+position and the heading of its head state, every step counted as dominant
+(the filter's run does not expose its mode probability yet), the measured
+odometry. Scored with :func:`evaluation.trial.score_estimates`: the filter's
+estimate, the smoothed estimate as it arrives (causal, comparable step for
+step) and each step's last refinement (delayed by up to ``lag`` observations).
+
+Run::
+
+    python -m evaluation.studies.smoother_on_filter --json smoother_on_filter.json
+
+It uses the dense filter API of ``mapfilter.dense`` as it stands before the
+one-filter redesign; adapt :func:`filter_runs` when that lands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from typing import Any
+
+import numpy as np
+
+from evaluation.trial import TrialSequence, score_estimates
+from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
+from maps.atomic import write_json
+
+LAGS = (1, 5, 10, 20)
+
+
+def filter_runs(accuracy: float, n_routes: int, seed: int) -> tuple[Any, list[TrialSequence], list[Any]]:
+    """The synthetic dense city, its virtual users and the histogram filter's runs on them."""
+    from evaluation.simulate import dense_sequences
+    from mapfilter.dense import DenseHistogramFilter
+    from mapfilter.odometry import OdometryMotion
+    from maps.synthetic import synthetic_city
+    from observation_models.bsd import BSDModel
+
+    graph = synthetic_city(seed=2, spacing=2.0)
+    seqs = dense_sequences(graph, n_routes, 40, np.random.default_rng(seed), accuracy=accuracy, turn_mode="lr",
+                           turn_threshold=60.0, odometry_noise=0.1)
+    filt = DenseHistogramFilter(graph, OdometryMotion(graph, max_distance_m=30.0), BSDModel(accuracy), "lr", 60.0)
+    return graph, seqs, [filt.run(s.bits, s.odometry_m, s.turns) for s in seqs]
+
+
+def smooth_runs(graph: Any, seqs: list[TrialSequence], runs: list[Any], lag: int
+                ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """(causal, delayed) smoothed lat/lon tracks of every run."""
+    frame = LocalFrame(tuple(np.mean(graph.latlon, axis=0)))
+    causal, delayed = [], []
+    for run, seq in zip(runs, seqs):
+        sm = FixedLagSmoother(lag=lag, origin_latlon=frame.origin_latlon)
+        xy = frame.to_xy(run.estimate_latlon)
+        now: list[np.ndarray] = []
+        late: list[np.ndarray] = []
+        for k in range(len(xy)):
+            res = sm.add(StepInput(xy=xy[k], road_heading_deg=float(graph.heading[run.estimate_state[k]]),
+                                   odometry_m=None if k == 0 else float(seq.odometry_m[k - 1])))
+            now.append(res.latlon)
+            late.append(res.latlon)
+            for j, p in zip(res.window_steps, res.window_latlon):
+                late[int(j)] = p
+        causal.append(np.array(now))
+        delayed.append(np.array(late))
+    return causal, delayed
+
+
+def _digest(summary: dict[str, Any]) -> dict[str, Any]:
+    w5 = np.asarray(summary["within_5m"])
+    along = np.array([np.nan if v is None else v for v in summary["median_along_road_near_m"]])
+    return {"within_5m_mean_L10_40": round(float(w5[9:].mean()), 4), "within_5m_L20": summary["within_5m"][19],
+            "within_5m_L40": summary["within_5m"][39],
+            "median_along_road_near_m_mean_L10_40": round(float(np.mean(along[9:][np.isfinite(along[9:])])), 3),
+            "at_route_length": summary["at_route_length"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75])
+    p.add_argument("--routes", type=int, default=40)
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--json", required=True)
+    args = p.parse_args(argv)
+    if args.routes < 1 or not all(0.5 < a < 1 for a in args.accuracy):
+        p.error("--routes must be >= 1 and every --accuracy in (0.5, 1)")
+    t0 = time.perf_counter()
+    out: dict[str, Any] = {"routes": args.routes, "seed": args.seed, "lags": list(LAGS), "cases": []}
+    for acc in args.accuracy:
+        graph, seqs, runs = filter_runs(acc, args.routes, args.seed)
+        filtered = _digest(score_estimates([r.estimate_latlon for r in runs], seqs).summary)
+        case: dict[str, Any] = {"accuracy": acc, "filtered": filtered, "causal": [], "delayed": []}
+        print(f"accuracy {acc:g}: filter within 5 m, mean over L=10..40 {100 * filtered['within_5m_mean_L10_40']:.1f} "
+              f"%, L=40 {100 * filtered['within_5m_L40']:.1f} %, median |along| (≤ 25 m) "
+              f"{filtered['median_along_road_near_m_mean_L10_40']:.2f} m")
+        for lag in LAGS:
+            causal, delayed = smooth_runs(graph, seqs, runs, lag)
+            c, d = (_digest(score_estimates(t, seqs).summary) for t in (causal, delayed))
+            case["causal"].append(c)
+            case["delayed"].append(d)
+            print(f"  lag {lag:>2}: as it arrives {100 * c['within_5m_mean_L10_40']:.1f} % / L=40 "
+                  f"{100 * c['within_5m_L40']:.1f} % / along {c['median_along_road_near_m_mean_L10_40']:.2f} m; "
+                  f"last refinement {100 * d['within_5m_mean_L10_40']:.1f} % / along "
+                  f"{d['median_along_road_near_m_mean_L10_40']:.2f} m")
+        out["cases"].append(case)
+    out["seconds"] = round(time.perf_counter() - t0, 1)
+    write_json(args.json, out)
+    print(f"  {out['seconds']:.1f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
