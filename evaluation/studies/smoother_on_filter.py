@@ -10,9 +10,17 @@ odometry. Scored with :func:`evaluation.trial.score_estimates`: the filter's
 estimate, the smoothed estimate as it arrives (causal, comparable step for
 step) and each step's last refinement (delayed by up to ``lag`` observations).
 
+With ``--dataset`` and ``--osm`` the filter runs instead on a StreetLearn
+area's published test routes localised on the dense OSM map, as ``mapfilter
+trial`` does (CNN bits, lr turns, q for every bit, 10 % odometry); the truth
+heading is then the panoramas' own heading.
+
 Run::
 
     python -m evaluation.studies.smoother_on_filter --json smoother_on_filter.json
+    python -m evaluation.studies.smoother_on_filter --json ws.json --routes 100 \
+        --dataset ../shared/data/streetlearn/wallstreet5k \
+        --osm ../shared/data/osm/manhattan_lower_financial_district.osm.pbf
 
 It uses the dense filter API of ``mapfilter.dense`` as it stands before the
 one-filter redesign; adapt :func:`filter_runs` when that lands.
@@ -48,6 +56,32 @@ def filter_runs(accuracy: float, n_routes: int, seed: int) -> tuple[Any, list[Tr
     return graph, seqs, [filt.run(s.bits, s.odometry_m, s.turns) for s in seqs]
 
 
+def trial_runs(dataset: str, osm: str, q: float, n_routes: int, seed: int) -> tuple[Any, list[TrialSequence],
+                                                                                  list[Any]]:
+    """A StreetLearn area's test routes on its dense OSM map, filtered as ``mapfilter trial`` does."""
+    from dataclasses import replace
+
+    from evaluation.trial_data import default_cache_dir, dense_map, streetlearn_sequences
+    from mapfilter.dense import DenseHistogramFilter
+    from mapfilter.odometry import OdometryMotion
+    from maps.errors import DataError
+    from maps.streetlearn import StreetLearnArea
+    from observation_models.bsd import ConfusionBSDModel
+
+    area = StreetLearnArea(dataset)
+    if area.latlon is None:
+        raise DataError(f"{area.folder}: the study needs coords.csv")
+    dense = dense_map(area.latlon, osm, 2.0, 30.0, default_cache_dir(), progress=False)
+    routes = streetlearn_sequences(area, "bsd:resnet18", dense, "lr", 60.0, 0.1, np.random.default_rng(seed),
+                                   n_routes)
+    seqs = [replace(s, truth_heading_deg=area.graph.heading[area.test_routes[r]])
+            for s, r in zip(routes.sequences, routes.route_ids)]
+    longest = max(float(s.odometry_m.max(initial=0.0)) for s in seqs)
+    motion = OdometryMotion(dense.graph, max_distance_m=longest * 1.3 + 6.0)
+    filt = DenseHistogramFilter(dense.graph, motion, ConfusionBSDModel(np.full(4, q), np.full(4, q)), "lr", 60.0)
+    return dense.graph, seqs, [filt.run(s.bits, s.odometry_m, s.turns) for s in seqs]
+
+
 def smooth_runs(graph: Any, seqs: list[TrialSequence], runs: list[Any], lag: int
                 ) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """(causal, delayed) smoothed lat/lon tracks of every run."""
@@ -81,17 +115,26 @@ def _digest(summary: dict[str, Any]) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75])
+    p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75],
+                   help="simulated bit accuracy (synthetic) or the model's q (--dataset)")
     p.add_argument("--routes", type=int, default=40)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--dataset", help="StreetLearn area folder: run on its test routes instead")
+    p.add_argument("--osm", help="OpenStreetMap extract of --dataset")
     p.add_argument("--json", required=True)
     args = p.parse_args(argv)
     if args.routes < 1 or not all(0.5 < a < 1 for a in args.accuracy):
         p.error("--routes must be >= 1 and every --accuracy in (0.5, 1)")
+    if (args.dataset is None) != (args.osm is None):
+        p.error("--dataset and --osm go together")
     t0 = time.perf_counter()
-    out: dict[str, Any] = {"routes": args.routes, "seed": args.seed, "lags": list(LAGS), "cases": []}
+    out: dict[str, Any] = {"routes": args.routes, "seed": args.seed, "lags": list(LAGS),
+                           "data": args.dataset or "synthetic city (seed 2, 2 m)", "cases": []}
     for acc in args.accuracy:
-        graph, seqs, runs = filter_runs(acc, args.routes, args.seed)
+        if args.dataset:
+            graph, seqs, runs = trial_runs(args.dataset, args.osm, acc, args.routes, args.seed)
+        else:
+            graph, seqs, runs = filter_runs(acc, args.routes, args.seed)
         filtered = _digest(score_estimates([r.estimate_latlon for r in runs], seqs).summary)
         case: dict[str, Any] = {"accuracy": acc, "filtered": filtered, "causal": [], "delayed": []}
         print(f"accuracy {acc:g}: filter within 5 m, mean over L=10..40 {100 * filtered['within_5m_mean_L10_40']:.1f} "
