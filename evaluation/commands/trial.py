@@ -10,7 +10,7 @@ import numpy as np
 
 from evaluation.evaluate import default_turn_threshold
 from evaluation.model_specs import load_models
-from evaluation.trial import localise_sequence, score
+from evaluation.trial import format_scores, localise_sequence, score, score_estimates, smooth_run
 from evaluation.trial_data import default_cache_dir, dense_map, labelled_bits, streetlearn_sequences
 from evaluation.trial_plots import plot_trial
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
@@ -143,9 +143,16 @@ def run(args: argparse.Namespace) -> int:
     runs = [localise_sequence(filt, s) for s in tqdm(routes.sequences, desc=f"trial ({args.method})", unit="route",
                                                       disable=args.quiet)]
     filtering = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    compass = (1, args.compass) if args.compass else None  # the compass is the first simulated observation
+    heading_change = (len(sim_between) - len(users_between) - 1, args.heading_change) if args.heading_change else None
+    for run, seq in tqdm(list(zip(runs, routes.sequences)), desc="smoothing", unit="route", disable=args.quiet):
+        run.smoothed_latlon = smooth_run(run, seq, dense.graph, 0, compass, heading_change)
+    smoothing = time.perf_counter() - t1
     scores = score(runs, routes.sequences)
     errors, travelled = scores.pop("errors_m"), scores.pop("travelled_m")
     scores.pop("localised_at_m")
+    smoothed_errors = score_estimates([r.smoothed_latlon for r in runs], routes.sequences).errors_m
     payload = {
         "dataset": area.name, "osm": str(args.osm), "method": args.method, "spacing_m": args.spacing,
         "n_routes": len(routes.sequences), **scores,
@@ -166,25 +173,23 @@ def run(args: argparse.Namespace) -> int:
                 "seconds_to_build": round(dense.seconds_to_build, 2)},
         "reinitialised": int(sum(r.reinitialised for r in runs)),
         "seconds_filtering": round(filtering, 2), "seconds_per_route": round(filtering / len(runs), 4),
+        "seconds_smoothing": round(smoothing, 2),
+        "smoother": "fixed-lag metric smoother (gtsam), causal estimate; on while the best mode holds >= 50 %",
         "seconds_total": round(time.perf_counter() - t_start, 2),
     }
     write_json(args.json, payload)
     if args.plot:
-        plot_trial(errors, travelled, payload, args.plot)
+        plot_trial(errors, travelled, payload, args.plot, smoothed_errors=smoothed_errors)
     _print(payload)
     return 0
 
 
 def _print(p: dict) -> None:
-    steps = [s for s in (10, 20, 40) if s <= len(p["route_length"])]
     print(f"{p['dataset']} on {Path(p['osm']).name} · {p['method']} · {p['spacing_m']:g} m map "
           f"({p['map']['n_states']} states) · turns {p['turns']} · {p['n_routes']} routes "
           f"({p['routes_skipped_outside_extract']} outside the extract skipped)")
-    print("  within 5 m (%) at L=" + ", ".join(f"{s}: {100 * p['within_5m'][s - 1]:.1f}" for s in steps))
-    print("  median error (m) at L=" + ", ".join(f"{s}: {p['median_error_m'][s - 1]:.1f}" for s in steps))
-    d = p["distance_to_localise_m"]
-    print(f"  distance travelled to localise: p50 {d['p50']} m, p80 {d['p80']} m "
-          f"({100 * d['localised_share']:.1f} % of routes ever localised)")
+    for line in format_scores(p):
+        print(line)
     far = p["panoramas_far_from_road"]
     print(f"  panoramas > 15 m from any road: {far['count']} of {far['of']} (max {far['max_m']} m)")
     print(f"  {p['seconds_per_route']:.3f} s per route, {p['seconds_total']:.1f} s in all")
