@@ -8,6 +8,7 @@ import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -18,7 +19,7 @@ from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea
 from maps.turns import route_turns
 
-_CACHE_VERSION = 1
+_CACHE_VERSION = 2  # 2: raw junction distances searched to 100 m; map-definition options in the key
 OFF_ROAD_M = 15.0
 
 
@@ -54,12 +55,19 @@ class DenseMap:
 
 def dense_map(latlon: np.ndarray, osm_path: str | Path, spacing: float, radius: float = 30.0,
               cache_dir: str | Path | None = None, margin_m: float = 150.0, progress: bool = True,
-              network: str = "drive", two_way: bool = False) -> DenseMap:
+              network: str = "drive", two_way: bool = False, *, extra_highways: tuple[str, ...] = (),
+              sidewalks: bool = True, junctions: str = "degree", junction_turn_deg: float = 10.0,
+              **bsd_options: Any) -> DenseMap:
     """Build (or load from the cache) the dense map of the extract around ``latlon``.
 
-    ``network`` picks the roads (see :data:`maps.osm.NETWORK_HIGHWAYS`);
-    ``two_way`` lets every road be travelled both ways (a pedestrian, or a
-    map whose one-way tags are newer than the observations).
+    ``network``, ``extra_highways`` and ``sidewalks`` pick the roads (see
+    :func:`maps.osm.read_osm`); ``two_way`` lets every road be travelled both
+    ways (a pedestrian, or a map whose one-way tags are newer than the
+    observations); ``junctions`` / ``junction_turn_deg`` say which road nodes are
+    junctions (:meth:`maps.roads.RoadNetwork.junction_mask`); ``bsd_options``
+    go to :func:`maps.bsd.compute_bsd` (e.g. ``ray_length_m``,
+    ``junction_radius_m``). Every option is part of the cache key and of the
+    graph's ``source``.
 
     Raises
     ------
@@ -84,19 +92,26 @@ def dense_map(latlon: np.ndarray, osm_path: str | Path, spacing: float, radius: 
     if box[0] >= box[2] or box[1] >= box[3] or not _inside(latlon, extent).any():
         raise DataError(f"{osm_path}: the extract {extent} does not overlap the dataset's locations {want}")
     st = osm_path.stat()
+    extra = tuple(sorted(str(h) for h in extra_highways))
+    options = {"network": network, "two_way": bool(two_way), "extra_highways": list(extra),
+               "sidewalks": bool(sidewalks), "junctions": junctions, "junction_turn_deg": float(junction_turn_deg),
+               **{k: bsd_options[k] for k in sorted(bsd_options)}}
     key = json.dumps([_CACHE_VERSION, str(osm_path.resolve()), st.st_size, int(st.st_mtime), [round(v, 6) for v in box],
-                      float(spacing), float(radius), network, bool(two_way)])
+                      float(spacing), float(radius), options])
     digest = hashlib.sha1(key.encode()).hexdigest()[:16]
     cache = None if cache_dir is None else Path(cache_dir) / f"dense-{osm_path.name.split('.')[0]}-{digest}.npz"
     if cache is not None and cache.is_file():
         return DenseMap(graph=LocationGraph.load(cache), extent=extent, cache_file=cache, seconds_to_build=0.0)
     t0 = time.perf_counter()
-    osm = read_osm(osm_path, bbox=box, network=network)
+    osm = read_osm(osm_path, bbox=box, network=network, extra_highways=extra, sidewalks=sidewalks)
     roads = dataclasses.replace(osm.roads, oneway=np.zeros_like(osm.roads.oneway)) if two_way else osm.roads
+    roads_text = f"network={network}" + (f" extra_highways={','.join(extra)}" if extra else "") + \
+        ("" if sidewalks else " sidewalks=False") + (" two_way=True" if two_way else "")
     graph = build_location_graph(roads, osm.buildings, spacing=spacing, radius=radius,
                                  name=f"{osm_path.name.split('.')[0]}-dense{spacing:g}m",
-                                 source=f"{osm_path} bbox={box} spacing={spacing:g} radius={radius:g}",
-                                 progress=progress)
+                                 source=f"{osm_path} bbox={box} {roads_text}",
+                                 progress=progress, junctions=junctions, junction_turn_deg=junction_turn_deg,
+                                 **bsd_options)
     seconds = time.perf_counter() - t0
     if cache is not None:
         graph.save(cache)

@@ -47,7 +47,8 @@ def junction_distance_errors(ours: dict[str, np.ndarray], published: dict[str, n
 
 
 def validate_bsd(dataset: str | os.PathLike[str], osm: str | os.PathLike[str] | OsmMap, radius: float = 30.0,
-                 margin_m: float | None = None, n_examples: int = 5, **bsd_options: Any) -> dict[str, Any]:
+                 margin_m: float | None = None, n_examples: int = 5, junctions: str = "degree",
+                 junction_turn_deg: float = 10.0, **bsd_options: Any) -> dict[str, Any]:
     """Compute our BSD at every StreetLearn location inside the extract and compare with the published bits.
 
     Parameters
@@ -55,7 +56,8 @@ def validate_bsd(dataset: str | os.PathLike[str], osm: str | os.PathLike[str] | 
     dataset
         StreetLearn area folder (``graph.mat``, ``coords.csv``, ``bsd_<net>.mat``).
     osm
-        The OSM extract (path or an already read :class:`maps.osm.OsmMap`).
+        The OSM extract (path, read with the default driving network, or an
+        already read :class:`maps.osm.OsmMap`, e.g. with another network).
     radius
         BSD radius (metres).
     margin_m
@@ -63,6 +65,8 @@ def validate_bsd(dataset: str | os.PathLike[str], osm: str | os.PathLike[str] | 
         the whole search disc is covered by data).
     n_examples
         Disagreements listed per bit.
+    junctions, junction_turn_deg
+        Which road nodes are junctions (:meth:`maps.roads.RoadNetwork.junction_mask`).
     **bsd_options
         Passed to :func:`maps.bsd.compute_bsd`.
 
@@ -84,7 +88,8 @@ def validate_bsd(dataset: str | os.PathLike[str], osm: str | os.PathLike[str] | 
     if idx.size == 0:
         raise DataError(f"{dataset}: no location lies inside the extract {m.extent} (margin {margin:g} m)")
     xy = m.projection.to_xy(g.latlon[idx])
-    ours, raw = compute_bsd(xy, g.heading[idx], m.roads.junction_xy(), m.buildings, radius=radius, **bsd_options)
+    junction_xy = m.roads.junction_xy(definition=junctions, turn_deg=junction_turn_deg)
+    ours, raw = compute_bsd(xy, g.heading[idx], junction_xy, m.buildings, radius=radius, **bsd_options)
     pub = g.bsd[idx]
     pub_raw = {k: v[idx] for k, v in g.raw.items()}
     agree = (ours == pub).mean(axis=0)
@@ -95,12 +100,15 @@ def validate_bsd(dataset: str | os.PathLike[str], osm: str | os.PathLike[str] | 
     return {
         "dataset": str(dataset),
         "osm": m.source,
+        "roads": m.selection,
         "n_locations": int(idx.size),
         "n_total": int(g.n_states),
         "n_outside": int(g.n_states - idx.size),
         "margin_m": margin,
         "radius_m": radius,
         "bsd_options": {k: v for k, v in bsd_options.items()},
+        "junctions": junctions,
+        "junction_turn_deg": junction_turn_deg,
         "bit_names": list(BSD_BIT_NAMES),
         "agreement": [float(a) for a in agree],
         "all_bits_agreement": float(np.all(ours == pub, axis=1).mean()),

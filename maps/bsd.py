@@ -5,11 +5,13 @@ layout and ray parameters follow the published StreetLearn BSD code):
 
 * Quadrants about the heading h (compass degrees): front ``h ± 45°``, right
   ``h + 45° … h + 135°``, back ``h + 180° ± 45°``, left ``h + 225° … h + 315°``.
-* **Junction bits** (front, back): a junction (a road node joining at least
-  three segments) lies in that quadrant at a distance ``d`` with
-  ``min_junction_m <= d <= radius``. The raw measurement is the distance to
-  the nearest junction in the quadrant, searched up to ``junction_search_m``
-  (NaN if none).
+* **Junction bits** (front, back): a junction (by default a road node joining
+  at least three segments; see :meth:`maps.roads.RoadNetwork.junction_mask`)
+  lies in that quadrant at a distance ``d`` with
+  ``min_junction_m <= d <= junction_radius_m`` (default ``radius``). The raw
+  measurement is the distance to the nearest junction in the quadrant,
+  searched up to ``junction_search_m`` (default 100 m, so a junction 32 m
+  ahead and one 80 m ahead stay distinguishable; NaN if none).
 * **Gap bits** (right, left): rays every ``ray_step_deg`` across the side
   quadrant, boundaries included (46 rays at 2°), each cast up to ``radius``
   (``ray_length_m``)
@@ -37,6 +39,7 @@ from maps.errors import DataError
 from maps.location_graph import BACK_JUNCTION, FRONT_JUNCTION, LEFT_GAP, RIGHT_GAP
 from maps.roads import Buildings
 
+JUNCTION_SEARCH_M = 100.0  # default reach of the raw junction distances (the bits use the BSD radius)
 RAW_KEYS: tuple[str, ...] = ("dist_front_junction_m", "dist_back_junction_m", "gap_run_max_right",
                              "gap_run_max_left", "free_rays_right", "free_rays_left",
                              "building_dist_min_right", "building_dist_min_left")
@@ -286,7 +289,7 @@ def compute_bsd(xy: np.ndarray, heading: np.ndarray, junction_xy: np.ndarray, bu
                 radius: float = 30.0, ray_step_deg: float = 2.0, min_gap_rays: int = 3,
                 max_gap_rays: int | None = None, depth_jump_m: float | None = None, touch_tol_m: float = 0.5,
                 min_junction_m: float = 1.0, junction_search_m: float | None = None,
-                ray_length_m: float | None = None, progress: bool = False,
+                ray_length_m: float | None = None, junction_radius_m: float | None = None, progress: bool = False,
                 ) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """BSD bits of every state, bit order [front junction, right gap, back junction, left gap].
 
@@ -318,10 +321,14 @@ def compute_bsd(xy: np.ndarray, heading: np.ndarray, junction_xy: np.ndarray, bu
     min_junction_m
         Junctions nearer than this are ignored.
     junction_search_m
-        How far to look for the raw junction distances (default ``3 * radius``).
+        How far to look for the raw junction distances (default
+        :data:`JUNCTION_SEARCH_M`, or the junction radius if that is larger).
     ray_length_m
         Length of the gap rays (default ``radius``; the published StreetLearn
         code cast them to its 35 m search circle).
+    junction_radius_m
+        A junction bit is 1 when a junction lies in the quadrant within this
+        distance (default ``radius``).
     progress
         Show a progress bar over blocks of states.
 
@@ -351,18 +358,24 @@ def compute_bsd(xy: np.ndarray, heading: np.ndarray, junction_xy: np.ndarray, bu
     ray_len = float(radius if ray_length_m is None else ray_length_m)
     if not np.isfinite(ray_len) or ray_len <= 0:
         raise DataError(f"ray_length_m {ray_length_m!r}: expected a positive distance in metres")
+    j_radius = float(radius if junction_radius_m is None else junction_radius_m)
+    if not np.isfinite(j_radius) or j_radius <= 0:
+        raise DataError(f"junction_radius_m {junction_radius_m!r}: expected a positive distance in metres")
     if min_gap_rays < 1:
         raise DataError(f"min_gap_rays {min_gap_rays!r}: expected at least 1")
     n = xy.shape[0]
     n_side = int(round(90.0 / ray_step_deg)) + 1
     max_run = n_side - 2 if max_gap_rays is None else int(max_gap_rays)
-    search = 3.0 * radius if junction_search_m is None else float(junction_search_m)
+    search = max(JUNCTION_SEARCH_M, j_radius) if junction_search_m is None else float(junction_search_m)
+    if not np.isfinite(search) or search < j_radius:
+        raise DataError(f"junction_search_m {junction_search_m!r}: expected a distance >= the junction radius "
+                        f"{j_radius:g} m")
     junction_xy = np.asarray(junction_xy, dtype=np.float64).reshape(-1, 2)
 
     bits = np.zeros((n, 4), dtype=np.uint8)
     front, back = junction_distances(xy, heading, junction_xy, search, min_junction_m)
-    bits[:, FRONT_JUNCTION] = np.nan_to_num(front, nan=np.inf) <= radius
-    bits[:, BACK_JUNCTION] = np.nan_to_num(back, nan=np.inf) <= radius
+    bits[:, FRONT_JUNCTION] = np.nan_to_num(front, nan=np.inf) <= j_radius
+    bits[:, BACK_JUNCTION] = np.nan_to_num(back, nan=np.inf) <= j_radius
 
     seg, owner, ring_ptr = building_edges(buildings)
     side_raw = np.zeros((n, 6))

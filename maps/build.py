@@ -14,7 +14,8 @@ from maps.sampling import sample_locations
 
 def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: float = 10.0, radius: float = 30.0,
                          allow_uturns: bool = False, uturn_at_dead_ends: bool = True, name: str | None = None,
-                         source: str = "", progress: bool = False, **bsd_options: Any) -> LocationGraph:
+                         source: str = "", progress: bool = False, junctions: str = "degree",
+                         junction_turn_deg: float = 10.0, **bsd_options: Any) -> LocationGraph:
     """Sample states every ``spacing`` metres and label each with its BSD.
 
     Parameters
@@ -33,6 +34,9 @@ def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: floa
         Provenance string stored in the graph; the parameters are appended.
     progress
         Show progress bars on the slow steps.
+    junctions, junction_turn_deg
+        Which road nodes are junctions (``definition`` and ``turn_deg`` of
+        :meth:`maps.roads.RoadNetwork.junction_mask`; default: degree >= 3).
     **bsd_options
         Further keyword arguments of :func:`maps.bsd.compute_bsd`.
 
@@ -43,13 +47,17 @@ def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: floa
         and ``direction`` of each state, and ``latlon`` when ``roads.to_latlon`` is set.
     """
     states = sample_locations(roads, spacing, allow_uturns=allow_uturns, uturn_at_dead_ends=uturn_at_dead_ends)
-    bits, raw = compute_bsd(states.xy, states.heading, roads.junction_xy(), buildings, radius=radius,
+    junction_xy = roads.junction_xy(definition=junctions, turn_deg=junction_turn_deg)
+    bits, raw = compute_bsd(states.xy, states.heading, junction_xy, buildings, radius=radius,
                             progress=progress, **bsd_options)
     raw = dict(raw)
     raw["edge_id"] = states.edge_id.astype(np.float64)
     raw["offset_m"] = states.offset_m
     raw["direction"] = states.direction.astype(np.float64)
     params = f"spacing={spacing:g} radius={radius:g} allow_uturns={allow_uturns}"
+    if junctions != "degree":
+        params += f" junctions={junctions}" + (f" junction_turn_deg={junction_turn_deg:g}"
+                                               if junctions == "degree+turn" else "")
     if bsd_options:
         params += " " + " ".join(f"{k}={v}" for k, v in sorted(bsd_options.items()))
     return LocationGraph(xy=states.xy, heading=states.heading, succ_indptr=states.succ_indptr,

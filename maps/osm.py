@@ -7,9 +7,13 @@ through osmnx and the Overpass API (:func:`read_place`, needs internet).
 
 Roads: ways whose ``highway`` value belongs to the chosen network
 (:data:`NETWORK_HIGHWAYS`; ``"drive"`` by default, ``"walk"`` for footways
-too), cut into segments at every node shared by two or more ways (and at way
+too; ``extra_highways`` adds classes, e.g. ``pedestrian``, and
+``sidewalks=False`` leaves out the footways mapped along or across a street),
+cut into segments at every node shared by two or more ways (and at way
 ends), so a node's degree is the number of segments meeting there and a
-*junction* is a node of degree ≥ 3. ``oneway`` is honoured for driving only.
+*junction* is by default a node of degree ≥ 3 (see
+:meth:`maps.roads.RoadNetwork.junction_mask` for the others; each segment
+keeps its street name and road class). ``oneway`` is honoured for driving only.
 
 Buildings: outer rings of ``building=*`` closed ways and multipolygon
 relations (pyosmium's area assembler). Ways cut open at the extract edge, or
@@ -28,6 +32,7 @@ import logging
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
@@ -48,6 +53,8 @@ NETWORK_HIGHWAYS: dict[str, frozenset[str]] = {
                       + ("service", "pedestrian", "footway", "path", "steps", "track", "cycleway", "corridor")),
 }
 _NO_ACCESS = frozenset(("no", "private"))
+# footways that are part of a street (drawn beside or across it), not ways of their own
+SIDEWALK_FOOTWAYS = frozenset(("sidewalk", "crossing", "traffic_island"))
 _SKIP_SERVICE = frozenset(("parking", "parking_aisle", "driveway", "private", "emergency_access"))
 BBox = tuple[float, float, float, float]  # west, south, east, north (degrees)
 
@@ -109,6 +116,8 @@ class OsmMap:
         file header's box, else the extent of the roads and buildings read.
     source
         The file or place read.
+    selection
+        Which ways were read as roads (network, extra classes, sidewalks).
     """
 
     roads: RoadNetwork
@@ -118,6 +127,7 @@ class OsmMap:
     stats: dict[str, int] = field(default_factory=dict)
     source: str = ""
     extent: BBox | None = None
+    selection: str = ""
 
     def contains(self, latlon: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
         """(n,) bool: points inside :attr:`extent` by at least ``margin_m`` metres."""
@@ -162,9 +172,39 @@ def check_bbox(bbox: BBox) -> BBox:
     return (w, s, e, n)
 
 
-def _is_road(tags: Any, network: str) -> bool:
+@dataclass(frozen=True)
+class _Selection:
+    """Which ways are roads: the network's classes and rules, plus extra classes (walking rules)."""
+
+    network: str = "drive"
+    extra: frozenset[str] = frozenset()
+    sidewalks: bool = True
+
+    def is_road(self, tags: Any) -> bool:
+        hw = tags.get("highway")
+        if tags.get("area") == "yes":
+            return False
+        if not self.sidewalks and hw == "footway" and tags.get("footway") in SIDEWALK_FOOTWAYS:
+            return False
+        if hw in NETWORK_HIGHWAYS[self.network]:
+            return _is_road(tags, self.network)
+        return hw in self.extra and _is_road(tags, "walk", check_class=False)
+
+    def oneway(self, tags: Any) -> int:
+        return _oneway(tags, self.network if tags.get("highway") in NETWORK_HIGHWAYS[self.network] else "walk")
+
+    @property
+    def label(self) -> str:
+        """E.g. ``"network=drive extra_highways=pedestrian sidewalks=False"`` (defaults left out)."""
+        text = f"network={self.network}"
+        if self.extra:
+            text += f" extra_highways={','.join(sorted(self.extra))}"
+        return text + ("" if self.sidewalks else " sidewalks=False")
+
+
+def _is_road(tags: Any, network: str, check_class: bool = True) -> bool:
     hw = tags.get("highway")
-    if hw not in NETWORK_HIGHWAYS[network]:
+    if check_class and hw not in NETWORK_HIGHWAYS[network]:
         return False
     if tags.get("area") == "yes":
         return False
@@ -207,10 +247,12 @@ class _Ways:
     runs: list[np.ndarray] = field(default_factory=list)
     oneway: list[int] = field(default_factory=list)
     lonlat: dict[int, tuple[float, float]] = field(default_factory=dict)
+    name: list[str] = field(default_factory=list)
+    highway: list[str] = field(default_factory=list)
 
 
 def _add_way(ways: _Ways, ids: np.ndarray, lonlat: np.ndarray, valid: np.ndarray, oneway: int, bbox: BBox | None,
-             stats: dict[str, int]) -> None:
+             stats: dict[str, int], name: str = "", highway: str = "") -> None:
     """Split a way into runs of consecutive usable nodes (valid location, inside bbox)."""
     ok = valid.copy()
     ok[valid] &= _inside(lonlat[valid], bbox)
@@ -227,6 +269,8 @@ def _add_way(ways: _Ways, ids: np.ndarray, lonlat: np.ndarray, valid: np.ndarray
             run = ids[a:b]
             ways.runs.append(run)
             ways.oneway.append(oneway)
+            ways.name.append(name)
+            ways.highway.append(highway)
             for i, nid in zip(range(a, b), run):
                 ways.lonlat[int(nid)] = (float(lonlat[i, 0]), float(lonlat[i, 1]))
 
@@ -241,8 +285,8 @@ def _segments(ways: _Ways, proj: LocalProjection, name: str) -> RoadNetwork:
     lonlat = np.array([ways.lonlat[int(n)] for n in uniq])
     node_xy_all = proj.to_xy(lonlat[:, ::-1])
     shared = counts >= 2  # a node used twice (two ways, or a loop) ends segments
-    eu, ev, geoms, oneway = [], [], [], []
-    for run, ow in zip(ways.runs, ways.oneway):
+    eu, ev, geoms, oneway, names, classes = [], [], [], [], [], []
+    for run, ow, nm, hw in zip(ways.runs, ways.oneway, ways.name, ways.highway):
         idx = np.fromiter((index[int(n)] for n in run), dtype=np.int64, count=len(run))
         cut = np.flatnonzero(shared[idx[1:-1]]) + 1
         bounds = np.concatenate([[0], cut, [len(idx) - 1]])
@@ -257,13 +301,15 @@ def _segments(ways: _Ways, proj: LocalProjection, name: str) -> RoadNetwork:
             ev.append(seg[-1])
             geoms.append(g)
             oneway.append(ow != 0)
+            names.append(nm)
+            classes.append(hw)
     # keep only end nodes, renumbered
     ends = np.unique(np.concatenate([eu, ev]))
     remap = np.full(len(uniq), -1, dtype=np.int64)
     remap[ends] = np.arange(len(ends))
     return RoadNetwork(node_xy=node_xy_all[ends], edge_u=remap[np.asarray(eu)], edge_v=remap[np.asarray(ev)],
                        edge_geometry=geoms, oneway=np.asarray(oneway, dtype=bool), to_latlon=proj.to_latlon,
-                       name=name)
+                       name=name, edge_name=tuple(names), edge_highway=tuple(classes))
 
 
 def _clip_rings(rings: list[np.ndarray], bbox: BBox | None, proj: LocalProjection,
@@ -315,7 +361,7 @@ def _new_stats() -> dict[str, int]:
 
 
 # ------------------------------------------------------------------------------- readers
-def _read_pbf(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
+def _read_pbf(path: Path, bbox: BBox | None, sel: _Selection, stats: dict[str, int]
               ) -> tuple[_Ways, list[np.ndarray]]:
     import osmium
 
@@ -334,13 +380,14 @@ def _read_pbf(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
                         stats["building_ways_open_dropped"] += 1
                     else:
                         n_bld_closed += 1
-                if "highway" in tags and _is_road(tags, network):
+                if "highway" in tags and sel.is_road(tags):
                     stats["road_ways"] += 1
                     ids = np.fromiter((nd.ref for nd in obj.nodes), dtype=np.int64, count=len(obj.nodes))
                     valid = np.fromiter((nd.location.valid() for nd in obj.nodes), dtype=bool, count=len(obj.nodes))
                     ll = np.array([(nd.location.lon, nd.location.lat) if v else (np.nan, np.nan)
                                    for nd, v in zip(obj.nodes, valid)], dtype=np.float64).reshape(-1, 2)
-                    _add_way(ways, ids, ll, valid, _oneway(tags, network), bbox, stats)
+                    _add_way(ways, ids, ll, valid, sel.oneway(tags), bbox, stats, tags.get("name", ""),
+                             tags.get("highway", ""))
             elif obj.is_relation():
                 if "building" in obj.tags and obj.tags.get("type") == "multipolygon":
                     n_bld_rel += 1
@@ -365,7 +412,7 @@ def _read_pbf(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
     return ways, rings
 
 
-def _read_xml(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
+def _read_xml(path: Path, bbox: BBox | None, sel: _Selection, stats: dict[str, int]
               ) -> tuple[_Ways, list[np.ndarray]]:
     """OSM XML through osmnx: the unsimplified graph gives the ways' node chains, features give buildings."""
     import warnings
@@ -379,12 +426,12 @@ def _read_xml(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
     except Exception as exc:  # osmnx/xml raise many types for bad input; all mean "unreadable"
         raise DataError(f"{path}: osmnx cannot read this OSM XML file ({exc}); "
                         "engine='osmium' reads extracts with missing nodes") from exc
-    ways = _ways_from_graph(g, network, bbox, stats)
+    ways = _ways_from_graph(g, sel, bbox, stats)
     return ways, _buildings_from_features(lambda: ox.features_from_xml(path, tags={"building": True}), str(path),
                                           stats)
 
 
-def _ways_from_graph(g: Any, network: str, bbox: BBox | None, stats: dict[str, int]) -> _Ways:
+def _ways_from_graph(g: Any, sel: _Selection, bbox: BBox | None, stats: dict[str, int]) -> _Ways:
     """Road ways of an unsimplified osmnx graph (one-way ways carry edges in travel direction only)."""
     chains: dict[Any, list[tuple[int, int]]] = {}
     tags_of: dict[Any, dict[str, Any]] = {}
@@ -399,15 +446,16 @@ def _ways_from_graph(g: Any, network: str, bbox: BBox | None, stats: dict[str, i
     for osmid, pairs in chains.items():
         data = tags_of[osmid]
         tags = {k: (v[0] if isinstance(v, list) else v) for k, v in data.items()}
-        one = bool(tags.get("oneway")) and network.startswith("drive")
-        tags["oneway"] = "yes" if one else "no"
-        if not _is_road(tags, network):
+        tags["oneway"] = "yes" if bool(tags.get("oneway")) else "no"
+        if not sel.is_road(tags):
             continue
+        one = sel.oneway(tags) != 0
         stats["road_ways"] += 1
         for chain in _chains(pairs):
             ids = np.asarray(chain, dtype=np.int64)
             ll = np.array([(g.nodes[n]["x"], g.nodes[n]["y"]) for n in chain], dtype=np.float64)
-            _add_way(ways, ids, ll, np.ones(len(ids), dtype=bool), 1 if one else 0, bbox, stats)
+            _add_way(ways, ids, ll, np.ones(len(ids), dtype=bool), 1 if one else 0, bbox, stats,
+                     str(tags.get("name", "") or ""), str(tags.get("highway", "") or ""))
     return ways
 
 
@@ -470,7 +518,8 @@ def _buildings_from_features(fetch: Any, where: str, stats: dict[str, int]) -> l
 
 
 def read_osm(path: str | os.PathLike[str], bbox: BBox | None = None, network: str = "drive",
-             name: str | None = None, engine: str = "osmium") -> OsmMap:
+             name: str | None = None, engine: str = "osmium", extra_highways: Iterable[str] = (),
+             sidewalks: bool = True) -> OsmMap:
     """Read roads and buildings of an OSM file (``.osm.pbf``, ``.osm``, ``.osm.bz2``).
 
     Parameters
@@ -489,6 +538,13 @@ def read_osm(path: str | os.PathLike[str], bbox: BBox | None = None, network: st
         assembles multipolygons) or ``"osmnx"`` for XML files (osmnx's
         ``graph_from_xml`` / ``features_from_xml``; it refuses extracts whose
         ways refer to missing nodes). Both give the same network.
+    extra_highways
+        Further ``highway`` classes read as roads on top of the network's
+        (e.g. ``("pedestrian",)``: pedestrian streets and plazas on a driving
+        map); they follow the walking rules (two-way, ``foot=no`` excluded).
+    sidewalks
+        Keep footways tagged ``footway=sidewalk|crossing|traffic_island`` (the
+        ``walk`` network has them; ``False`` keeps only footways of their own).
 
     Returns
     -------
@@ -501,8 +557,7 @@ def read_osm(path: str | os.PathLike[str], bbox: BBox | None = None, network: st
         If the file is missing, unreadable or empty, or holds no road in the bbox.
     """
     path = Path(path)
-    if network not in NETWORK_HIGHWAYS:
-        raise DataError(f"network {network!r}: expected one of {sorted(NETWORK_HIGHWAYS)}")
+    sel = _selection(network, extra_highways, sidewalks)
     if not path.is_file():
         raise DataError(f"{path}: OSM file not found")
     if path.stat().st_size == 0:
@@ -517,18 +572,31 @@ def read_osm(path: str | os.PathLike[str], bbox: BBox | None = None, network: st
     if not low.endswith((".pbf", ".osm", ".osm.bz2", ".xml", ".xml.bz2")):
         raise DataError(f"{path}: unknown OSM format; expected .osm.pbf, .osm or .osm.bz2")
     if engine == "osmnx" and not low.endswith(".pbf"):
-        ways, rings = _read_xml(path, bbox, network, stats)
+        ways, rings = _read_xml(path, bbox, sel, stats)
     else:
-        ways, rings = _read_pbf(path, bbox, network, stats)
+        ways, rings = _read_pbf(path, bbox, sel, stats)
     extent = bbox or file_bbox(path)
-    return _assemble(ways, rings, bbox, network, name, str(path), stats, extent)
+    return _assemble(ways, rings, bbox, sel, name, str(path), stats, extent)
 
 
-def _assemble(ways: _Ways, rings: list[np.ndarray], bbox: BBox | None, network: str, name: str, source: str,
+def _selection(network: str, extra_highways: Iterable[str], sidewalks: bool) -> _Selection:
+    """Check the road selection options (before anything is read)."""
+    if network not in NETWORK_HIGHWAYS:
+        raise DataError(f"network {network!r}: expected one of {sorted(NETWORK_HIGHWAYS)}")
+    if isinstance(extra_highways, str):
+        extra_highways = [h for h in extra_highways.split(",") if h]
+    extra = frozenset(str(h).strip() for h in extra_highways)
+    bad = sorted(h for h in extra if not h or not h.replace("_", "").isalnum())
+    if bad:
+        raise DataError(f"extra_highways {bad}: expected OSM highway values such as 'pedestrian'")
+    return _Selection(network=network, extra=extra - NETWORK_HIGHWAYS[network], sidewalks=bool(sidewalks))
+
+
+def _assemble(ways: _Ways, rings: list[np.ndarray], bbox: BBox | None, sel: _Selection, name: str, source: str,
               stats: dict[str, int], extent: BBox | None = None) -> OsmMap:
     if not ways.runs:
         where = f" inside bbox {bbox}" if bbox is not None else ""
-        raise DataError(f"{source}: no {network} roads found{where} (empty file, or a bbox outside the data)")
+        raise DataError(f"{source}: no {sel.network} roads found{where} (empty file, or a bbox outside the data)")
     proj = _projection(ways, bbox)
     roads = _segments(ways, proj, name)
     buildings = _clip_rings(rings, bbox, proj, stats)
@@ -541,7 +609,7 @@ def _assemble(ways: _Ways, rings: list[np.ndarray], bbox: BBox | None, network: 
         lo, hi = pts.min(axis=0), pts.max(axis=0)
         extent = (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
     return OsmMap(roads=roads, buildings=buildings, projection=proj, bbox=bbox, stats=stats, source=source,
-                  extent=extent)
+                  extent=extent, selection=sel.label)
 
 
 def _projection(ways: _Ways, bbox: BBox | None) -> LocalProjection:
@@ -552,7 +620,8 @@ def _projection(ways: _Ways, bbox: BBox | None) -> LocalProjection:
     return LocalProjection(lat0=float((lo[1] + hi[1]) / 2), lon0=float((lo[0] + hi[0]) / 2))
 
 
-def read_place(place: str, network: str = "drive", name: str | None = None) -> OsmMap:  # pragma: no cover
+def read_place(place: str, network: str = "drive", name: str | None = None, extra_highways: Iterable[str] = (),
+               sidewalks: bool = True) -> OsmMap:  # pragma: no cover
     """Download roads and buildings of a named place through osmnx (needs internet; not tested offline).
 
     The place is geocoded by Nominatim and its roads and buildings fetched from
@@ -561,8 +630,7 @@ def read_place(place: str, network: str = "drive", name: str | None = None) -> O
     """
     import osmnx as ox
 
-    if network not in NETWORK_HIGHWAYS:
-        raise DataError(f"network {network!r}: expected one of {sorted(NETWORK_HIGHWAYS)}")
+    sel = _selection(network, extra_highways, sidewalks)
     try:
         w, s, e, n = (float(v) for v in ox.geocode_to_gdf(place).total_bounds)
         bbox = check_bbox((w, s, e, n))
@@ -573,6 +641,6 @@ def read_place(place: str, network: str = "drive", name: str | None = None) -> O
         raise DataError(f"--place {place!r}: could not geocode or download it with osmnx ({exc}); "
                         "this needs internet access") from exc
     stats = _new_stats()
-    ways = _ways_from_graph(g, network, bbox, stats)
+    ways = _ways_from_graph(g, sel, bbox, stats)
     rings = _buildings_from_features(lambda: ox.features_from_bbox(bbox, tags={"building": True}), place, stats)
-    return _assemble(ways, rings, bbox, network, name or place, f"place:{place}", stats, bbox)
+    return _assemble(ways, rings, bbox, sel, name or place, f"place:{place}", stats, bbox)

@@ -7,10 +7,11 @@ import time
 
 import numpy as np
 
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition
 from maps.build import build_location_graph
-from maps.location_graph import LocationGraph
 from maps.errors import DataError
-from maps.osm import NETWORK_HIGHWAYS, parse_bbox, read_osm, read_place
+from maps.location_graph import LocationGraph
+from maps.osm import parse_bbox, read_osm, read_place
 from maps.plot import pattern_histogram, pattern_labels, plot_map
 
 NAME = "build-map"
@@ -23,12 +24,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--osm", help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
     src.add_argument("--place", help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
     p.add_argument("--bbox", help="cut to W,S,E,N (degrees)")
-    p.add_argument("--network", default="drive", choices=sorted(NETWORK_HIGHWAYS), help="which roads (default drive)")
     p.add_argument("--spacing", type=float, default=10.0, help="metres between locations along a road (default 10)")
     p.add_argument("--radius", type=float, default=30.0, help="BSD search radius in metres (default 30)")
-    p.add_argument("--ray-length", type=float, default=None, help="gap ray length in metres (default: the radius)")
-    p.add_argument("--depth-jump", type=float, default=None,
-                   help="also count a depth jump of this many metres between two non-touching buildings as a gap")
+    add_map_definition_arguments(p)
     p.add_argument("--allow-uturns", action="store_true", help="allow U-turns at every node (default: dead ends only)")
     p.add_argument("--name", help="area name stored in the map (default: the file name)")
     p.add_argument("--out", required=True, help="output map .npz")
@@ -43,21 +41,22 @@ def run(args: argparse.Namespace) -> int:
     if not np.isfinite(args.radius) or args.radius <= 0:
         raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
     bbox = parse_bbox(args.bbox) if args.bbox else None
+    osm_kwargs, opts = map_definition(args)
     t0 = time.perf_counter()
     if args.osm:
-        osm = read_osm(args.osm, bbox=bbox, network=args.network, name=args.name)
+        osm = read_osm(args.osm, bbox=bbox, name=args.name, **osm_kwargs)
     else:
-        osm = read_place(args.place, network=args.network, name=args.name)
+        osm = read_place(args.place, name=args.name, **osm_kwargs)
     t1 = time.perf_counter()
-    opts = {k: v for k, v in (("ray_length_m", args.ray_length), ("depth_jump_m", args.depth_jump)) if v is not None}
     graph = build_location_graph(osm.roads, osm.buildings, spacing=args.spacing, radius=args.radius,
                                  allow_uturns=args.allow_uturns, name=args.name or osm.roads.name,
-                                 source=osm.source, progress=not args.quiet, **opts)
+                                 source=f"{osm.source} {osm.selection}", progress=not args.quiet, **opts)
     t2 = time.perf_counter()
     graph.save(args.out)
     km = osm.roads.total_length_m() / 1000.0
+    n_junctions = len(osm.roads.junction_xy(definition=opts["junctions"], turn_deg=opts.get("junction_turn_deg", 10.0)))
     print(f"{graph.name}: {osm.roads.n_edges} road segments, {km:.2f} km of road, "
-          f"{int(osm.stats.get('junctions', 0))} junctions, {len(osm.buildings)} buildings")
+          f"{n_junctions} junctions ({opts['junctions']}), {len(osm.buildings)} buildings")
     dropped = {k: v for k, v in osm.stats.items() if v and ("dropped" in k or "missing" in k or "clipped" in k)}
     if dropped:
         print("dropped/clipped: " + ", ".join(f"{k}={v}" for k, v in dropped.items()))

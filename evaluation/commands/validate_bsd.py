@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition
 from evaluation.validate_bsd import validate_bsd
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -24,10 +25,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--radius", type=float, default=30.0, help="BSD radius in metres (default 30)")
     p.add_argument("--margin", type=float, default=None,
                    help="keep locations at least this far inside the extract (metres, default: the radius)")
-    p.add_argument("--depth-jump", type=float, default=None,
-                   help="also count a depth jump of this many metres between two non-touching buildings as a gap")
-    p.add_argument("--ray-length", type=float, default=None,
-                   help="length of the gap rays in metres (default: the radius; the published code used 35)")
+    add_map_definition_arguments(p)
     p.add_argument("--examples", type=int, default=5, help="disagreements listed per bit in the JSON")
     p.add_argument("--json", help="write the report here")
     p.add_argument("--plot", help="write a map of the disagreements here (PNG)")
@@ -37,13 +35,12 @@ def run(args: argparse.Namespace) -> int:
     """Run the comparison and print per-bit agreement."""
     if not np.isfinite(args.radius) or args.radius <= 0:
         raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
-    osm = read_osm(args.osm)
-    opts = {} if args.depth_jump is None else {"depth_jump_m": args.depth_jump}
-    if args.ray_length is not None:
-        opts["ray_length_m"] = args.ray_length
+    osm_kwargs, opts = map_definition(args)
+    osm = read_osm(args.osm, **osm_kwargs)
     report = validate_bsd(args.dataset, osm, radius=args.radius, margin_m=args.margin, n_examples=args.examples,
                           **opts)
-    print(f"{Path(args.dataset).name} vs {Path(args.osm).name}: {report['n_locations']} locations inside the extract "
+    print(f"{Path(args.dataset).name} vs {Path(args.osm).name} ({osm.selection}, junctions {args.junctions}): "
+          f"{report['n_locations']} locations inside the extract "
           f"({report['n_outside']} outside or within {report['margin_m']:g} m of its edge)")
     for name, a, c, ro, rp in zip(BSD_BIT_NAMES, report["agreement"], report["confusion"], report["bit_rate_ours"],
                                   report["bit_rate_published"]):
