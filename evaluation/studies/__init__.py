@@ -1,0 +1,1 @@
+"""Studies: measured answers to design questions, each a command writing JSON and a plot."""
