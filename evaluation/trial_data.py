@@ -21,6 +21,10 @@ from maps.turns import route_turns
 
 _CACHE_VERSION = 2  # 2: raw junction distances searched to 100 m; map-definition options in the key
 OFF_ROAD_M = 15.0
+# The map definition chosen by evaluation.studies.bit_agreement on unionsquare5k (issue 11): pedestrian ways are
+# roads and a junction bit counts junctions within 35 m. Use as dense_map(..., **CALIBRATED_MAP_OPTIONS); the
+# defaults stay today's definition (the thesis' and every synthetic experiment's).
+CALIBRATED_MAP_OPTIONS: dict[str, Any] = {"extra_highways": ("pedestrian",), "junction_radius_m": 35.0}
 
 
 def default_cache_dir() -> Path:

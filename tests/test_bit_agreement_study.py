@@ -11,6 +11,7 @@ import pytest
 from evaluation.studies import bit_scores as bs
 from evaluation.studies.bit_agreement import (OLD, MapCandidate, candidate_grid, choose, load_area, main,
                                               run_study)
+from evaluation.studies.junction_gaps import main as gaps_main
 from maps.bsd import compute_bsd
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
@@ -82,6 +83,18 @@ def test_raw_bins_and_fit_match_the_observation_model() -> None:
     ours = bs.fit_raw_confusion(bits, raw_table, obs, bs.LEAD_BINS)
     assert np.allclose(ours, lead.p1)
     assert np.allclose(bs.raw_p_one(ours, bits, raw_table, bs.LEAD_BINS), lead.p_one(graph))
+
+
+def test_accuracy_scale_keeps_the_shape_and_sets_the_level() -> None:
+    m = np.array([[1, 0, 1, 0], [0, 1, 0, 1], [1, 1, 0, 0], [0, 0, 1, 1]])
+    p = np.where(m == 1, 0.95, 0.05)
+    p[0] = np.where(m[0] == 1, 0.7, 0.3)  # a less reliable state
+    s = bs.accuracy_scale(p, m, 0.75)
+    scaled = bs.scale_p_one(p, s)
+    assert np.allclose(np.where(m == 1, scaled, 1 - scaled).mean(axis=0), 0.75)
+    assert np.all(np.where(m[0] == 1, scaled[0], 1 - scaled[0]) < np.where(m[1] == 1, scaled[1], 1 - scaled[1]))
+    with pytest.raises(DataError):
+        bs.accuracy_scale(1 - p, m, 0.75)  # worse than chance
 
 
 def test_bin_rates_count_every_observation() -> None:
@@ -167,6 +180,26 @@ def test_study_command_writes_json_and_plot_and_refuses_leakage(two_cities: dict
     assert "leaks" in capsys.readouterr().err
     assert main(["--calibrate", c, co, "--test", t, to, "--nets", "vgg", "--json", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
+
+
+def test_junction_gaps_finds_the_way_joins_the_labels_counted(two_cities: dict[str, Path], tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    # the published bits came from degree+turn junctions: with degree >= 3 the missed ones are the zig-zag joins
+    out = tmp_path / "gaps.json"
+    assert gaps_main(["--dataset", str(two_cities["calib"]), "--osm", str(two_cities["calib_osm"]),
+                      "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    front = r["bits"]["front_junction"]
+    assert front["missed"]["n"] >= 3  # the zig-zag lies near the extract edge: few panoramas are 30 m inside
+    top = front["missed"]["classes"][0]
+    assert top["class"] == "a node where two ways meet end to end" and top["n"] >= 0.8 * front["missed"]["n"]
+    assert top["cnn_says_1"] > 0.8  # the "CNN" bits came from the same definition
+    assert "front_junction" in capsys.readouterr().out
+    assert gaps_main(["--dataset", str(two_cities["calib"]), "--osm", str(two_cities["calib_osm"]),
+                      "--json", str(out), "--junctions", "degree+turn"]) == 0
+    assert json.loads(out.read_text())["bits"]["front_junction"]["missed"]["n"] < front["missed"]["n"] / 3
+    assert gaps_main(["--dataset", str(tmp_path / "none"), "--osm", str(two_cities["calib_osm"]),
+                      "--json", str(tmp_path / "x.json")]) == 2
 
 
 @pytest.mark.slow

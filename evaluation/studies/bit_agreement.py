@@ -15,7 +15,9 @@ conditioned on the raw map measurement behind each bit (distance to the
 junction, run of free rays), chooses its bins there by the same kind of
 held-out likelihood, and reports the mean log-likelihood per bit of the test
 area's CNN bits under a fixed q = 0.75, the plain per-bit confusion and the
-raw-conditioned ones, all fitted on the calibration area.
+raw-conditioned ones, all fitted on the calibration area, and the last two
+with their shape kept and their level scaled to a mean accuracy of 0.75
+(the CNN of another area may be less accurate than the calibration area's).
 
 Run::
 
@@ -52,8 +54,9 @@ from maps.streetlearn import StreetLearnArea
 MAIN_NET = "resnet18"
 CRITERION = ("mean over the 4 bits of the held-out log-likelihood per panorama of the resnet18 CNN bits on the "
              "calibration area: a per-bit 2x2 confusion fitted on all spatial folds (square blocks) but one scores "
-             "the one left out; panoramas without a matched dense state are scored by the bits' marginal rates; candidates "
-             f"within {{tie}} nats of the best are tied, and the tie goes to the fewest changes from today's map")
+             "the one left out; panoramas without a matched dense state are scored by the bits' marginal rates; "
+             "candidates within {tie} nats of the best are tied, and the tie goes to the fewest changes from "
+             "today's map")
 TIE_NATS = 1e-3
 Q_FIXED = 0.75
 
@@ -284,13 +287,20 @@ def likelihood_comparison(calib: AreaData, calib_dense: DenseMap, test: AreaData
     cv = {b.name: bs.cv_raw_log_likelihood(c_bits, c_raw, c_obs, c_folds, b).mean(axis=0) for b in BIN_CHOICES}
     best = max(BIN_CHOICES, key=lambda b: float(cv[b.name].mean()))
     plain = bs.fit_confusion(c_bits, c_obs)
+    raw_best = bs.fit_raw_confusion(c_bits, c_raw, c_obs, best)
+    # shape fitted on the calibration area, level set to the thesis' q (nothing of the test area used)
+    plain_scale = bs.accuracy_scale(bs.confusion_p_one(plain, c_bits), c_bits, Q_FIXED)
+    raw_scale = bs.accuracy_scale(bs.raw_p_one(raw_best, c_bits, c_raw, best), c_bits, Q_FIXED)
     models = {
         f"fixed q={Q_FIXED:g}": bs.fixed_q_p_one(t_bits, Q_FIXED),
         "per-bit confusion (calibration area)": bs.confusion_p_one(plain, t_bits),
         f"raw-conditioned, {bs.LEAD_BINS.name} (calibration area)":
             bs.raw_p_one(bs.fit_raw_confusion(c_bits, c_raw, c_obs, bs.LEAD_BINS), t_bits, t_raw, bs.LEAD_BINS),
-        f"raw-conditioned, chosen bins: {best.name} (calibration area)":
-            bs.raw_p_one(bs.fit_raw_confusion(c_bits, c_raw, c_obs, best), t_bits, t_raw, best),
+        f"raw-conditioned, chosen bins: {best.name} (calibration area)": bs.raw_p_one(raw_best, t_bits, t_raw, best),
+        f"per-bit confusion scaled to mean accuracy {Q_FIXED:g}":
+            bs.scale_p_one(bs.confusion_p_one(plain, t_bits), plain_scale),
+        f"raw-conditioned, chosen bins, scaled to mean accuracy {Q_FIXED:g}":
+            bs.scale_p_one(bs.raw_p_one(raw_best, t_bits, t_raw, best), raw_scale),
     }
     test_ll = {name: bs.bernoulli_log_likelihood(p, t_obs).mean(axis=0) for name, p in models.items()}
     return {
@@ -301,8 +311,8 @@ def likelihood_comparison(calib: AreaData, calib_dense: DenseMap, test: AreaData
         "test_log_likelihood": {k: {"per_bit": _r(v, 5), "mean": round(float(v.mean()), 5)}
                                 for k, v in test_ll.items()},
         "plain_confusion_calibration": {"p_obs1_given_map0": _r(plain[0]), "p_obs1_given_map1": _r(plain[1])},
-        "raw_table_calibration": {"bins": dataclasses.asdict(best),
-                                  "p_obs1": np.round(bs.fit_raw_confusion(c_bits, c_raw, c_obs, best), 4).tolist()},
+        "raw_table_calibration": {"bins": dataclasses.asdict(best), "p_obs1": np.round(raw_best, 4).tolist(),
+                                  f"scale_to_q{Q_FIXED:g}": _r(raw_scale)},
         "bin_rates_calibration": bs.bin_rates(c_bits, c_raw, c_obs, best),
         "bin_rates_test": bs.bin_rates(t_bits, t_raw, t_obs, best),
     }
@@ -319,7 +329,7 @@ def validate(data: AreaData, cand: MapCandidate, radius: float) -> dict[str, Any
 
 def run_study(calib: AreaData, test: AreaData, candidates: list[MapCandidate], spacing: float = 2.0,
               radius: float = 30.0, cache: Path | None = None, progress: bool = True) -> dict[str, Any]:
-    """Score every candidate on ``calib``, choose one, apply it and today's map to ``test``; see the module docstring."""
+    """Score every candidate on ``calib``, choose one, apply it and today's map to ``test`` (module docstring)."""
     check_no_leakage(calib, test)
     t0 = time.perf_counter()
     osm_log = logging.getLogger("maps.osm")

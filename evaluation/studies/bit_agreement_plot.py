@@ -15,14 +15,15 @@ from maps.atomic import save_figure  # noqa: E402
 
 
 def plot_bit_agreement(result: dict[str, Any], target: str | os.PathLike[str]) -> None:
-    """Four panels: candidate criterion, per-bit agreement old/chosen, P(obs 1) against junction distance and gap run."""
+    """Four panels: the criterion per candidate, per-bit agreement old / chosen, P(obs 1) per raw bin."""
     net = result["main_net"]
     fig, axes = plt.subplots(2, 2, figsize=(13, 9))
     _candidates(axes[0, 0], result, net)
     _agreement(axes[0, 1], result, net)
     lk = result["likelihood"]["chosen"]
-    _rates(axes[1, 0], lk, bits=(0, 2), xlabel="map distance to the junction (m; last bin: none within 100 m)")
-    _rates(axes[1, 1], lk, bits=(1, 3), xlabel="longest run of free rays in the map (rays of 2°)")
+    _rates(axes[1, 0], lk, bits=(0, 2),
+           xlabel="map distance to the junction, bin's upper edge (m; last point: none within 100 m)")
+    _rates(axes[1, 1], lk, bits=(1, 3), xlabel="longest run of free rays in the map, bin's upper edge (rays of 2°)")
     fig.suptitle(f"{net} CNN bits against our map: chosen on {result['calibration_area']}, "
                  f"tested on {result['test_area']}", fontsize=11)
     fig.tight_layout()
@@ -30,18 +31,19 @@ def plot_bit_agreement(result: dict[str, Any], target: str | os.PathLike[str]) -
     plt.close(fig)
 
 
-def _candidates(ax: Any, r: dict[str, Any], net: str) -> None:
-    cands = sorted(r["candidates"], key=lambda c: c["nets"][net]["gain_over_marginal"])
-    gain = np.array([c["nets"][net]["gain_over_marginal"] for c in cands])
+def _candidates(ax: Any, r: dict[str, Any], net: str, top: int = 15) -> None:
+    ranked = sorted(r["candidates"], key=lambda c: -c["nets"][net]["gain_over_marginal"])
+    shown = ranked[:top] + [c for c in ranked[top:] if c["label"] in (r["chosen"]["label"], r["old"]["label"])]
+    gain = np.array([c["nets"][net]["gain_over_marginal"] for c in shown])
     colours = ["tab:red" if c["label"] == r["chosen"]["label"] else
-               "tab:grey" if c["label"] == r["old"]["label"] else "tab:blue" for c in cands]
-    ax.barh(np.arange(len(cands)), gain, color=colours)
-    show = [i for i, c in enumerate(cands) if c["label"] in (r["chosen"]["label"], r["old"]["label"])]
-    show += list(range(max(0, len(cands) - 8), len(cands)))
-    ax.set_yticks(sorted(set(show)), [cands[i]["label"] for i in sorted(set(show))], fontsize=6)
+               "tab:grey" if c["label"] == r["old"]["label"] else "tab:blue" for c in shown]
+    y = np.arange(len(shown))[::-1]
+    ax.barh(y, gain, color=colours)
+    ax.set_yticks(y, [c["label"] for c in shown], fontsize=7)
     ax.set_xlabel("held-out log-likelihood gain over the marginal (nats/bit)")
-    ax.set_title(f"{len(cands)} candidates on {r['calibration_area']} (red: chosen, grey: today's)", fontsize=9)
-    ax.set_xlim(max(0.0, gain.min() - 0.01), gain.max() + 0.005)
+    ax.set_title(f"best {top} of {len(ranked)} candidates on {r['calibration_area']} "
+                 "(red: chosen, grey: today's)", fontsize=9)
+    ax.set_xlim(max(0.0, gain.min() - 0.01), gain.max() + 0.003)
 
 
 def _agreement(ax: Any, r: dict[str, Any], net: str) -> None:

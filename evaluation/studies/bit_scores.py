@@ -1,4 +1,4 @@
-"""How well observed bits fit map bits: agreement, held-out log-likelihood, and a confusion conditioned on raw measurements.
+"""How well observed bits fit map bits: agreement, held-out log-likelihood, a confusion conditioned on raw measurements.
 
 All functions take labelled tables: ``map_bits`` (n, 4) of the map state each
 observation was matched to, ``observed`` (n, 4) bits, and, for the raw
@@ -59,6 +59,28 @@ def fit_confusion(map_bits: np.ndarray, observed: np.ndarray, smoothing: float =
         sel = m == b
         out[b] = ((o * sel).sum(axis=0) + smoothing) / (sel.sum(axis=0) + 2.0 * smoothing)
     return out
+
+
+def accuracy_scale(p_one: np.ndarray, map_bits: np.ndarray, q: float) -> np.ndarray:
+    """(4,) factor ``s`` such that ``0.5 + s (p_one - 0.5)`` has mean accuracy ``q`` per bit on these map bits.
+
+    The accuracy of a model at an observation is its probability of the map
+    bit. Scaling keeps a fitted model's *shape* (which states are more or
+    less reliable) and sets its overall *level* to a given accuracy, e.g. the
+    thesis' q = 0.75, for an area whose CNN may be less accurate than the
+    calibration area's.
+    """
+    p, m = np.asarray(p_one, dtype=np.float64), np.asarray(map_bits)
+    acc = np.where(m == 1, p, 1.0 - p).mean(axis=0)
+    if not 0.5 < q < 1.0 or np.any(acc <= 0.5):
+        raise DataError(f"accuracy_scale: expected 0.5 < q < 1 and a model better than chance, got q={q}, "
+                        f"accuracy {np.round(acc, 3).tolist()}")
+    return (q - 0.5) / (acc - 0.5)
+
+
+def scale_p_one(p_one: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """``0.5 + scale (p_one - 0.5)``, clipped to [EPS, 1 - EPS]."""
+    return np.clip(0.5 + np.asarray(scale) * (np.asarray(p_one, dtype=np.float64) - 0.5), EPS, 1.0 - EPS)
 
 
 def confusion_p_one(table: np.ndarray, map_bits: np.ndarray) -> np.ndarray:
