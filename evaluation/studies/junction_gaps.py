@@ -115,9 +115,26 @@ def junction_gaps(dataset: str, osm: str, radius: float = 30.0, observations: st
                              ("other", np.ones(len(inside), dtype=bool))])
         out["bits"][name] = {
             "agreement": round(float((ours[:, bit] == pub[:, bit]).mean()), 4),
+            "hotspots": hotspots(ll, missed | extra),
             "missed": _summary(missed, cls, cnn[inside, bit], inside, g, ours_d, pub_d, n_examples),
             "extra": _summary(extra, cls, cnn[inside, bit], inside, g, ours_d, pub_d, n_examples),
         }
+    return out
+
+
+def hotspots(latlon: np.ndarray, which: np.ndarray, cell_m: float = 200.0, top: int = 5) -> list[dict[str, Any]]:
+    """The ``top`` square cells of ``cell_m`` metres holding the most ``which`` panoramas (and their share there)."""
+    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(latlon[:, 0].mean()))])
+    cell = np.floor(latlon * scale / cell_m).astype(np.int64)
+    keys, inv = np.unique(cell, axis=0, return_inverse=True)
+    inv = inv.ravel()
+    hits = np.bincount(inv, weights=which.astype(float), minlength=len(keys))
+    total = np.bincount(inv, minlength=len(keys))
+    out = []
+    for k in np.argsort(-hits, kind="stable")[:top]:
+        centre = (keys[k] + 0.5) * cell_m / scale
+        out.append({"lat": round(float(centre[0]), 5), "lon": round(float(centre[1]), 5), "n": int(hits[k]),
+                    "of_panoramas": int(total[k]), "share_of_all": round(float(hits[k] / max(which.sum(), 1)), 3)})
     return out
 
 
@@ -169,7 +186,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(f"{r['dataset']} ({r['roads']}, junctions {r['junctions']}, radius {r['junction_radius_m']:g} m): "
           f"{r['n_panoramas']} panoramas")
     for name, b in r["bits"].items():
-        print(f"  {name}: agreement {100 * b['agreement']:.1f} %")
+        print(f"  {name}: agreement {100 * b['agreement']:.1f} %; most disagreements in 200 m cells at "
+              + ", ".join(f"({h['lat']:.4f}, {h['lon']:.4f}): {h['n']}/{h['of_panoramas']}" for h in b["hotspots"][:3]))
         for kind in ("missed", "extra"):
             print(f"    {kind} ({'published 1, ours 0' if kind == 'missed' else 'published 0, ours 1'}): "
                   f"{b[kind]['n']}")
