@@ -350,7 +350,10 @@ def run_study(calib: AreaData, test: AreaData, candidates: list[MapCandidate], s
         diff = scores[pick]["nets"][MAIN_NET]["_per_panorama"] - scores[old_i]["nets"][MAIN_NET]["_per_panorama"]
         per_area: dict[str, Any] = {}
         for role, data in (("calibration", calib), ("test", test)):
-            per_area[role] = {"area": data.area.name, "osm": str(data.osm), "n_used": int(data.inside.sum())}
+            # the CNN against the very labels it was trained to reproduce: the ceiling no map definition passes
+            per_area[role] = {"area": data.area.name, "osm": str(data.osm), "n_used": int(data.inside.sum()),
+                              "cnn_vs_published": {n: _r(bs.agreement(data.published, data.observed(n)))
+                                                   for n in data.nets}}
             for tag, cand in (("old", OLD), ("chosen", chosen)):
                 dense = build(data, cand, spacing, radius, cache)
                 per_area[role][tag] = {**_public(score_candidate(data, dense)),
@@ -458,6 +461,8 @@ def print_summary(r: dict[str, Any]) -> None:
           f"{d['standard_error_over_folds']:.4f} nats/bit over today's map on {r['calibration_area']})")
     for role in ("calibration", "test"):
         a = r["areas"][role]
+        print(f"  {a['area']:14s} {MAIN_NET} against the published labels (no map): "
+              f"{pct(a['cnn_vs_published'][MAIN_NET])}")
         for tag in ("old", "chosen"):
             s = a[tag]
             print(f"  {a['area']:14s} {tag:6s} {MAIN_NET} agree (F/R/B/L %) {pct(s['nets'][MAIN_NET]['agreement'])}; "
