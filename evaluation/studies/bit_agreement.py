@@ -375,6 +375,9 @@ def run_study(calib: AreaData, test: AreaData, candidates: list[MapCandidate], s
                                          "standard_error_over_folds": round(bs.block_standard_error(diff, calib.folds),
                                                                             5)},
         "areas": per_area, "likelihood": likelihood, "bit_names": list(BSD_BIT_NAMES),
+        "test_area_note": ("the test area's cv_log_likelihood and gain_over_marginal are held-out measures within "
+                           "that area of how much the map bits tell about the CNN bits (a diagnostic, like a mutual "
+                           "information); nothing fitted there is chosen or used"),
         "seconds": round(time.perf_counter() - t0, 1),
     }
 
