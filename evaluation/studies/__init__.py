@@ -1,1 +1,1 @@
-"""Studies: scripts that measure one design question on synthetic data and write JSON and a PNG."""
+"""Studies: measured answers to design questions, each a command writing JSON and a plot."""
