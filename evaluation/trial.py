@@ -176,13 +176,15 @@ def simulate_sequence(truth: LocationGraph, steps_m: np.ndarray, observation_mod
     return obs, between
 
 
-def localise_sequence(filt: Any, sequence: TrialSequence, mode_radius_m: float = 10.0) -> TrialRun:
+def localise_sequence(filt: Any, sequence: TrialSequence, mode_radius_m: float = 10.0,
+                      keep_top: int = 0) -> TrialRun:
     """Run one sequence through a filter (``reset``, then ``step`` per observation) and collect its estimates.
 
     The estimate after each observation is the posterior mean of the best
     mode (:meth:`mapfilter.belief.Belief.mode_position`); the run also keeps
-    the mode's mass and the heading of its most probable state, which the
-    metric smoother needs (:func:`smooth_run`).
+    the mode's mass, which the metric smoother needs (:func:`smooth_run`),
+    and with ``keep_top`` the posterior's ``keep_top`` heaviest states per
+    step (for the viewer and GeoJSON outputs).
     """
     import time
 
@@ -191,6 +193,7 @@ def localise_sequence(filt: Any, sequence: TrialSequence, mode_radius_m: float =
     est = np.empty((n, 2))
     states = np.empty(n, dtype=np.int64)
     mass = np.empty(n)
+    top: list[tuple[np.ndarray, np.ndarray]] = []
     resets = 0
     single_obs = len(sequence.observations) == 1
     single_between = len(sequence.between) == 1
@@ -203,8 +206,10 @@ def localise_sequence(filt: Any, sequence: TrialSequence, mode_radius_m: float =
         est[m], states[m] = belief.mode_position(mode_radius_m), belief.argmax
         mass[m] = belief.mode(mode_radius_m)[1]
         resets += int(belief.reinitialised)
+        if keep_top:
+            top.append(belief.top_k(keep_top))
     return TrialRun(estimate_latlon=est, estimate_state=states, seconds=time.perf_counter() - t0,
-                    reinitialised=resets, mode_mass=mass)
+                    reinitialised=resets, mode_mass=mass, posterior_top=top or None)
 
 
 def smooth_run(run: TrialRun, sequence: TrialSequence, graph: LocationGraph, odometry: int = 0,
@@ -258,6 +263,8 @@ class TrialRun:
         (L,) posterior mass of the best mode after each observation.
     smoothed_latlon
         (L, 2) the metric smoother's estimate after each observation, when run.
+    posterior_top
+        Per step, the (states, probabilities) of the posterior's heaviest states, when kept.
     """
 
     estimate_latlon: np.ndarray
@@ -266,6 +273,7 @@ class TrialRun:
     reinitialised: int = 0
     mode_mass: np.ndarray | None = None
     smoothed_latlon: np.ndarray | None = None
+    posterior_top: list[tuple[np.ndarray, np.ndarray]] | None = None
 
 
 @dataclass(frozen=True)

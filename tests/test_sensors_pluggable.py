@@ -1,0 +1,161 @@
+"""A sensor is one class: the worked examples through every filter and pipeline, user models by name, bad models."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from evaluation.cli import main
+from evaluation.model_specs import load_model
+from evaluation.simulate import virtual_users
+from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter
+from maps.errors import DataError
+from maps.synthetic import synthetic_city
+from observation_models import BSDModel, ObservationModel, TurnModel
+from observation_models.base import TransitionModel
+from observation_models.example_compass import Compass
+from observation_models.example_user_model import JunctionDetector
+from observation_models.heading_change import HeadingChangeModel
+from observation_models.odometry import OdometryModel
+
+
+@pytest.fixture(scope="module")
+def city():
+    return synthetic_city(seed=0)
+
+
+@pytest.mark.parametrize("sensor", [Compass(10.0), JunctionDetector(0.9, 0.1)])
+def test_example_models_in_both_filters(city, sensor):
+    """The examples need no change to the filters: bits + the example, fused, localise better than bits alone."""
+    rng = np.random.default_rng(0)
+    users = virtual_users(city, 30, 20, [BSDModel(0.7), sensor], [TurnModel("lr", 0.0, 60)], rng)
+    both = HistogramFilter(city, [BSDModel(0.7), sensor], TurnModel("lr", 0.0, 60), NoUTurn())
+    alone = HistogramFilter(city, BSDModel(0.7), TurnModel("lr", 0.0, 60), NoUTurn())
+    exact = both.run_batch(users.observations, users.between[0]).estimates
+    hit_both = (exact == users.routes).mean()
+    hit_alone = (alone.run_batch(users.observations[0], users.between[0]).estimates == users.routes).mean()
+    assert hit_both > hit_alone
+    pf = ParticleFilter(city, [BSDModel(0.7), sensor], 3000, TurnModel("lr", 0.0, 60), NoUTurn(), seed=1)
+    sampled = pf.run_batch(users.observations, users.between[0]).estimates
+    assert (sampled[:, -1] == exact[:, -1]).mean() >= 0.8  # the particle filter agrees with the exact one
+    # one route, one step at a time: the same models, a list with one observation per model
+    pf.reset()
+    beliefs = list(pf.run([[o[0][k], o[1][k]] for o in [[users.observations[0][0], users.observations[1][0]]]
+                           for k in range(20)], users.between[0][0]))
+    assert np.isfinite(beliefs[-1].probabilities).all()
+
+
+def test_compass_alone_finds_the_direction(city):
+    b = HistogramFilter(city, Compass(5.0)).step(90.0)
+    top, _ = b.top_k(20)
+    err = (city.heading[top] - 90.0 + 180) % 360 - 180
+    assert np.abs(err).max() < 10
+
+
+def test_heading_change_and_odometry_on_a_dense_map():
+    dense = synthetic_city(seed=1, spacing=2.0)
+    hf = HistogramFilter(dense, BSDModel(0.8), [OdometryModel(0.1, 1.0), HeadingChangeModel(5.0)],
+                         OdometryMotion(max_distance_m=20.0))
+    hf.step(dense.bsd[0])
+    b = hf.step(dense.bsd[5], (10.0, 0.0))
+    assert np.isfinite(b.probabilities).all() and b.probabilities.sum() == pytest.approx(1.0)
+
+
+def test_evaluate_map_with_the_compass_example(tmp_path):
+    map_path = tmp_path / "city.npz"
+    synthetic_city(seed=0).save(map_path)
+    out = tmp_path / "e.json"
+    assert main(["evaluate", "--map", str(map_path), "--method", "bayes", "--turns", "lr", "--routes", "20",
+                 "--length", "15", "--observations", "bsd", "--observations", 'compass:{"sigma_deg": 20}',
+                 "--json", str(out)]) == 0
+    payload = json.loads(out.read_text())
+    assert any("Compass" in m for m in payload["simulated_observations"])
+    assert payload["top1"][-1] > 0.5
+    # a module:Class spec (the user example, by its path) and a transition model by name
+    assert main(["evaluate", "--map", str(map_path), "--method", "bayes", "--turns", "none", "--routes", "5",
+                 "--length", "8", "--observations", "observation_models.example_user_model:JunctionDetector",
+                 "--transitions", 'heading-change:{"sigma_deg": 15}', "--json", str(out)]) == 0
+
+
+def test_experiment_with_a_user_model(tmp_path):
+    map_path = tmp_path / "city.npz"
+    synthetic_city(seed=0).save(map_path)
+    out = tmp_path / "cmp"
+    assert main(["experiment", "compare", "--map", str(map_path), "--out", str(out), "--methods", "bayes,viterbi",
+                 "--routes", "10", "--length", "10", "--observations", "bsd", "--observations",
+                 'compass:{"sigma_deg": 15}']) == 0
+    curves = json.loads((out / "compare_details.json").read_text())["curves"]
+    assert curves["bayes"]["observations"] == ["bsd", 'compass:{"sigma_deg": 15}']
+
+
+def test_dense_experiment_with_a_simulated_compass(tmp_path):
+    """The trial pipeline (localise_sequence, score) with the example sensor, on virtual users."""
+    map_path = tmp_path / "dense.npz"
+    synthetic_city(seed=2, spacing=2.0).save(map_path)
+    out = tmp_path / "dense"
+    assert main(["experiment", "dense", "--map", str(map_path), "--out", str(out), "--routes", "4", "--length", "15",
+                 "--methods", "bayes", "--sensor", 'compass:{"sigma_deg": 15}']) == 0
+    assert json.loads((out / "dense.json").read_text())["curves"]["bayes"]["within_5m"]
+
+
+class NotAModel:
+    def log_likelihood(self, observation, graph):
+        return np.zeros(graph.n_states)
+
+
+class ReturnsNaN(ObservationModel):
+    def __init__(self, value: float = float("nan")) -> None:
+        self.value = value
+
+    def log_likelihood(self, observation, graph):
+        out = np.zeros(graph.n_states)
+        out[3] = self.value
+        return out
+
+    def simulate(self, state, graph, rng):
+        return 0
+
+
+@pytest.mark.parametrize("spec, match", [
+    ("nosuch_module_xyz:Model", "cannot import module 'nosuch_module_xyz'"),
+    ("observation_models.bsd:NoSuchClass", "has no 'NoSuchClass'"),
+    ("test_sensors_pluggable:NotAModel", "missing simulate"),
+    ("bsd:{not json}", "not valid JSON"),
+    ('bsd:{"frobnicate": 1}', "takes no argument 'frobnicate'"),
+    ('bsd:{"q": 7}', "q: expected a classifier accuracy"),
+    ("justaname", "registered name"),
+])
+def test_bad_model_specs_are_one_line(spec, match):
+    with pytest.raises(DataError, match=match) as info:
+        load_model(spec, ObservationModel)
+    assert "\n" not in str(info.value)
+
+
+def test_bad_model_on_the_command_line_exits_2(tmp_path, capsys):
+    map_path = tmp_path / "city.npz"
+    synthetic_city(seed=0).save(map_path)
+    assert main(["evaluate", "--map", str(map_path), "--method", "bayes", "--observations", "nosuch:Model",
+                 "--json", str(tmp_path / "o.json")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nosuch" in err[0]
+    assert not (tmp_path / "o.json").exists()
+
+
+@pytest.mark.parametrize("value, word", [(float("nan"), "NaN"), (float("inf"), r"\+inf")])
+def test_model_returning_nan_or_inf_is_named(city, value, word):
+    bad = ReturnsNaN(value)
+    for filt in (HistogramFilter(city, [BSDModel(0.8), bad]), ParticleFilter(city, bad, 100)):
+        with pytest.raises(DataError, match=f"ReturnsNaN.*{word}"):
+            filt.step([city.bsd[0], 0] if len(filt.observation_models) == 2 else 0)
+    with pytest.raises(DataError, match=f"ReturnsNaN.*{word}"):
+        HistogramFilter(city, bad).run_batch(np.zeros((2, 3)))
+
+
+def test_transition_model_protocol_is_checked(city):
+    with pytest.raises(DataError, match="not a observation_models.base.TransitionModel"):
+        HistogramFilter(city, BSDModel(0.8), transitions=[BSDModel(0.8)])
+    with pytest.raises(DataError, match="not a observation_models.base.ObservationModel"):
+        HistogramFilter(city, NotAModel())
+    assert issubclass(TurnModel, TransitionModel)
