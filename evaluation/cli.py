@@ -2,16 +2,35 @@
 
 Each sub-command lives in its own module under :mod:`evaluation.commands`
 defining ``NAME``, ``HELP``, ``add_arguments(parser)`` and ``run(args) -> int``;
-:data:`COMMAND_MODULES` lists them. Bad input (:class:`maps.errors.DataError`)
-prints one message and exits with code 2.
+:data:`COMMAND_MODULES` lists them.
+
+One exit path for every command (:func:`main`):
+
+* bad arguments (argparse, the types of :mod:`evaluation.arguments`), bad input
+  (:class:`maps.errors.DataError`) and unusable paths (``OSError``) print one
+  line ``mapfilter <command>: error: ...`` and exit with code 2;
+* Ctrl-C (``KeyboardInterrupt``, also when numba wraps it in a
+  ``SystemError`` on the way out of a compiled kernel) prints
+  ``mapfilter <command>: interrupted`` and exits with 130; SIGTERM prints
+  ``terminated`` and exits with 143;
+* anything else is a bug: one line ``internal error`` and exit code 1.
+
+``--debug`` (before or after the command) adds the traceback. Every output
+goes through an :class:`evaluation.outputs.OutputPlan`: declared and checked
+before the command starts, committed only when it succeeds, so a failure or an
+interrupt leaves nothing behind.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import signal
 import sys
-from collections.abc import Sequence
+import threading
+import traceback
+from collections.abc import Iterator, Sequence
 
 from maps.errors import DataError
 
@@ -27,31 +46,142 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.trial",
 )
 
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``<prog>: error: <message>``, with exit code 2."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
+
+
+class Terminated(BaseException):
+    """SIGTERM, raised like ``KeyboardInterrupt`` so that every clean-up runs."""
+
+
+def _finish(parser: argparse.ArgumentParser) -> None:
+    """Give every (sub-)parser ``--debug`` and the ``_prog`` default naming it in messages."""
+    parser.set_defaults(_prog=parser.prog)
+    if not any("--debug" in a.option_strings for a in parser._actions):
+        parser.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                            help="show the traceback of a failure")
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in dict.fromkeys(action.choices.values()):
+                _finish(sub)
+
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered sub-command."""
     from mapfilter import __version__
 
-    parser = argparse.ArgumentParser(prog="mapfilter", description="Localisation on 2-D maps from weak observations.")
+    parser = CommandParser(prog="mapfilter", description="Localisation on 2-D maps from weak observations.")
     parser.add_argument("--version", action="version", version=f"mapfilter {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of a failure")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
         module = importlib.import_module(name)
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
+    _finish(parser)
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``mapfilter`` console script; returns the exit code."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def _exception_chain(exc: BaseException) -> Iterator[BaseException]:
+    seen: set[int] = set()
+    todo = [exc]
+    while todo:
+        e = todo.pop()
+        if id(e) in seen:
+            continue
+        seen.add(id(e))
+        yield e
+        todo.extend(x for x in (e.__cause__, e.__context__) if x is not None)
+
+
+def failure_line(exc: BaseException) -> tuple[int, str]:
+    """The exit code and the one line (after ``mapfilter <command>: ``) that report ``exc``."""
+    chain = list(_exception_chain(exc))
+    if any(isinstance(e, KeyboardInterrupt) for e in chain):
+        return EXIT_INTERRUPTED, "interrupted"
+    if any(isinstance(e, Terminated) for e in chain):
+        return EXIT_TERMINATED, "terminated"
+    if isinstance(exc, DataError):
+        return EXIT_BAD_INPUT, f"error: {exc}"
+    if isinstance(exc, OSError):
+        where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None)
+        what = exc.strerror or str(exc) or type(exc).__name__
+        return EXIT_BAD_INPUT, f"error: {where}: {what}" if where else f"error: {what}"
+    if isinstance(exc, MemoryError):
+        return EXIT_BAD_INPUT, "error: out of memory; try fewer routes, particles or a smaller map"
+    text = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return EXIT_INTERNAL, f"internal error: {text} (a bug; rerun with --debug for the traceback)"
+
+
+def _close_progress_bars() -> None:
+    """End the live tqdm bars, so the last line on the terminal is ours."""
+    tqdm_mod = sys.modules.get("tqdm")
+    if tqdm_mod is None:
+        return
+    for bar in list(getattr(tqdm_mod.tqdm, "_instances", ())):
+        with contextlib.suppress(Exception):
+            bar.close()
+
+
+def report_failure(prog: str, exc: BaseException, debug: bool = False) -> int:
+    """Print the one line for ``exc`` (and the traceback with ``debug``); return the exit code."""
+    code, line = failure_line(exc)
+    _close_progress_bars()
+    with contextlib.suppress(Exception):
+        sys.stdout.flush()
+    if debug:
+        traceback.print_exception(exc, file=sys.stderr)
+    print(f"{prog}: {line}", file=sys.stderr, flush=True)
+    return code
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
     try:
-        return int(args._run(args) or 0)
-    except DataError as exc:
-        print(f"mapfilter {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``mapfilter`` console script; returns the exit code (also for argument errors,
+    ``--help`` and ``--version``)."""
+    from evaluation.outputs import OutputPlan
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    prog, debug = "mapfilter", "--debug" in argv
+    with _sigterm_raises():
+        try:
+            try:
+                args = build_parser().parse_args(argv)
+            except SystemExit as exc:  # argparse: --help, --version, or one error line already printed
+                return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_BAD_INPUT)
+            prog, debug = args._prog, bool(getattr(args, "debug", False))
+            with OutputPlan() as plan:
+                plan.declare_args(args)  # every output checked before the command starts
+                code = int(args._run(args) or 0)
+                if code != EXIT_OK:
+                    plan.abort()
+            return code
+        except SystemExit:  # a command that exits on purpose (its outputs are discarded)
+            raise
+        except BaseException as exc:  # noqa: BLE001 - the one exit path: every failure ends here
+            return report_failure(prog, exc, debug)
 
 
 if __name__ == "__main__":

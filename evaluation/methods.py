@@ -8,7 +8,7 @@ and turns, so their curves are comparable.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -86,14 +86,32 @@ class MethodOutput:
 
 
 MethodFn = Callable[[EvaluationTask], MethodOutput]
+OptionParser = Callable[[str], Any]
 METHODS: dict[str, MethodFn] = {}
+#: name → {option → parser} for the methods that declare their ``--option KEY=VALUE`` keys; None: not declared
+METHOD_OPTIONS: dict[str, dict[str, OptionParser] | None] = {}
 
 
-def register_method(name: str) -> Callable[[MethodFn], MethodFn]:
-    """Decorator registering a method under ``name``."""
+def register_method(name: str, options: Mapping[str, OptionParser] | None = None
+                    ) -> Callable[[MethodFn], MethodFn]:
+    """Decorator registering a method under ``name``.
+
+    Parameters
+    ----------
+    name
+        The method's name on the command line (``--method``, ``--methods``).
+    options
+        The keys a user may set with ``--option KEY=VALUE``, each with the
+        parser of its value: a callable ``text -> value`` that raises
+        ``ValueError`` or :class:`argparse.ArgumentTypeError` on bad text, e.g.
+        ``{"particles": arguments.positive_int, "index": arguments.one_of("bktree", "scan")}``
+        (see :mod:`evaluation.arguments`). ``{}``: the method takes none. None
+        (not declared yet): any key is passed through, numbers parsed.
+    """
 
     def deco(fn: MethodFn) -> MethodFn:
         METHODS[name] = fn
+        METHOD_OPTIONS[name] = None if options is None else dict(options)
         return fn
 
     return deco
@@ -111,6 +129,86 @@ def available_methods() -> list[str]:
     """Names of all registered methods."""
     _load_plugins()
     return sorted(METHODS)
+
+
+def method_name(text: str) -> str:
+    """Argparse type of ``--method``: a registered method."""
+    import argparse
+
+    if text not in available_methods():
+        raise argparse.ArgumentTypeError(f"expected one of {', '.join(available_methods())}, got {text!r}")
+    return text
+
+
+def method_names(text: str) -> str:
+    """Argparse type of ``--methods``: comma-separated registered methods (the text is returned as given)."""
+    import argparse
+
+    names = [m.strip() for m in text.split(",") if m.strip()]
+    unknown = [m for m in names if m not in available_methods()]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated methods among {', '.join(available_methods())}, "
+                                         f"got {text!r}")
+    return ",".join(names)
+
+
+def _legacy_value(text: str) -> Any:
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            continue
+    return text
+
+
+def parse_method_options(items: Sequence[str], methods: Sequence[str]) -> dict[str, Any]:
+    """Parse ``--option KEY=VALUE`` items into typed values, checked against the options ``methods`` declare.
+
+    A key must be declared by at least one of the methods, and its value must
+    parse with the parser of every method declaring it. Methods that have not
+    declared their options (``register_method(name)`` without ``options``)
+    accept any key, its value parsed as an int, a float or left as text.
+
+    Raises
+    ------
+    DataError
+        Naming the item and what was expected (the known keys for an unknown one).
+    """
+    import argparse
+
+    _load_plugins()
+    for m in methods:
+        if m not in METHODS:
+            raise DataError(f"--method {m!r}: expected one of {sorted(METHODS)}")
+    declared = {m: METHOD_OPTIONS.get(m) for m in methods}
+    open_ended = any(spec is None for spec in declared.values())
+    known = sorted({k for spec in declared.values() if spec for k in spec})
+    who = ", ".join(methods)
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = str(item).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise DataError(f"--option {item!r}: expected KEY=VALUE")
+        if key in out:
+            raise DataError(f"--option {key}: given twice")
+        parsers = [spec[key] for spec in declared.values() if spec and key in spec]
+        if not parsers:
+            if open_ended:
+                out[key] = _legacy_value(text)
+                continue
+            hint = f"expected one of {', '.join(known)}" if known else "they take no --option"
+            raise DataError(f"--option {item}: unknown option {key!r} for {who}; {hint}")
+        value: Any = None
+        for parse in parsers:
+            try:
+                value = parse(text)
+            except (ValueError, TypeError, argparse.ArgumentTypeError) as exc:
+                what = getattr(parse, "expected", None)
+                msg = f"expected {what}, got {text!r}" if what else str(exc)
+                raise DataError(f"--option {item}: {msg}") from exc
+        out[key] = value
+    return out
 
 
 _PLUGIN_MODULES: tuple[str, ...] = ("evaluation.filter_methods", "evaluation.thesis_method")
@@ -132,7 +230,7 @@ def _estimates_from_routes(best: np.ndarray) -> np.ndarray:
     return best[:, steps, steps]
 
 
-@register_method("hamming")
+@register_method("hamming", options={})
 def hamming_method(task: EvaluationTask) -> MethodOutput:
     """The published exhaustive route search (Hamming on BSD bits, or Euclidean on embeddings)."""
     if len(task.tables) != 1:

@@ -7,12 +7,17 @@ import time
 import numpy as np
 from tqdm import tqdm
 
+from evaluation.arguments import boolean, int_in, one_of, positive_int
 from evaluation.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.thesis_matcher import ThesisMatcher
 from maps.errors import DataError
 
 
-@register_method("thesis")
+OPTIONS = {"db_length": int_in(1, 16), "top_k": positive_int, "window": positive_int,
+           "index": one_of("bktree", "scan"), "progress": boolean}
+
+
+@register_method("thesis", options=OPTIONS)
 def thesis_method(task: EvaluationTask) -> MethodOutput:
     """Match every route with :class:`~mapfilter.thesis_matcher.ThesisMatcher`.
 

@@ -151,6 +151,7 @@ def test_trial_cli_bad_input(tmp_path, capsys):
     n = 10
     folder = write_area(tmp_path / "nocoords", np.zeros(n), [[(i + 1) % n] for i in range(n)],
                         np.zeros((n, 4)), np.zeros((n, 4)), np.array([[0, 1, 2]]))
+    (tmp_path / "x.osm.pbf").write_bytes(b"")
     args = ["trial", "--dataset", str(folder), "--osm", str(tmp_path / "x.osm.pbf"), "--json", str(tmp_path / "o.json")]
     assert main(args) == 2
     assert "no coords.csv" in capsys.readouterr().err

@@ -110,9 +110,8 @@ def test_bad_input_exit_2(city_map: Path, tmp_path: Path, capsys: pytest.Capture
                           message: str | None) -> None:
     out = tmp_path / "bad"
     if argv[0] == "nonsense":
-        with pytest.raises(SystemExit) as exc:
-            _run(*argv)
-        assert exc.value.code == 2
+        assert _run(*argv) == 2
+        assert "invalid choice: 'nonsense'" in capsys.readouterr().err
         return
     assert _run(*argv, "--map", str(city_map), "--routes", "3", "--out", str(out)) == 2
     assert message in capsys.readouterr().err

@@ -7,6 +7,7 @@ import time
 
 import numpy as np
 
+from evaluation.arguments import existing_file, output_figure, output_file, positive_float
 from maps.build import build_location_graph
 from maps.location_graph import LocationGraph
 from maps.errors import DataError
@@ -20,20 +21,33 @@ HELP = "Build a BSD location graph from an OpenStreetMap file (.osm, .osm.bz2, .
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter build-map``."""
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--osm", help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
+    src.add_argument("--osm", type=existing_file,
+                     help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
     src.add_argument("--place", help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
-    p.add_argument("--bbox", help="cut to W,S,E,N (degrees)")
+    p.add_argument("--bbox", type=_bbox, help="cut to W,S,E,N (degrees)")
     p.add_argument("--network", default="drive", choices=sorted(NETWORK_HIGHWAYS), help="which roads (default drive)")
-    p.add_argument("--spacing", type=float, default=10.0, help="metres between locations along a road (default 10)")
-    p.add_argument("--radius", type=float, default=30.0, help="BSD search radius in metres (default 30)")
-    p.add_argument("--ray-length", type=float, default=None, help="gap ray length in metres (default: the radius)")
-    p.add_argument("--depth-jump", type=float, default=None,
+    p.add_argument("--spacing", type=positive_float, default=10.0,
+                   help="metres between locations along a road (default 10)")
+    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD search radius in metres (default 30)")
+    p.add_argument("--ray-length", type=positive_float, default=None,
+                   help="gap ray length in metres (default: the radius)")
+    p.add_argument("--depth-jump", type=positive_float, default=None,
                    help="also count a depth jump of this many metres between two non-touching buildings as a gap")
     p.add_argument("--allow-uturns", action="store_true", help="allow U-turns at every node (default: dead ends only)")
     p.add_argument("--name", help="area name stored in the map (default: the file name)")
-    p.add_argument("--out", required=True, help="output map .npz")
-    p.add_argument("--plot", help="write the map coloured by BSD pattern and the pattern histogram here (PNG)")
+    p.add_argument("--out", type=output_file, required=True, help="output map .npz")
+    p.add_argument("--plot", type=output_figure,
+                   help="write the map coloured by BSD pattern and the pattern histogram here (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _bbox(text: str) -> str:
+    """Argparse type of ``--bbox``: checked here, parsed again by :func:`maps.osm.parse_bbox` in :func:`run`."""
+    try:
+        parse_bbox(text)
+    except DataError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix(f"--bbox {text!r}: ")) from exc
+    return text
 
 
 def run(args: argparse.Namespace) -> int:

@@ -11,8 +11,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from evaluation.arguments import classifier_accuracy, int_in, output_dir, positive_int, seed
 from evaluation.evaluate import evaluate_task, simulated_task_on_graph
-from evaluation.methods import available_methods
+from evaluation.methods import available_methods, method_names
 from evaluation.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -23,13 +24,14 @@ HELP = "Run the pipeline on the built-in synthetic city (no data needed): map, v
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter demo``."""
-    p.add_argument("--out", default="mapfilter-demo", help="output folder (default: ./mapfilter-demo)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the city and of the virtual users")
-    p.add_argument("--routes", type=int, default=100)
-    p.add_argument("--length", type=int, default=30)
-    p.add_argument("--alpha", type=float, default=0.8, help="simulated classifier accuracy")
+    p.add_argument("--out", type=output_dir, default="mapfilter-demo", help="output folder (default: ./mapfilter-demo)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the city and of the virtual users")
+    p.add_argument("--routes", type=positive_int, default=100)
+    p.add_argument("--length", type=int_in(2), default=30)
+    p.add_argument("--alpha", type=classifier_accuracy, default=0.8, help="simulated classifier accuracy")
     p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"))
-    p.add_argument("--methods", default=None, help="comma-separated methods (default: all available)")
+    p.add_argument("--methods", type=method_names, default=None,
+                   help="comma-separated methods (default: all available)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from evaluation.arguments import (classifier_accuracy, existing_dir, existing_file, float_in, int_in, output_figure,
+                                  output_file, positive_int, seed, turn_threshold)
 from evaluation.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
-from evaluation.methods import available_methods
+from evaluation.methods import available_methods, method_name
 from evaluation.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -18,25 +20,28 @@ HELP = "Localise test routes with one method and report top-1 accuracy against r
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter evaluate``."""
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--dataset", help="StreetLearn area folder (published test routes and observations)")
-    src.add_argument("--map", help="built map .npz: virtual users with simulated observations")
+    src.add_argument("--dataset", type=existing_dir,
+                     help="StreetLearn area folder (published test routes and observations)")
+    src.add_argument("--map", type=existing_file, help="built map .npz: virtual users with simulated observations")
     p.add_argument("--observations", default="bsd:resnet18",
                    help="bsd:<net> | bsd:all | es:<scale> | mes:<variant> | fused:<a>+<b> (dataset only)")
-    p.add_argument("--method", default="hamming", help=f"localisation method ({', '.join(available_methods())})")
+    p.add_argument("--method", type=method_name, default="hamming",
+                   help=f"localisation method ({', '.join(available_methods())})")
     p.add_argument("--turns", default="none", choices=TURN_CHOICES)
-    p.add_argument("--turn-threshold", type=float, default=None,
+    p.add_argument("--turn-threshold", type=turn_threshold, default=None,
                    help="degrees (default 30 for binary turns on the benchmark, as published; else 60)")
-    p.add_argument("--routes", type=int, default=None, help="number of routes (default: all 500 / 200 simulated)")
-    p.add_argument("--length", type=int, default=40, help="route length for virtual users")
-    p.add_argument("--alpha", type=float, default=0.75, help="simulated classifier accuracy (with --map)")
-    p.add_argument("--particles", type=int, default=None, help="particle count (particle filter)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--q", type=float, default=None,
+    p.add_argument("--routes", type=positive_int, default=None,
+                   help="number of routes (default: all 500 / 200 simulated)")
+    p.add_argument("--length", type=int_in(2), default=40, help="route length for virtual users")
+    p.add_argument("--alpha", type=classifier_accuracy, default=0.75, help="simulated classifier accuracy (with --map)")
+    p.add_argument("--particles", type=positive_int, default=None, help="particle count (particle filter)")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--q", type=float_in(0.5, 1.0, lo_open=True, what="a classifier accuracy in (0.5, 1]"), default=None,
                    help="bayes/particle/viterbi: plain BSD model with accuracy q instead of the calibrated one")
-    p.add_argument("--calibration", default=None,
+    p.add_argument("--calibration", type=existing_dir, default=None,
                    help="bayes/particle/viterbi: area folder to fit observation models on (default: the other area)")
-    p.add_argument("--json", help="write the scores here")
-    p.add_argument("--plot", help="write the accuracy plot here (PNG)")
+    p.add_argument("--json", type=output_file, help="write the scores here")
+    p.add_argument("--plot", type=output_figure, help="write the accuracy plot here (PNG)")
 
 
 def run(args: argparse.Namespace) -> int:

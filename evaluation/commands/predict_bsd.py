@@ -7,6 +7,7 @@ import csv
 
 import numpy as np
 
+from evaluation.arguments import existing_dir, existing_file, open_probability, output_file
 from maps.atomic import atomic_open
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
@@ -18,10 +19,12 @@ HELP = "Predict each location's BSD from images named <location>_<view>.<ext> (v
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter predict-bsd``."""
-    p.add_argument("--model", required=True, help="checkpoint written by train-bsd")
-    p.add_argument("--images", required=True, help="folder of <location>_<view>.<ext> images")
-    p.add_argument("--out", required=True, help="CSV: location_id, the 4 bits (-1 = view missing), 4 probabilities")
-    p.add_argument("--threshold", type=float, default=0.5, help="probability above which a bit is 1 (default 0.5)")
+    p.add_argument("--model", type=existing_file, required=True, help="checkpoint written by train-bsd")
+    p.add_argument("--images", type=existing_dir, required=True, help="folder of <location>_<view>.<ext> images")
+    p.add_argument("--out", type=output_file, required=True,
+                   help="CSV: location_id, the 4 bits (-1 = view missing), 4 probabilities")
+    p.add_argument("--threshold", type=open_probability, default=0.5,
+                   help="probability above which a bit is 1 (default 0.5)")
     p.add_argument("--device", help="torch device (default: cuda when present, else cpu)")
 
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from evaluation.arguments import (existing_dir, existing_file, non_negative_int, open_probability, output_file,
+                                  positive_float, positive_int, seed)
 from maps.atomic import write_json
 from maps.errors import DataError
 from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd
@@ -15,22 +17,27 @@ HELP = "Train the CNN junction/gap classifiers (shared backbone) that turn four 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter train-bsd``."""
-    p.add_argument("--data", required=True,
+    p.add_argument("--data", type=existing_dir, required=True,
                    help="folder with junctions/ non_junctions/ gaps/ non_gaps/ and/or labels.csv")
-    p.add_argument("--out", required=True, help="model checkpoint to write (MODEL.pt, written atomically)")
+    p.add_argument("--out", type=output_file, required=True,
+                   help="model checkpoint to write (MODEL.pt, written atomically)")
     p.add_argument("--backbone", default="efficientnet-lite0", choices=("efficientnet-lite0", "alexnet", "tiny"),
                    help="feature extractor (alexnet needs --weights; tiny is random, for smoke tests)")
-    p.add_argument("--weights", help="backbone weights file (torchvision AlexNet .pth; EfficientNet: default PyPI)")
-    p.add_argument("--input-size", type=int, help="side images are resized to (default: the backbone's)")
-    p.add_argument("--epochs", type=int, default=30, help="maximum epochs (default 30)")
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--lr", type=float, default=1e-3, help="AdamW learning rate (default 1e-3)")
-    p.add_argument("--patience", type=int, default=5, help="early stopping: epochs without improvement (default 5)")
-    p.add_argument("--val-fraction", type=float, default=0.2, help="validation share per class (default 0.2)")
-    p.add_argument("--fine-tune", type=int, default=2, help="last backbone stages trained with the heads (default 2)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--weights", type=existing_file,
+                   help="backbone weights file (torchvision AlexNet .pth; EfficientNet: default PyPI)")
+    p.add_argument("--input-size", type=positive_int, help="side images are resized to (default: the backbone's)")
+    p.add_argument("--epochs", type=positive_int, default=30, help="maximum epochs (default 30)")
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--lr", type=positive_float, default=1e-3, help="AdamW learning rate (default 1e-3)")
+    p.add_argument("--patience", type=positive_int, default=5,
+                   help="early stopping: epochs without improvement (default 5)")
+    p.add_argument("--val-fraction", type=open_probability, default=0.2,
+                   help="validation share per class (default 0.2)")
+    p.add_argument("--fine-tune", type=non_negative_int, default=2,
+                   help="last backbone stages trained with the heads (default 2)")
+    p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--device", help="torch device (default: cuda when present, else cpu)")
-    p.add_argument("--json", help="write the validation metrics and training log here")
+    p.add_argument("--json", type=output_file, help="write the validation metrics and training log here")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.arguments import (cache_dir, existing_dir, existing_file, existing_path, float_in, non_negative_float,
+                                  output_figure, output_file, positive_float, positive_int, seed, turn_threshold)
 from evaluation.evaluate import default_turn_threshold
 from evaluation.trial import score
 from evaluation.trial_data import default_cache_dir, dense_map, labelled_bits, streetlearn_sequences
@@ -25,26 +27,29 @@ HELP = "Dense-map trial: a StreetLearn area's CNN bits, in route order, localise
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter trial``."""
-    p.add_argument("--dataset", required=True, help="StreetLearn area folder (needs coords.csv)")
-    p.add_argument("--osm", required=True, help="OpenStreetMap extract covering (part of) the area")
+    p.add_argument("--dataset", type=existing_dir, required=True, help="StreetLearn area folder (needs coords.csv)")
+    p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering (part of) the area")
     p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net>")
-    p.add_argument("--spacing", type=float, default=2.0, help="metres between dense map locations")
-    p.add_argument("--radius", type=float, default=30.0, help="BSD radius in metres")
+    p.add_argument("--spacing", type=positive_float, default=2.0, help="metres between dense map locations")
+    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres")
     p.add_argument("--method", default="bayes", choices=("bayes", "particle"))
     p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"))
-    p.add_argument("--turn-threshold", type=float, default=None, help="degrees (default 30 binary, 60 lr)")
-    p.add_argument("--odometry-noise", type=float, default=0.1, help="relative std of the measured distance")
-    p.add_argument("--q", type=float, default=None,
+    p.add_argument("--turn-threshold", type=turn_threshold, default=None, help="degrees (default 30 binary, 60 lr)")
+    p.add_argument("--odometry-noise", type=non_negative_float, default=0.1,
+                   help="relative std of the measured distance")
+    p.add_argument("--q", type=float_in(0.5, 1.0, lo_open=True, hi_open=True, what="a classifier accuracy in (0.5, 1)"),
+                   default=None,
                    help="BSD accuracy q for every bit (default: per-bit confusion fitted on --calibrate-on)")
-    p.add_argument("--calibrate-on", nargs=2, metavar=("DATASET", "OSM"), default=None,
+    p.add_argument("--calibrate-on", nargs=2, type=existing_path, metavar=("DATASET", "OSM"), default=None,
                    help="fit the per-bit confusion on ANOTHER area and its extract (never the test area)")
     p.add_argument("--two-way", action="store_true", help="let every road be travelled both ways")
-    p.add_argument("--particles", type=int, default=20_000)
-    p.add_argument("--routes", type=int, default=None, help="first N published test routes (default all)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--cache-dir", default=None, help=f"dense-map cache (default {default_cache_dir()})")
-    p.add_argument("--json", required=True, help="write the scores here")
-    p.add_argument("--plot", help="error against distance travelled (PNG)")
+    p.add_argument("--particles", type=positive_int, default=20_000)
+    p.add_argument("--routes", type=positive_int, default=None, help="first N published test routes (default all)")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--cache-dir", type=cache_dir, default=str(default_cache_dir()),
+                   help=f"dense-map cache (default {default_cache_dir()})")
+    p.add_argument("--json", type=output_file, required=True, help="write the scores here")
+    p.add_argument("--plot", type=output_figure, help="error against distance travelled (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 

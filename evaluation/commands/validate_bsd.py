@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.arguments import (existing_dir, existing_file, non_negative_float, non_negative_int, output_figure,
+                                  output_file, positive_float)
 from evaluation.validate_bsd import validate_bsd
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -19,18 +21,19 @@ HELP = "Compare BSDs computed from an OSM file with the published BSDs of a Stre
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter validate-bsd``."""
-    p.add_argument("--dataset", required=True, help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
-    p.add_argument("--osm", required=True, help="OpenStreetMap file covering the area")
-    p.add_argument("--radius", type=float, default=30.0, help="BSD radius in metres (default 30)")
-    p.add_argument("--margin", type=float, default=None,
+    p.add_argument("--dataset", type=existing_dir, required=True,
+                   help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
+    p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap file covering the area")
+    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres (default 30)")
+    p.add_argument("--margin", type=non_negative_float, default=None,
                    help="keep locations at least this far inside the extract (metres, default: the radius)")
-    p.add_argument("--depth-jump", type=float, default=None,
+    p.add_argument("--depth-jump", type=positive_float, default=None,
                    help="also count a depth jump of this many metres between two non-touching buildings as a gap")
-    p.add_argument("--ray-length", type=float, default=None,
+    p.add_argument("--ray-length", type=positive_float, default=None,
                    help="length of the gap rays in metres (default: the radius; the published code used 35)")
-    p.add_argument("--examples", type=int, default=5, help="disagreements listed per bit in the JSON")
-    p.add_argument("--json", help="write the report here")
-    p.add_argument("--plot", help="write a map of the disagreements here (PNG)")
+    p.add_argument("--examples", type=non_negative_int, default=5, help="disagreements listed per bit in the JSON")
+    p.add_argument("--json", type=output_file, help="write the report here")
+    p.add_argument("--plot", type=output_figure, help="write a map of the disagreements here (PNG)")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -36,7 +36,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_map(args.map, need_turns=args.turns != "none")
     conds = [Condition(label=f"{m} α={a:g}" if len(methods) > 1 else f"α={a:g}", alpha=a, turn_mode=args.turns,
                        method=m, n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args, methods))
              for m in methods for a in alphas]
     title = f"Fig {FIGURE} · {graph.name} · turns {args.turns} · {args.routes} routes"
     curves = run_and_plot(args, graph, conds, conds[0], NAME, title)

@@ -13,7 +13,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import (classifier_accuracy, existing_dir, int_in, output_dir, positive_float, positive_int,
+                                  seed)
 from evaluation.experiments.runner import check_alpha
+from evaluation.outputs import declare_cache
 from maps.atomic import atomic_open
 from maps.errors import DataError
 
@@ -33,18 +36,19 @@ MAIN_CITY = "london"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--osm-dir", required=True, help="folder with the OSM extracts (e.g. ../shared/data/osm)")
-    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--osm-dir", type=existing_dir, required=True,
+                   help="folder with the OSM extracts (e.g. ../shared/data/osm)")
+    p.add_argument("--out", type=output_dir, required=True, help="output folder (city maps are cached in OUT/maps)")
     p.add_argument("--cities", default=",".join(CITIES), help=f"comma-separated, from {','.join(CITIES)}")
     p.add_argument("--experiments", default="accuracy-sweep,features,turns,routes,hotspots,compare",
                    help="which experiments to run")
-    p.add_argument("--spacing", type=float, default=10.0, help="metres between map locations (default 10)")
-    p.add_argument("--alpha", type=float, default=0.75)
-    p.add_argument("--routes", type=int, default=200)
-    p.add_argument("--length", type=int, default=40)
+    p.add_argument("--spacing", type=positive_float, default=10.0, help="metres between map locations (default 10)")
+    p.add_argument("--alpha", type=classifier_accuracy, default=0.75)
+    p.add_argument("--routes", type=positive_int, default=200)
+    p.add_argument("--length", type=int_in(2), default=40)
     p.add_argument("--route-counts", default="100,200,300,400,500", help="test-route counts of the routes experiment")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
 
 
@@ -86,6 +90,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     osm_dir, out = Path(args.osm_dir), Path(args.out)
     if not osm_dir.is_dir():
         raise DataError(f"--osm-dir {osm_dir}: not a folder")
+    try:
+        counts = [int(c) for c in args.route_counts.split(",") if c.strip()]
+    except ValueError as exc:
+        raise DataError(f"--route-counts {args.route_counts!r}: expected comma-separated integers") from exc
+    if not counts or min(counts) < 1:
+        raise DataError(f"--route-counts {args.route_counts!r}: expected positive integers")
+    declare_cache(out / "maps", "--out")  # built city maps are reused by the next run, even after a failure
     maps = {c: build_city_map(osm_dir, c, out, args.spacing) for c in cities}
     main = maps.get(MAIN_CITY, maps[cities[0]])
     common = dict(option=[], routes=args.routes, length=args.length, seed=args.seed, workers=args.workers,

@@ -44,7 +44,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     graph = load_map(args.map, need_turns=args.turns != "none")
     conds = [Condition(label=m, alpha=args.alpha, turn_mode=args.turns, method=m, n_routes=args.routes,
                        length=args.length, seed=args.seed,
-                       options=method_options(args)) for m in methods]
+                       options=method_options(args, methods)) for m in methods]
     title = f"{graph.name} · α = {args.alpha:g} · turns {args.turns} · {args.routes} routes"
     curves = run_and_plot(args, graph, conds, conds[0], NAME, title)
     out = Path(args.out)

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import (classifier_accuracy, existing_file, int_in, non_negative_float, output_dir,
+                                  positive_int, seed, turn_threshold)
 from evaluation.experiments.runner import Runner, check_alpha, write_result
 from maps.atomic import atomic_path
 from maps.errors import DataError
@@ -28,19 +30,19 @@ METHODS = ("bayes", "particle")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter experiment dense``."""
-    p.add_argument("--map", required=True, help="dense map .npz (build-map --spacing 1 or 2)")
-    p.add_argument("--out", required=True)
-    p.add_argument("--alpha", type=float, default=0.75, help="simulated per-bit accuracy α")
+    p.add_argument("--map", type=existing_file, required=True, help="dense map .npz (build-map --spacing 1 or 2)")
+    p.add_argument("--out", type=output_dir, required=True)
+    p.add_argument("--alpha", type=classifier_accuracy, default=0.75, help="simulated per-bit accuracy α")
     p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"))
-    p.add_argument("--turn-threshold", type=float, default=60.0)
+    p.add_argument("--turn-threshold", type=turn_threshold, default=60.0)
     p.add_argument("--methods", default="bayes,particle")
-    p.add_argument("--routes", type=int, default=100)
-    p.add_argument("--length", type=int, default=40, help="observations per route")
+    p.add_argument("--routes", type=positive_int, default=100)
+    p.add_argument("--length", type=int_in(2), default=40, help="observations per route")
     p.add_argument("--step", default="8,16", help="metres between observations: min,max")
-    p.add_argument("--odometry-noise", type=float, default=0.1)
-    p.add_argument("--particles", type=int, default=10_000)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--odometry-noise", type=non_negative_float, default=0.1)
+    p.add_argument("--particles", type=positive_int, default=10_000)
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--workers", type=positive_int, default=1)
     p.add_argument("--scheduler", default=None)
 
 

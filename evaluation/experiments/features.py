@@ -37,12 +37,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     check_common(args)
     maps = args.map if isinstance(args.map, list) else [args.map]
     alphas = [check_alpha(a) for a in parse_floats(args.alphas, "--alphas")]
-    (method,) = method_list(args.methods)[:1]
+    (method,) = method_list(args.methods, single=True)
     graphs = [load_map(m, need_turns=args.turns != "none") for m in maps]
     out = Path(args.out)
     conds = [Condition(label=f"{fs} α={a:g}", alpha=a, turn_mode=args.turns, bits=bits, method=method,
                        n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args, [method]))
              for a in alphas for fs, bits in FEATURE_SETS.items()]
     per_map: dict[str, Any] = {}
     with Runner(args.workers, args.scheduler) as runner:

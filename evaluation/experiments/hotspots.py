@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from evaluation.arguments import non_negative_int, positive_float
 from evaluation.evaluate import simulated_task_on_graph
 from evaluation.experiments.runner import (Runner, add_common_arguments, cached_graph, check_common, load_map,
                                            write_result)
@@ -37,11 +38,11 @@ SNAPSHOTS = (2, 24, 48)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    add_common_arguments(p, methods=None, routes=20, length=50)
+    add_common_arguments(p, methods=None, routes=20, length=50, options=False)
     p.set_defaults(workers=1)
     p.add_argument("--snapshots", default=",".join(map(str, SNAPSHOTS)), help="route lengths to image")
-    p.add_argument("--route-index", type=int, default=0, help="which route to image")
-    p.add_argument("--gif-fps", type=float, default=4.0)
+    p.add_argument("--route-index", type=non_negative_int, default=0, help="which route to image")
+    p.add_argument("--gif-fps", type=positive_float, default=4.0)
 
 
 def forward_posteriors(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray, alpha: float, turn_mode: str,
@@ -137,6 +138,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         snaps = [int(s) for s in args.snapshots.split(",") if s.strip()]
     except ValueError as exc:
         raise DataError(f"--snapshots {args.snapshots!r}: expected comma-separated route lengths") from exc
+    if not snaps or min(snaps) < 1:
+        raise DataError(f"--snapshots {args.snapshots!r}: expected route lengths >= 1")
     if args.length < max(snaps, default=1):
         raise DataError(f"--length {args.length}: shorter than the largest snapshot {max(snaps)}")
     if not 0 <= args.route_index < args.routes:

@@ -36,11 +36,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise DataError(f"--counts {args.counts!r}: expected comma-separated integers") from exc
     if not counts or min(counts) < 1:
         raise DataError(f"--counts {args.counts!r}: expected positive integers")
-    (method,) = method_list(args.methods)[:1]
+    (method,) = method_list(args.methods, single=True)
     graph = load_map(args.map, need_turns=args.turns != "none")
     conds = [Condition(label=f"{n} routes", alpha=args.alpha, turn_mode=args.turns, method=method, n_routes=n,
                        length=args.length, seed=args.seed,
-                       options=method_options(args)) for n in counts]
+                       options=method_options(args, [method])) for n in counts]
     title = f"Fig {FIGURE} · {graph.name} · {method} · α = {args.alpha:g} · turns {args.turns}"
     curves = run_and_plot(args, graph, conds, conds[counts.index(max(counts))], NAME, title)
     out = Path(args.out)

@@ -24,9 +24,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from evaluation.arguments import classifier_accuracy, existing_file, int_in, output_dir, positive_int, seed
 from evaluation.evaluate import simulated_task_on_graph
 from evaluation.localisation import localisation
-from evaluation.methods import EvaluationTask, get_method
+from evaluation.methods import EvaluationTask, get_method, parse_method_options
 from evaluation.metrics import top1_current
 from evaluation.plots import plot_accuracy_curves
 from evaluation.simulate import save_routes
@@ -254,44 +255,36 @@ def plot_curves(curves: dict[str, dict[str, Any]], key: str, title: str, target:
 
 def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: str | None = "lr",
                          methods: str | None = "thesis", routes: int = 200, length: int = 40,
-                         many_maps: bool = False) -> None:
-    """Arguments shared by the experiments (``many_maps``: ``--map`` may be repeated, one per city)."""
+                         many_maps: bool = False, options: bool = True) -> None:
+    """Arguments shared by the experiments (``many_maps``: ``--map`` may be repeated, one per city;
+    ``options``: the experiment runs methods that take ``--option KEY=VALUE``)."""
     if many_maps:
-        p.add_argument("--map", required=True, action="append", help="built map (.npz); repeat for every city")
+        p.add_argument("--map", type=existing_file, required=True, action="append",
+                       help="built map (.npz); repeat for every city")
     else:
-        p.add_argument("--map", required=True, help="built map (.npz from mapfilter build-map)")
-    p.add_argument("--out", required=True, help="output folder (JSON, PNG, routes.npz)")
+        p.add_argument("--map", type=existing_file, required=True, help="built map (.npz from mapfilter build-map)")
+    p.add_argument("--out", type=output_dir, required=True, help="output folder (JSON, PNG, routes.npz)")
     if alpha:
-        p.add_argument("--alpha", type=float, default=0.75, help="simulated per-bit accuracy α (default 0.75)")
+        p.add_argument("--alpha", type=classifier_accuracy, default=0.75,
+                       help="simulated per-bit accuracy α (default 0.75)")
     if turns is not None:
         p.add_argument("--turns", default=turns, choices=TURN_CHOICES, help=f"turn observations (default {turns})")
     if methods is not None:
         p.add_argument("--methods", default=methods, help=f"comma-separated methods (default {methods})")
-    p.add_argument("--routes", type=int, default=routes, help=f"virtual users (default {routes})")
-    p.add_argument("--length", type=int, default=length, help=f"route length M (default {length})")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="local processes")
+    p.add_argument("--routes", type=positive_int, default=routes, help=f"virtual users (default {routes})")
+    p.add_argument("--length", type=int_in(2), default=length, help=f"route length M (default {length})")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="local processes")
     p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (runs the jobs there)")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
+    if options:
+        p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                       help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
 
 
-def method_options(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
-    """``--option KEY=VALUE`` pairs (numbers parsed) as a hashable tuple for :class:`Condition`."""
-    out: list[tuple[str, Any]] = []
-    for item in getattr(args, "option", None) or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise DataError(f"--option {item!r}: expected KEY=VALUE")
-        parsed: Any = value
-        for cast in (int, float):
-            try:
-                parsed = cast(value)
-                break
-            except ValueError:
-                continue
-        out.append((key, parsed))
-    return tuple(out)
+def method_options(args: argparse.Namespace, methods: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """``--option KEY=VALUE`` pairs, typed and checked against the options ``methods`` declare
+    (:func:`evaluation.methods.parse_method_options`), as a hashable tuple for :class:`Condition`."""
+    return tuple(parse_method_options(getattr(args, "option", None) or [], methods).items())
 
 
 def check_common(args: argparse.Namespace) -> None:
@@ -304,13 +297,15 @@ def check_common(args: argparse.Namespace) -> None:
         raise DataError(f"--length {args.length}: expected >= 2")
 
 
-def method_list(text: str) -> list[str]:
-    """Comma-separated method names, each checked against the registry."""
-    names = [m for m in text.split(",") if m]
+def method_list(text: str, single: bool = False) -> list[str]:
+    """Comma-separated method names, each checked against the registry (``single``: exactly one)."""
+    names = [m.strip() for m in text.split(",") if m.strip()]
     for m in names:
         get_method(m)
     if not names:
         raise DataError("--methods: expected at least one method")
+    if single and len(names) > 1:
+        raise DataError(f"--methods {text!r}: this experiment runs one method; give one of them")
     return names
 
 

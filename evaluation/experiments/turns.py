@@ -39,11 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     check_common(args)
-    (method,) = method_list(args.methods)[:1]
+    (method,) = method_list(args.methods, single=True)
     graph = load_map(args.map, need_turns=True)
     conds = [Condition(label=label, alpha=args.alpha, turn_mode=mode, bits=bits, method=method,
                        n_routes=args.routes, length=args.length, seed=args.seed,
-                       options=method_options(args))
+                       options=method_options(args, [method]))
              for label, (bits, mode) in SETTINGS.items()]
     title = f"Fig {FIGURE} · {graph.name} · {method} · α = {args.alpha:g} · {args.routes} routes"
     curves = run_and_plot(args, graph, conds, conds[-1], NAME, title)

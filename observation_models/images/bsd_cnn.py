@@ -35,7 +35,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from maps.atomic import atomic_path
+from maps.atomic import atomic_path, destination
 from maps.errors import DataError
 from maps.location_graph import N_BSD_BITS, LocationGraph
 from observation_models.images.backbones import Backbone, default_device, load_backbone
@@ -340,7 +340,7 @@ def train_bsd(samples: Sequence[BSDSample], out: str | os.PathLike[str], backbon
             bad += 1
             if bad >= patience:
                 break
-    net = load_bsd_model(out, backbone.device)
+    net = load_bsd_model(destination(out), backbone.device)  # the best checkpoint, wherever it is staged
     temps = [1.0, 1.0]
     if len(val):
         lg = _logits(net, val_imgs, val_t)

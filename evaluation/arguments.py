@@ -1,0 +1,161 @@
+"""Argument types for the command line and for method options: every value is checked when it is parsed.
+
+Each type is a callable ``text -> value`` that raises
+:class:`argparse.ArgumentTypeError` with ``expected <what>, got <text>``; used as
+``type=`` of an argparse option, argparse prints
+``mapfilter <command>: error: argument --alpha: expected a number in [0.5, 1], got '2'``
+and exits with code 2 before the command starts. The same callables parse the
+``--option KEY=VALUE`` values of methods (:func:`evaluation.methods.parse_method_options`).
+
+Path types mark their value for the output plan (:mod:`evaluation.outputs`):
+``existing_file`` / ``existing_dir`` are inputs (outputs may not overwrite them),
+``output_file`` / ``output_figure`` / ``output_dir`` / ``cache_dir`` are outputs,
+checked (writable, no folder where a file is expected, ...) before any work.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+from collections.abc import Callable
+from typing import Any
+
+from evaluation.outputs import CacheFolder, InputPath, OutputFigure, OutputFile, OutputFolder
+
+
+class ArgType:
+    """A parsing function with a human description of what it accepts (``.expected``)."""
+
+    def __init__(self, parse: Callable[[str], Any], expected: str, name: str) -> None:
+        self._parse = parse
+        self.expected = expected
+        self.__name__ = name  # argparse names the type in its fallback message
+
+    def __call__(self, text: str) -> Any:
+        try:
+            return self._parse(text)
+        except (ValueError, TypeError, OverflowError) as exc:
+            raise argparse.ArgumentTypeError(f"expected {self.expected}, got {text!r}") from exc
+
+    def __repr__(self) -> str:
+        return f"<argument type: {self.expected}>"
+
+
+def _interval(lo: float | None, hi: float | None, lo_open: bool, hi_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    if lo is not None:
+        return f"{'>' if lo_open else '>='} {lo:g}"
+    if hi is not None:
+        return f"{'<' if hi_open else '<='} {hi:g}"
+    return ""
+
+
+def float_in(lo: float | None = None, hi: float | None = None, *, lo_open: bool = False, hi_open: bool = False,
+             what: str | None = None) -> ArgType:
+    """A finite float in the interval given (``None``: unbounded); NaN and ±inf are refused."""
+
+    def parse(text: str) -> float:
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError("not finite")
+        if lo is not None and (value < lo or (lo_open and value == lo)):
+            raise ValueError("below the range")
+        if hi is not None and (value > hi or (hi_open and value == hi)):
+            raise ValueError("above the range")
+        return value
+
+    span = _interval(lo, hi, lo_open, hi_open)
+    expected = what or (f"a number in {span}" if lo is not None and hi is not None
+                        else f"a number {span}" if span else "a finite number")
+    return ArgType(parse, expected, "float")
+
+
+def int_in(lo: int | None = None, hi: int | None = None, what: str | None = None) -> ArgType:
+    """An integer in ``[lo, hi]`` (``None``: unbounded)."""
+
+    def parse(text: str) -> int:
+        value = int(str(text).strip())
+        if (lo is not None and value < lo) or (hi is not None and value > hi):
+            raise ValueError("out of range")
+        return value
+
+    span = _interval(lo, hi, False, False)
+    expected = what or (f"an integer in {span}" if lo is not None and hi is not None
+                        else f"an integer {span}" if span else "an integer")
+    return ArgType(parse, expected, "int")
+
+
+finite_float = float_in()
+positive_float = float_in(0.0, None, lo_open=True, what="a positive number")
+non_negative_float = float_in(0.0, None, what="a number >= 0")
+probability = float_in(0.0, 1.0, what="a probability in [0, 1]")
+open_probability = float_in(0.0, 1.0, lo_open=True, hi_open=True, what="a probability in (0, 1)")
+classifier_accuracy = float_in(0.5, 1.0, what="a classifier accuracy in [0.5, 1]")
+turn_threshold = float_in(0.0, 180.0, lo_open=True, hi_open=True, what="degrees in (0, 180)")
+integer = int_in()
+positive_int = int_in(1, what="a positive integer")
+non_negative_int = int_in(0, what="an integer >= 0")
+seed = int_in(0, 2**63 - 1, what="a seed: an integer >= 0")
+
+_TRUE = frozenset(("1", "true", "yes", "on"))
+_FALSE = frozenset(("0", "false", "no", "off"))
+
+
+def _boolean(text: str) -> bool:
+    low = str(text).strip().lower()
+    if low in _TRUE:
+        return True
+    if low in _FALSE:
+        return False
+    raise ValueError(text)
+
+
+boolean = ArgType(_boolean, "true or false (also yes/no, 1/0, on/off)", "bool")
+
+
+def one_of(*choices: str) -> ArgType:
+    """One of the given words."""
+
+    def parse(text: str) -> str:
+        if text not in choices:
+            raise ValueError(text)
+        return text
+
+    return ArgType(parse, f"one of {', '.join(choices)}", "choice")
+
+
+# ----------------------------------------------------------------------------- paths
+def _existing(text: str, want_dir: bool | None) -> InputPath:
+    if not text:
+        raise ValueError("empty")
+    if not os.path.exists(text):
+        raise argparse.ArgumentTypeError(f"{text}: not found")
+    if want_dir is True and not os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text}: is a file; expected a folder")
+    if want_dir is False and os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text}: is a folder; expected a file")
+    if not os.access(text, os.R_OK | (os.X_OK if os.path.isdir(text) else 0)):
+        raise argparse.ArgumentTypeError(f"{text}: not readable (permission denied)")
+    return InputPath(text)
+
+
+existing_file = ArgType(lambda t: _existing(t, False), "an existing file", "file")
+existing_dir = ArgType(lambda t: _existing(t, True), "an existing folder", "folder")
+existing_path = ArgType(lambda t: _existing(t, None), "an existing file or folder", "path")
+
+
+def _nonempty(cls: type) -> Callable[[str], Any]:
+    def parse(text: str) -> Any:
+        if not text.strip():
+            raise ValueError("empty")
+        return cls(text)
+
+    return parse
+
+
+output_file = ArgType(_nonempty(OutputFile), "a file name to write", "output file")
+output_figure = ArgType(_nonempty(OutputFigure), "an image file name to write (.png, .pdf, .svg ...)", "figure")
+output_dir = ArgType(_nonempty(OutputFolder), "a folder to write into", "output folder")
+cache_dir = ArgType(_nonempty(CacheFolder), "a cache folder", "cache folder")
