@@ -30,7 +30,8 @@ import signal
 import sys
 import threading
 import traceback
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from types import FrameType
 
 from maps.errors import DataError
 
@@ -142,20 +143,59 @@ def report_failure(prog: str, exc: BaseException, debug: bool = False) -> int:
     return code
 
 
+def _inside_numba(frame: FrameType | None) -> bool:
+    """Whether the main thread is running numba's own Python code (e.g. a callback from a compiled kernel)."""
+    depth = 0
+    while frame is not None and depth < 200:
+        if str(frame.f_globals.get("__name__", "")).startswith("numba"):
+            return True
+        frame, depth = frame.f_back, depth + 1
+    return False
+
+
+def _raising(exc_type: type[BaseException]) -> Callable[[int, FrameType | None], None]:
+    """A signal handler raising ``exc_type`` — but never inside numba's machinery.
+
+    A compiled kernel calls back into Python once per call (numba unpickles a
+    constant), and that callback is where Python handles a signal that came
+    while the kernel ran. An exception raised there unwinds through compiled
+    code: numba reports it as ``SystemError ... returned a result with an
+    exception set`` at best, and at worst the interpreter crashes (seen with
+    Ctrl-C in a ``parallel=True`` kernel). So the handler then installs a trace
+    function that raises at the first Python call outside numba instead.
+    """
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if not _inside_numba(frame):
+            raise exc_type()
+        previous = sys.gettrace()
+
+        def trace(frame: FrameType, event: str, arg: object) -> object:
+            if event == "call" and not _inside_numba(frame):
+                sys.settrace(previous)
+                raise exc_type()
+            return previous(frame, event, arg) if previous is not None else None
+
+        sys.settrace(trace)
+
+    return handler
+
+
 @contextlib.contextmanager
-def _sigterm_raises() -> Iterator[None]:
+def _signals_raise_safely() -> Iterator[None]:
+    """SIGINT → KeyboardInterrupt and SIGTERM → :class:`Terminated`, raised outside compiled code."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-
-    def handler(signum: int, frame: object) -> None:
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
+    previous = {signal.SIGINT: signal.getsignal(signal.SIGINT), signal.SIGTERM: signal.getsignal(signal.SIGTERM)}
+    if previous[signal.SIGINT] is signal.default_int_handler:  # not when the caller ignores Ctrl-C
+        signal.signal(signal.SIGINT, _raising(KeyboardInterrupt))
+    signal.signal(signal.SIGTERM, _raising(Terminated))
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -165,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     argv = list(sys.argv[1:] if argv is None else argv)
     prog, debug = "mapfilter", "--debug" in argv
-    with _sigterm_raises():
+    with _signals_raise_safely():
         try:
             try:
                 args = build_parser().parse_args(argv)

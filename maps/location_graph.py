@@ -205,32 +205,62 @@ class LocationGraph:
         Raises
         ------
         DataError
-            If the file is missing or lacks a required field.
+            If the file is missing, not a readable ``.npz`` (truncated, corrupt),
+            lacks a required field, or holds a field of the wrong shape, type or
+            range (NaN headings, successors out of range, bits other than 0/1,
+            latitudes/longitudes that are not finite degrees).
         """
         path = Path(path)
         if not path.is_file():
             raise DataError(f"{path}: map file not found (expected a LocationGraph .npz)")
-        try:
-            data = np.load(path, allow_pickle=False)
-        except Exception as exc:  # zipfile/OSError/ValueError: all mean "not our file"
-            raise DataError(f"{path}: not a readable .npz file ({exc})") from exc
-        with data:
-            required = ("xy", "heading", "succ_indptr", "succ_indices", "bsd")
-            missing = [k for k in required if k not in data.files]
-            if missing:
-                raise DataError(f"{path}: missing field(s) {missing}; expected a LocationGraph .npz")
-            raw = {k[len("raw__"):]: data[k] for k in data.files if k.startswith("raw__")}
-            return cls(
-                xy=data["xy"],
-                heading=data["heading"],
-                succ_indptr=data["succ_indptr"],
-                succ_indices=data["succ_indices"],
-                bsd=data["bsd"],
-                latlon=data["latlon"] if "latlon" in data.files else None,
-                raw=raw,
-                name=str(data["name"]) if "name" in data.files else path.stem,
-                source=str(data["source"]) if "source" in data.files else str(path),
-            )
+        # our own file handle: np.load leaks its own when the archive is corrupt
+        with open(path, "rb") as fh:
+            try:
+                data = np.load(fh, allow_pickle=False)
+            except Exception as exc:  # zipfile/OSError/ValueError: all mean "not our file"
+                raise DataError(f"{path}: not a readable .npz file ({exc})") from exc
+            if not isinstance(data, np.lib.npyio.NpzFile):
+                raise DataError(f"{path}: a single .npy array, not a LocationGraph .npz archive")
+            try:
+                with data:
+                    return cls._from_npz(data, path)
+            except DataError as exc:
+                raise DataError(f"{path}: {exc}") from exc
+            except Exception as exc:  # noqa: BLE001 - members are read lazily: zlib/zipfile/ValueError/EOFError...
+                raise DataError(f"{path}: not a readable LocationGraph .npz ({type(exc).__name__}: {exc})") from exc
+
+    @classmethod
+    def _from_npz(cls, data: Mapping[str, np.ndarray], path: Path) -> LocationGraph:
+        files = list(data.keys())
+        required = ("xy", "heading", "succ_indptr", "succ_indices", "bsd")
+        missing = [k for k in required if k not in files]
+        if missing:
+            raise DataError(f"missing field(s) {missing}; expected a LocationGraph .npz")
+
+        def numeric(key: str) -> np.ndarray:
+            arr = data[key]
+            if arr.dtype.kind not in "biuf":
+                raise DataError(f"field {key!r}: expected numbers, got dtype {arr.dtype}")
+            return arr
+
+        def text(key: str, default: str) -> str:
+            if key not in files:
+                return default
+            arr = data[key]
+            if arr.ndim != 0 or arr.dtype.kind not in "US":
+                raise DataError(f"field {key!r}: expected a text scalar, got {arr.dtype} {arr.shape}")
+            return str(arr)
+
+        latlon = numeric("latlon") if "latlon" in files else None
+        if latlon is not None:
+            ll = np.asarray(latlon, dtype=np.float64)
+            if ll.ndim != 2 or ll.shape[1:] != (2,) or not np.all(np.isfinite(ll)) \
+                    or np.any(np.abs(ll[:, 0]) > 90) or np.any(np.abs(ll[:, 1]) > 180):
+                raise DataError("field 'latlon': expected (N, 2) finite latitude/longitude degrees")
+        raw = {k[len("raw__"):]: numeric(k) for k in files if k.startswith("raw__")}
+        return cls(xy=numeric("xy"), heading=numeric("heading"), succ_indptr=numeric("succ_indptr"),
+                   succ_indices=numeric("succ_indices"), bsd=numeric("bsd"), latlon=latlon, raw=raw,
+                   name=text("name", path.stem), source=text("source", str(path)))
 
 
 def csr_from_lists(successors: list[list[int]] | list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:

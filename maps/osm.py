@@ -131,13 +131,36 @@ class OsmMap:
                 & (latlon[:, 0] <= n - dlat))
 
 
+# what libosmium / pyosmium raise for unreadable input: corrupt blocks and unknown formats (RuntimeError),
+# illegal ids or coordinates in the text (ValueError), numbers too large (OverflowError), bad encodings
+def _osmium_input_errors() -> tuple[type[BaseException], ...]:
+    import osmium
+
+    # InvalidLocationError (a coordinate such as lat="nan") derives from Exception only
+    return (RuntimeError, ValueError, OverflowError, KeyError, UnicodeError, EOFError, OSError,
+            osmium.InvalidLocationError)
+
+
+def _osmium_objects(objects: Any, path: Path) -> Any:
+    """The objects of a pyosmium file processor; what pyosmium raises while reading becomes a DataError."""
+    it = iter(objects)
+    while True:
+        try:
+            obj = next(it)
+        except StopIteration:
+            return
+        except _osmium_input_errors() as exc:
+            raise DataError(f"{path}: not a readable OSM file ({type(exc).__name__}: {exc})") from exc
+        yield obj
+
+
 def file_bbox(path: str | os.PathLike[str]) -> BBox | None:
-    """The bounding box in a PBF/XML file header, or None when it has none."""
+    """The bounding box in a PBF/XML file header, or None when it has none (or the file is unreadable)."""
     import osmium
 
     try:
         box = osmium.io.Reader(str(path), osmium.osm.osm_entity_bits.NOTHING).header().box()
-    except RuntimeError:
+    except _osmium_input_errors():
         return None
     if not box.valid():
         return None
@@ -325,7 +348,7 @@ def _read_pbf(path: Path, bbox: BBox | None, network: str, stats: dict[str, int]
         fp = (osmium.FileProcessor(str(path)).with_locations().with_areas()
               .with_filter(osmium.filter.KeyFilter("highway", "building")))
         n_bld_rel = n_bld_closed = n_area_way = 0
-        for obj in fp:
+        for obj in _osmium_objects(fp, path):
             if obj.is_way():
                 tags = obj.tags
                 if "building" in tags:

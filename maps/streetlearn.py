@@ -37,9 +37,21 @@ _MES_RE = re.compile(r"^mes_(?P<variant>[A-Za-z0-9]+)\.mat$")
 _PREFERRED_MAP_BSD = "resnet18"  # any bsd_<net>.mat carries the same OSM bits
 
 
+def _numbers(value: Any, where: str) -> np.ndarray:
+    """``value`` as a float64 array, or a DataError naming ``where`` (text, cells and structs are not numbers)."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError) as exc:
+        kind = getattr(np.asarray(value), "dtype", type(value))
+        raise DataError(f"{where}: expected numbers, got {kind}") from exc
+    return arr
+
+
 def _to_zero_based(index: np.ndarray, n: int, where: str) -> np.ndarray:
     """Convert MATLAB 1-based indices to 0-based, checking the range [1, n]."""
-    idx = np.asarray(index, dtype=np.float64)
+    idx = _numbers(index, where)
+    if idx.size and not np.all(np.isfinite(idx)):
+        raise DataError(f"{where}: expected 1-based integer indices in [1, {n}], found NaN or inf")
     if idx.size and (np.any(idx != np.round(idx)) or idx.min() < 1 or idx.max() > n):
         raise DataError(f"{where}: expected 1-based integer indices in [1, {n}], "
                         f"got values in [{idx.min():g}, {idx.max():g}]")
@@ -47,12 +59,20 @@ def _to_zero_based(index: np.ndarray, n: int, where: str) -> np.ndarray:
 
 
 def _loadmat(path: Path) -> dict[str, Any]:
+    import io
+
     import scipy.io
+
+    from maps.matfile import MatFileError, check_mat_bytes
 
     if not path.is_file():
         raise DataError(f"{path}: file not found")
+    data = path.read_bytes()
     try:
-        return scipy.io.loadmat(path, mat_dtype=True)
+        check_mat_bytes(data)  # scipy's reader can crash the interpreter on a damaged file: check it first
+        return scipy.io.loadmat(io.BytesIO(data), mat_dtype=True)
+    except MatFileError as exc:
+        raise DataError(f"{path}: not a readable MATLAB .mat file (damaged: {exc})") from exc
     except Exception as exc:  # scipy raises several types for corrupt files
         raise DataError(f"{path}: not a readable MATLAB .mat file ({exc})") from exc
 
@@ -76,12 +96,19 @@ def _routes_struct(path: Path, fields: tuple[str, ...]) -> np.ndarray:
 
 
 def _stack_rows(routes: np.ndarray, name: str, width: int | None, path: Path) -> np.ndarray:
-    rows = [np.asarray(r[name], dtype=np.float64).ravel() for r in routes]
+    rows = [_numbers(r[name], f"{path}: routes({i + 1}).{name}").ravel() for i, r in enumerate(routes)]
     lengths = {len(r) for r in rows}
-    if len(lengths) != 1 or (width is not None and lengths != {width}):
-        want = f"{width} values" if width is not None else "the same length"
+    if len(lengths) != 1 or (width is not None and lengths != {width}) or 0 in lengths:
+        want = f"{width} values" if width is not None else "the same number of values (at least one)"
         raise DataError(f"{path}: routes.{name} must hold {want} per location, found lengths {sorted(lengths)}")
     return np.vstack(rows)
+
+
+def _finite(values: np.ndarray, where: str) -> np.ndarray:
+    if not np.all(np.isfinite(values)):
+        first = int(np.flatnonzero(~np.isfinite(values.reshape(len(values), -1)).any(axis=1))[0])
+        raise DataError(f"{where}: expected finite numbers, found NaN or inf (location {first + 1}, 1-based)")
+    return values
 
 
 def _bits(values: np.ndarray, where: str) -> np.ndarray:
@@ -93,8 +120,8 @@ def _bits(values: np.ndarray, where: str) -> np.ndarray:
     return values.astype(np.uint8)
 
 
-def _scalar_or_nan(value: np.ndarray, reducer: Any = None) -> float:
-    arr = np.asarray(value, dtype=np.float64).ravel()
+def _scalar_or_nan(value: np.ndarray, where: str, reducer: Any = None) -> float:
+    arr = _numbers(value, where).ravel()
     if arr.size == 0:
         return float("nan")
     return float(reducer(arr)) if reducer is not None else float(arr[0])
@@ -109,6 +136,27 @@ def _local_xy(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
                               always_xy=True)
     x, y = tf.transform(lon, lat)
     return np.column_stack([x, y])
+
+
+_LATLON_RANGE = ((-90.0, 90.0), (-180.0, 180.0))
+
+
+def _coords_row(row: list[str], path: Path, lineno: int) -> tuple[float, float]:
+    """(latitude, longitude) of one ``coords.csv`` row, each finite and in range."""
+    if len(row) < 2:
+        raise DataError(f"{path}: row {lineno}: expected 'latitude,longitude,yaw,city', got {row}")
+    values = []
+    for col, (name, (lo, hi)) in enumerate(zip(("latitude", "longitude"), _LATLON_RANGE)):
+        try:
+            v = float(row[col])
+        except ValueError as exc:
+            raise DataError(f"{path}: row {lineno}, column {col + 1} ({name}): expected a number, "
+                            f"got {row[col]!r}") from exc
+        if not (np.isfinite(v) and lo <= v <= hi):
+            raise DataError(f"{path}: row {lineno}, column {col + 1} ({name}): expected degrees in "
+                            f"[{lo:g}, {hi:g}], got {row[col]!r}")
+        values.append(v)
+    return values[0], values[1]
 
 
 @dataclass(frozen=True)
@@ -222,7 +270,9 @@ class StreetLearnArea:
         gpath = self.folder / "graph.mat"
         routes = _routes_struct(gpath, ("gsv_yaw", "neighbor"))
         n = len(routes)
-        heading = _stack_rows(routes, "gsv_yaw", 1, gpath)[:, 0]
+        if n == 0:
+            raise DataError(f"{gpath}: 'routes' holds no location")
+        heading = _finite(_stack_rows(routes, "gsv_yaw", 1, gpath)[:, 0], f"{gpath}: routes.gsv_yaw")
         succ = [_to_zero_based(np.asarray(r["neighbor"]).ravel(), n, f"{gpath}: routes({i + 1}).neighbor")
                 for i, r in enumerate(routes)]
         indptr, indices = csr_from_lists(succ)
@@ -239,14 +289,21 @@ class StreetLearnArea:
         names = broutes.dtype.names or ()
         for field_, key in (("dist_f", "dist_front_junction_m"), ("dist_b", "dist_back_junction_m")):
             if field_ in names:
-                raw[key] = np.array([_scalar_or_nan(r[field_]) for r in broutes])
+                raw[key] = np.array([_scalar_or_nan(r[field_], f"{bpath}: routes({i + 1}).{field_}")
+                                     for i, r in enumerate(broutes)])
         for field_, key in (("zerL_r", "gap_run_max_right"), ("zerL_l", "gap_run_max_left")):
             if field_ in names:
-                raw[key] = np.array([_scalar_or_nan(r[field_], np.max) for r in broutes])
+                raw[key] = np.array([_scalar_or_nan(r[field_], f"{bpath}: routes({i + 1}).{field_}", np.max)
+                                     for i, r in enumerate(broutes)])
         latlon = self.latlon
+        if latlon is not None and len(latlon) != n:
+            raise DataError(f"{self.folder / 'coords.csv'}: {len(latlon)} rows, but graph.mat has {n} locations")
         xy = _local_xy(latlon[:, 0], latlon[:, 1]) if latlon is not None else np.full((n, 2), np.nan)
-        return LocationGraph(xy=xy, heading=heading, succ_indptr=indptr, succ_indices=indices, bsd=bsd,
-                             latlon=latlon, raw=raw, name=self.name, source=str(self.folder))
+        try:
+            return LocationGraph(xy=xy, heading=heading, succ_indptr=indptr, succ_indices=indices, bsd=bsd,
+                                 latlon=latlon, raw=raw, name=self.name, source=str(self.folder))
+        except DataError as exc:
+            raise DataError(f"{self.folder}: {exc}") from exc
 
     @functools.cached_property
     def latlon(self) -> np.ndarray | None:
@@ -255,14 +312,16 @@ class StreetLearnArea:
         if not path.is_file():
             return None
         rows: list[tuple[float, float]] = []
-        with open(path, newline="") as fh:
-            for lineno, row in enumerate(csv.reader(fh), start=1):
-                if not row:
-                    continue
-                try:
-                    rows.append((float(row[0]), float(row[1])))
-                except (ValueError, IndexError) as exc:
-                    raise DataError(f"{path}:{lineno}: expected 'latitude,longitude,yaw,city', got {row}") from exc
+        try:
+            with open(path, newline="", encoding="utf-8") as fh:
+                for lineno, row in enumerate(csv.reader(fh), start=1):
+                    if not row:
+                        continue
+                    rows.append(_coords_row(row, path, lineno))
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise DataError(f"{path}: not a readable CSV text file ({exc})") from exc
+        if not rows:
+            raise DataError(f"{path}: no rows; expected 'latitude,longitude,yaw,city' per location")
         return np.array(rows, dtype=np.float64)
 
     @functools.cached_property
@@ -271,7 +330,13 @@ class StreetLearnArea:
         path = self.folder / "highway_flags.mat"
         if not path.is_file():
             return None
-        return _field(_loadmat(path), "highway_flag", path).ravel().astype(bool)
+        flags = _numbers(_field(_loadmat(path), "highway_flag", path), f"{path}: highway_flag").ravel()
+        if not np.all((flags == 0) | (flags == 1)):
+            raise DataError(f"{path}: highway_flag: expected 0/1 per location")
+        if flags.shape != (self.graph.n_states,):
+            raise DataError(f"{path}: highway_flag: {flags.size} values, but graph.mat has {self.graph.n_states} "
+                            "locations")
+        return flags.astype(bool)
 
     # ----------------------------------------------------------- observations
     @functools.lru_cache(maxsize=None)  # noqa: B019 - one area object lives as long as its data
@@ -290,7 +355,7 @@ class StreetLearnArea:
         if len(routes) != n:
             raise DataError(f"{path}: {len(routes)} locations, expected {n}")
         x = _stack_rows(routes, "x", None, path)
-        y = _stack_rows(routes, "y", x.shape[1], path)
+        y = _stack_rows(routes, "y", x.shape[1], path)  # (at least one value per location)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise DataError(f"{path}: routes.x / routes.y contain NaN or inf")
         return ObservationTable(source=source, kind="embedding", query=y, map_values=x)
@@ -300,18 +365,20 @@ class StreetLearnArea:
     def test_routes(self) -> np.ndarray:
         """(R, L) int64 published test routes, 0-based."""
         path = self.folder / "test_routes_500.mat"
-        routes = _field(_loadmat(path), "test_route", path)
-        if routes.ndim != 2:
-            raise DataError(f"{path}: test_route must be a 2-D matrix, got shape {routes.shape}")
+        routes = _numbers(_field(_loadmat(path), "test_route", path), f"{path}: test_route")
+        if routes.ndim != 2 or min(routes.shape) < 1:
+            raise DataError(f"{path}: test_route must be a routes × locations matrix, got shape {routes.shape}")
         return _to_zero_based(routes, self.graph.n_states, f"{path}: test_route")
 
     def published_turns(self, threshold: int = 30) -> np.ndarray:
         """(R, L-1) uint8 published binary turns of the test routes at ``threshold`` degrees."""
         path = self.folder / f"test_turns_500_{threshold}.mat"
-        turns = _field(_loadmat(path), "test_turn", path)
+        turns = _numbers(_field(_loadmat(path), "test_turn", path), f"{path}: test_turn")
         if turns.shape != (self.test_routes.shape[0], self.test_routes.shape[1] - 1):
             raise DataError(f"{path}: test_turn shape {turns.shape}, expected "
                             f"{(self.test_routes.shape[0], self.test_routes.shape[1] - 1)}")
+        if not np.all((turns == 0) | (turns == 1)):
+            raise DataError(f"{path}: test_turn: expected 0/1 (turn or not) per step")
         return turns.astype(np.uint8)
 
     def reference_names(self) -> list[str]:
@@ -323,19 +390,27 @@ class StreetLearnArea:
         """A published reference result, e.g. ``"bsd_turns1"``."""
         path = self.folder / "reference" / f"{name}.mat"
         mat = _loadmat(path)
-        ranking = _field(mat, "ranking", path).astype(np.uint8)
+        ranking = _numbers(_field(mat, "ranking", path), f"{path}: ranking")
+        if ranking.shape != self.test_routes.shape:
+            raise DataError(f"{path}: ranking shape {ranking.shape}, expected the test routes' "
+                            f"{self.test_routes.shape}")
+        if not np.all(np.isin(ranking, np.arange(6))):
+            raise DataError(f"{path}: ranking: expected ranks 0 … 5 (0 = not among the reported routes)")
         top5: list[list[np.ndarray]] = []
         if "best_estimated_top5_routes" in mat:
             n = self.graph.n_states
-            cells = mat["best_estimated_top5_routes"].ravel()
+            cells = np.asarray(mat["best_estimated_top5_routes"]).ravel()
             for r, per_route in enumerate(cells):
                 steps = []
+                where = f"{path}: best_estimated_top5_routes{{{r + 1}}}"
                 for m, block in enumerate(np.asarray(per_route).ravel()):
-                    block = np.asarray(block, dtype=np.float64).reshape(-1, m + 1) if np.size(block) else \
-                        np.zeros((0, m + 1))
-                    steps.append(_to_zero_based(block, n, f"{path}: best_estimated_top5_routes{{{r + 1}}}"))
+                    values = _numbers(block, where) if np.size(block) else np.zeros((0, m + 1))
+                    if values.size % (m + 1):
+                        raise DataError(f"{where}{{{m + 1}}}: expected routes of {m + 1} locations, "
+                                        f"got {values.size} values")
+                    steps.append(_to_zero_based(values.reshape(-1, m + 1), n, where))
                 top5.append(steps)
-        return ReferenceResult(ranking=ranking, top5_routes=top5)
+        return ReferenceResult(ranking=ranking.astype(np.uint8), top5_routes=top5)
 
     def reference_for(self, source: str, turns: str) -> ReferenceResult | None:
         """The published curve matching an observation source and turn mode, if any."""

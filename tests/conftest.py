@@ -25,3 +25,17 @@ def shared_path(*parts: str) -> Path:
 def streetlearn_dir() -> Path:
     """../shared/data/streetlearn, skipping when absent."""
     return shared_path("streetlearn")
+
+
+# ----------------------------------------------------------------------------- hypothesis profiles
+# "fast" runs in the default suite (a few examples per reader); "long" runs with the slow checks (-m slow).
+# Property-based tests take the profile as a parameter (see tests/test_fuzz_readers.py: fuzz_profiles).
+try:
+    from hypothesis import HealthCheck, settings
+
+    settings.register_profile("fast", max_examples=15, deadline=None, derandomize=True,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    settings.register_profile("long", max_examples=1000, deadline=None,
+                              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+except ImportError:  # pragma: no cover - hypothesis is in the test extra
+    pass

@@ -138,9 +138,14 @@ def run_condition(map_path: str, cond: Condition) -> dict[str, Any]:
 # ------------------------------------------------------------------ fan-out
 def _init_worker() -> None:
     # One numba thread per process: the processes are the parallelism.
+    import signal
+
     import numba
 
     numba.set_num_threads(1)
+    # Ctrl-C is the parent's to handle (it stops the pool); SIGTERM from it ends a worker at once
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class Runner:
@@ -203,12 +208,27 @@ class Runner:
             else:
                 from concurrent.futures import ProcessPoolExecutor, as_completed as cf_completed
 
-                with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker) as pool:
+                pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker)
+                try:
                     futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
                     for fut in cf_completed(futs):
                         results[futs[fut]] = fut.result()
                         bar.update(1)
+                except BaseException:
+                    _stop_pool(pool)  # Ctrl-C or a failed job: do not wait for the remaining jobs
+                    raise
+                pool.shutdown()
         return results
+
+
+def _stop_pool(pool: Any) -> None:
+    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and end its workers now."""
+    processes = list(getattr(pool, "_processes", {}).values())  # private, but the only handle on the workers
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
 
 
 def run_conditions(map_path: str | os.PathLike[str], conditions: Sequence[Condition], runner: Runner,
