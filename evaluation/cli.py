@@ -104,6 +104,12 @@ def _exception_chain(exc: BaseException) -> Iterator[BaseException]:
 
 def failure_line(exc: BaseException) -> tuple[int, str]:
     """The exit code and the one line (after ``mapfilter <command>: ``) that report ``exc``."""
+    code, text = _failure(exc)
+    # messages from libraries (torch, osmnx) may span lines: join them into one
+    return code, " ".join(part.strip() for part in text.splitlines() if part.strip())
+
+
+def _failure(exc: BaseException) -> tuple[int, str]:
     chain = list(_exception_chain(exc))
     if any(isinstance(e, KeyboardInterrupt) for e in chain):
         return EXIT_INTERRUPTED, "interrupted"

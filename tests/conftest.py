@@ -33,7 +33,7 @@ def streetlearn_dir() -> Path:
 try:
     from hypothesis import HealthCheck, settings
 
-    settings.register_profile("fast", max_examples=15, deadline=None, derandomize=True,
+    settings.register_profile("fast", max_examples=40, deadline=None, derandomize=True,
                               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
     settings.register_profile("long", max_examples=1000, deadline=None,
                               suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

@@ -144,6 +144,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("evaluate", ["--dataset", "{nan_area}", "--json", "{out}/r.json"], "coords.csv: row 7, column 1 (latitude)"),
     ("evaluate", ["--dataset", "{area}", "--observations", "bsd:nope"], "--observations 'bsd:nope'"),
     ("evaluate", ["--dataset", "{out}/nowhere"], "argument --dataset: {out}/nowhere: not found"),
+    ("evaluate", ["--dataset", "{area}", "--method", "bayes", "--calibration", "{area}"], "leaks the answer"),
     # build-map
     ("build-map", ["--osm", "{out}/none.osm", "--out", "{out}/m.npz"], "argument --osm: {out}/none.osm: not found"),
     ("build-map", ["--osm", "{corrupt_pbf}", "--out", "{out}/m.npz"], "not a readable OSM file"),
@@ -194,6 +195,7 @@ CASES: list[tuple[str, list[str], str]] = [
      "argument --threshold: expected a probability in (0, 1)"),
     ("predict-bsd", ["--model", "{model}", "--images", "{out}/none", "--out", "{out}/b.csv"], "argument --images"),
     ("predict-bsd", ["--model", "{model}", "--images", "{images}", "--out", "{model}"], "would overwrite the input"),
+    ("predict-bsd", ["--model", "{model}", "--images", "{images}", "--out", "{out}/b.csv"], "model.pt"),
     # ldd-eval
     ("ldd-eval", ["--dataset", "{out}/none", "--json", "{out}/l.json"], "argument --dataset"),
     ("ldd-eval", ["--dataset", "{images}", "--json", "{out}/l.json", "--filter-frames", "0"],
@@ -354,12 +356,35 @@ def _assert_interrupted(code: int, err: str, command: str, tmp_path: Path) -> No
     assert left == [], left
 
 
-def test_ctrl_c_in_a_numba_kernel(fx: dict[str, Path], tmp_path: Path) -> None:
-    """Route search on many virtual users: SIGINT lands inside the compiled kernel."""
+@pytest.mark.parametrize("after", [0.5, 2.0])
+def test_ctrl_c_in_a_numba_kernel(fx: dict[str, Path], tmp_path: Path, after: float) -> None:
+    """Route search on many virtual users: SIGINT lands inside the compiled ``parallel=True`` kernel (early on,
+    this used to crash the interpreter with SIGSEGV; later, it gave a SystemError chain)."""
     code, err = interrupt_when_busy(["evaluate", "--map", str(fx["city"]), "--method", "hamming", "--routes",
-                                     "200000", "--length", "40", "--json", str(tmp_path / "o" / "r.json"),
-                                     "--plot", str(tmp_path / "o" / "r.png")], tmp_path, marker="route search", after=2)
+                                     "20000", "--length", "40", "--json", str(tmp_path / "o" / "r.json"),
+                                     "--plot", str(tmp_path / "o" / "r.png")], tmp_path, marker="route search",
+                                    after=after)
     _assert_interrupted(code, err, "evaluate", tmp_path)
+
+
+def test_interrupt_is_raised_outside_numba_code() -> None:
+    """A signal handled while numba's Python code runs is raised at the next ordinary call instead."""
+    from evaluation.cli import _raising
+
+    handler = _raising(KeyboardInterrupt)
+    numba_like: dict = {"__name__": "numba.core.serialize"}
+    exec("import sys\ndef callback(h, done):\n    h(2, sys._getframe())\n    done.append(1)", numba_like)
+    previous, done = sys.gettrace(), []
+
+    def ordinary() -> None:
+        pass
+
+    with pytest.raises(KeyboardInterrupt):
+        numba_like["callback"](handler, done)  # no exception inside numba's code ...
+        ordinary()  # ... but at the next ordinary call
+    assert done == [1] and sys.gettrace() is previous
+    with pytest.raises(KeyboardInterrupt):
+        handler(2, sys._getframe())  # outside numba: at once
 
 
 def test_ctrl_c_during_build_map(fx: dict[str, Path], tmp_path: Path) -> None:

@@ -484,3 +484,13 @@ def test_option_errors_name_the_option_and_the_known_keys() -> None:
         parse_method_options(["oops"], ["thesis"])
     assert parse_method_options(["index=scan", "top_k=5", "progress=no"], ["thesis", "hamming"]) == \
         {"index": "scan", "top_k": 5, "progress": False}
+
+
+@pytest.mark.xfail(strict=True, reason="evaluation/filter_methods.py (bayes, particle, viterbi) does not declare its "
+                                       "--option keys yet; remove this mark when it does")
+def test_every_method_declares_its_options() -> None:
+    """Undeclared methods accept any --option key (a typo passes silently): every method must declare its keys."""
+    from evaluation.methods import METHOD_OPTIONS, available_methods
+
+    undeclared = [m for m in available_methods() if METHOD_OPTIONS.get(m) is None]
+    assert undeclared == []

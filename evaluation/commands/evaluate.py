@@ -52,6 +52,9 @@ def run(args: argparse.Namespace) -> int:
             raise DataError(f"--q {args.q}: expected a classifier accuracy in (0.5, 1]")
         options["q"] = args.q
     if args.calibration:
+        if args.dataset and Path(args.calibration).resolve() == Path(args.dataset).resolve():
+            raise DataError(f"--calibration {args.calibration}: the evaluated area itself; fitting the models on it "
+                            "leaks the answer, give another area")
         options["calibration"] = args.calibration
     if args.particles is not None:
         if args.particles < 1:
