@@ -20,15 +20,19 @@ import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from maps.atomic import atomic_path
+from maps.descriptors import N_BSD_BITS, check_bsd
 from maps.errors import DataError
+
+if TYPE_CHECKING:
+    import networkx as nx
 
 FRONT_JUNCTION, RIGHT_GAP, BACK_JUNCTION, LEFT_GAP = 0, 1, 2, 3
 BSD_BIT_NAMES: tuple[str, ...] = ("front_junction", "right_gap", "back_junction", "left_gap")
-N_BSD_BITS = 4
 
 _FORMAT_VERSION = 1
 
@@ -102,8 +106,7 @@ class LocationGraph:
         bsd = np.asarray(self.bsd)
         if bsd.shape != (n, N_BSD_BITS):
             raise DataError(f"LocationGraph.bsd: expected shape ({n}, {N_BSD_BITS}), got {bsd.shape}")
-        if not np.all((bsd == 0) | (bsd == 1)):
-            raise DataError("LocationGraph.bsd: expected bits 0/1 only")
+        bsd = check_bsd(bsd, "LocationGraph.bsd")
         latlon = None
         if self.latlon is not None:
             latlon = np.asarray(self.latlon, dtype=np.float64)
@@ -167,16 +170,17 @@ class LocationGraph:
         indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
         return indptr, src[order].astype(np.int32), order.astype(np.int64)
 
-    def to_networkx(self):  # noqa: ANN201 - networkx is an optional view
-        """The graph as a ``networkx.DiGraph`` with node attributes heading, x, y and bsd."""
-        import networkx as nx
+    def to_networkx(self, crs: str | None = None) -> nx.MultiDiGraph:
+        """The states as a ``networkx.MultiDiGraph`` that osmnx can plot and save (GraphML, GeoPackage).
 
-        g = nx.DiGraph(name=self.name)
-        for i in range(self.n_states):
-            g.add_node(i, heading=float(self.heading[i]), x=float(self.xy[i, 0]), y=float(self.xy[i, 1]),
-                       bsd=tuple(int(b) for b in self.bsd[i]))
-        g.add_edges_from(zip(self.edge_sources().tolist(), self.succ_indices.tolist()))
-        return g
+        Node attributes ``x``/``y`` (lon/lat with ``crs="EPSG:4326"`` where the
+        graph has lat/lon), ``x_m``/``y_m`` (metres), ``heading``, ``bsd``
+        (e.g. ``"1010"``) and one 0/1 attribute per bit; edges carry ``length``
+        in metres. See :func:`maps.networkx_io.graph_to_networkx`.
+        """
+        from maps.networkx_io import graph_to_networkx
+
+        return graph_to_networkx(self, crs=crs)
 
     # ---------------------------------------------------------------- file I/O
     def save(self, path: str | os.PathLike[str]) -> None:

@@ -17,24 +17,10 @@ from __future__ import annotations
 import numpy as np
 
 from maps.errors import DataError
-from maps.location_graph import N_BSD_BITS, LocationGraph
+from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
+from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
 
-N_OUTCOMES = 1 << N_BSD_BITS  # 16 possible observations
-_WEIGHTS = (1 << np.arange(N_BSD_BITS)).astype(np.int64)  # bit k contributes 2**k to the code
-_OUTCOME_BITS = ((np.arange(N_OUTCOMES)[:, None] >> np.arange(N_BSD_BITS)[None, :]) & 1).astype(np.uint8)
-
-
-def check_bsd(observation: np.ndarray, where: str = "BSD observation") -> np.ndarray:
-    """Validate (..., 4) 0/1 bits (no NaN) and return them as uint8."""
-    arr = np.asarray(observation)
-    if arr.shape[-1:] != (N_BSD_BITS,):
-        raise DataError(f"{where}: expected {N_BSD_BITS} bits per observation, got shape {arr.shape}")
-    if arr.dtype.kind == "f" and np.isnan(arr).any():
-        raise DataError(f"{where}: contains NaN")
-    if not np.all((arr == 0) | (arr == 1)):
-        raise DataError(f"{where}: expected bits 0/1 only")
-    return arr.astype(np.uint8)
 
 
 class _BitTableModel(ObservationModel):
@@ -52,13 +38,13 @@ class _BitTableModel(ObservationModel):
             return cached[1]
         p1 = np.clip(self.p_one(graph), 1e-12, 1 - 1e-12)
         lp1, lp0 = np.log(p1), np.log1p(-p1)
-        table = lp0 @ (1 - _OUTCOME_BITS.T) + lp1 @ _OUTCOME_BITS.T
+        table = lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
         table.flags.writeable = False
         self._cache = (graph, table)
         return table
 
     def encode(self, observations: np.ndarray) -> np.ndarray:
-        return (check_bsd(observations).astype(np.int64) * _WEIGHTS).sum(axis=-1)
+        return bsd_codes(observations)
 
     def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
         obs = check_bsd(observation)
@@ -70,7 +56,20 @@ class _BitTableModel(ObservationModel):
         return self.table(graph)[:, self.encode(observations)].T
 
     def simulate(self, state: int, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
-        return (rng.random(N_BSD_BITS) < self.p_one(graph)[state]).astype(np.uint8)
+        return self.simulate_many(np.array([state]), graph, rng)[0]
+
+    def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
+        """Observed bits at ``states`` (any shape): each map bit is kept with probability P(observed = map bit).
+
+        One uniform per bit, drawn in one call, so virtual users are the same
+        for every model that keeps bits with the same probabilities (for
+        :class:`BSDModel` ``q``: each bit flipped with probability ``1 - q``).
+        """
+        states = np.asarray(states, dtype=np.int64)
+        p1 = self.p_one(graph)[states]
+        bits = graph.bsd[states]
+        keep = np.where(bits == 1, p1, 1.0 - p1)
+        return np.where(rng.random(bits.shape) < keep, bits, 1 - bits).astype(np.uint8)
 
 
 class BSDModel(_BitTableModel):
@@ -79,7 +78,8 @@ class BSDModel(_BitTableModel):
     Parameters
     ----------
     q
-        Classifier accuracy, in (0.5, 1] (q = 1: only exact matches are possible).
+        Classifier accuracy, in [0.5, 1] (q = 1: only exact matches are possible; q = 0.5: the bits carry
+        no information, as a simulated classifier at chance level).
 
     Examples
     --------
@@ -88,8 +88,8 @@ class BSDModel(_BitTableModel):
     """
 
     def __init__(self, q: float = 0.8) -> None:
-        if not (0.5 < float(q) <= 1.0):
-            raise DataError(f"q: expected a classifier accuracy in (0.5, 1], got {q}")
+        if not (0.5 <= float(q) <= 1.0):
+            raise DataError(f"q: expected a classifier accuracy in [0.5, 1], got {q}")
         self.q = float(q)
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:
@@ -200,12 +200,28 @@ class RawConfusionBSDModel(_BitTableModel):
         ``prior_strength`` pseudo-observations, so sparse bins stay sensible;
         ``smoothing`` is the Laplace pseudo-count of that plain confusion.
         """
-        obs = check_bsd(observed_bits, "observed bits")
-        if obs.shape != (graph.n_states, N_BSD_BITS):
-            raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, got {obs.shape}")
-        cats, n_cat = raw_categories(graph)
+        return cls.fit_pooled([(graph, observed_bits)], prior_strength, smoothing)
+
+    @classmethod
+    def fit_pooled(cls, pairs: list[tuple[LocationGraph, np.ndarray]], prior_strength: float = 10.0,
+                   smoothing: float = 1.0) -> RawConfusionBSDModel:
+        """:meth:`fit` on several training areas at once: (graph, observed bits at every state) pairs."""
+        cats_all, obs_all, bits_all = [], [], []
+        n_cat = 0
+        for graph, observed_bits in pairs:
+            obs = check_bsd(observed_bits, "observed bits")
+            if obs.shape != (graph.n_states, N_BSD_BITS):
+                raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, "
+                                f"got {obs.shape}")
+            cats, n_cat = raw_categories(graph)
+            cats_all.append(cats)
+            obs_all.append(obs)
+            bits_all.append(graph.bsd)
+        if not cats_all:
+            raise DataError("fit: expected at least one training area")
+        cats, obs = np.concatenate(cats_all), np.concatenate(obs_all)
         n_bins = n_cat // 2
-        plain = ConfusionBSDModel.fit(graph.bsd, obs, smoothing=smoothing)
+        plain = ConfusionBSDModel.fit(np.concatenate(bits_all), obs, smoothing=smoothing)
         p1 = np.empty((N_BSD_BITS, n_cat))
         for k in range(N_BSD_BITS):
             base = np.where(np.arange(n_cat) // n_bins == 1, plain.tpr[k], 1.0 - plain.tnr[k])
