@@ -158,6 +158,9 @@ CASES: list[tuple[str, list[str], str]] = [
     ("build-map", ["--osm", "{cross}", "--out", "{cross}"], "would overwrite the input --osm"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.png", "--plot", "{out}/m.png"], "both name"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--bbox", "10,10,10.1,10.1"], "no drive roads"),
+    ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--junction-turn", "200"],
+     "argument --junction-turn: expected an angle in [0, 180) degrees"),
+    ("validate-bsd", ["--dataset", "{area}", "--osm", "{grid}", "--junction-radius", "0"], "argument --junction-radius"),
     # validate-bsd
     ("validate-bsd", ["--dataset", "{area}", "--osm", "{grid}", "--margin=-1e9"],
      "argument --margin: expected a number >= 0"),

@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import float_in, positive_float
 from maps.errors import DataError
 from maps.osm import NETWORK_HIGHWAYS
 from maps.roads import JUNCTION_DEFINITIONS
@@ -31,16 +32,17 @@ def add_map_definition_arguments(p: argparse.ArgumentParser, network: bool = Tru
     p.add_argument("--junctions", default="degree", choices=JUNCTION_DEFINITIONS,
                    help="which road nodes are junctions: degree >= 3 (default), a change of street name, "
                         "either, or degree >= 3 plus ways meeting at a turn (the published StreetLearn code)")
-    p.add_argument("--junction-turn", type=float, default=10.0,
+    p.add_argument("--junction-turn", type=float_in(0.0, 180.0, hi_open=True, what="an angle in [0, 180) degrees"),
+                   default=10.0,
                    help="smallest turn (degrees) at which two ways meeting end to end make a junction "
                         "(--junctions degree+turn; default 10)")
-    p.add_argument("--junction-radius", type=float, default=None,
+    p.add_argument("--junction-radius", type=positive_float, default=None,
                    help="a junction bit is 1 for a junction within this many metres (default: the radius)")
-    p.add_argument("--junction-search", type=float, default=None,
+    p.add_argument("--junction-search", type=positive_float, default=None,
                    help="how far the raw junction distances are searched, metres (default 100)")
-    p.add_argument("--ray-length", type=float, default=None,
+    p.add_argument("--ray-length", type=positive_float, default=None,
                    help="length of the gap rays in metres (default: the radius; the published code used 35)")
-    p.add_argument("--depth-jump", type=float, default=None,
+    p.add_argument("--depth-jump", type=positive_float, default=None,
                    help="also count a depth jump of this many metres between two non-touching buildings as a gap")
 
 
