@@ -24,8 +24,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from evaluation.arguments import classifier_accuracy, existing_file, int_in, output_dir, positive_int, seed
 from evaluation.evaluate import simulated_task_on_graph
-from evaluation.methods import EvaluationTask, get_method
+from evaluation.methods import EvaluationTask, get_method, parse_method_options
 from evaluation.metrics import localisation, top1_current
 from evaluation.plots import plot_accuracy_curves
 from evaluation.simulate import save_routes
@@ -148,9 +149,14 @@ def run_condition(map_path: str, cond: Condition) -> dict[str, Any]:
 # ------------------------------------------------------------------ fan-out
 def _init_worker() -> None:
     # One numba thread per process: the processes are the parallelism.
+    import signal
+
     import numba
 
     numba.set_num_threads(1)
+    # Ctrl-C is the parent's to handle (it stops the pool); SIGTERM from it ends a worker at once
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 class Runner:
@@ -214,12 +220,27 @@ class Runner:
                 from concurrent.futures import ProcessPoolExecutor
                 from concurrent.futures import as_completed as cf_completed
 
-                with ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker) as pool:
+                pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker)
+                try:
                     futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
                     for fut in cf_completed(futs):
                         results[futs[fut]] = fut.result()
                         bar.update(1)
+                except BaseException:
+                    _stop_pool(pool)  # Ctrl-C or a failed job: do not wait for the remaining jobs
+                    raise
+                pool.shutdown()
         return results
+
+
+def _stop_pool(pool: Any) -> None:
+    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and end its workers now."""
+    processes = list(getattr(pool, "_processes", {}).values())  # private, but the only handle on the workers
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(timeout=5)
 
 
 def run_conditions(map_path: str | os.PathLike[str], conditions: Sequence[Condition], runner: Runner,
@@ -267,26 +288,30 @@ def plot_curves(curves: dict[str, dict[str, Any]], key: str, title: str, target:
 
 def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: str | None = "lr",
                          methods: str | None = "thesis", routes: int = 200, length: int = 40,
-                         many_maps: bool = False) -> None:
-    """Arguments shared by the experiments (``many_maps``: ``--map`` may be repeated, one per city)."""
+                         many_maps: bool = False, options: bool = True) -> None:
+    """Arguments shared by the experiments (``many_maps``: ``--map`` may be repeated, one per city;
+    ``options``: the experiment runs methods that take ``--option KEY=VALUE``)."""
     if many_maps:
-        p.add_argument("--map", required=True, action="append", help="built map (.npz); repeat for every city")
+        p.add_argument("--map", type=existing_file, required=True, action="append",
+                       help="built map (.npz); repeat for every city")
     else:
-        p.add_argument("--map", required=True, help="built map (.npz from mapfilter build-map)")
-    p.add_argument("--out", required=True, help="output folder (JSON, PNG, routes.npz)")
+        p.add_argument("--map", type=existing_file, required=True, help="built map (.npz from mapfilter build-map)")
+    p.add_argument("--out", type=output_dir, required=True, help="output folder (JSON, PNG, routes.npz)")
     if alpha:
-        p.add_argument("--alpha", type=float, default=0.75, help="simulated per-bit accuracy α (default 0.75)")
+        p.add_argument("--alpha", type=classifier_accuracy, default=0.75,
+                       help="simulated per-bit accuracy α (default 0.75)")
     if turns is not None:
         p.add_argument("--turns", default=turns, choices=TURN_CHOICES, help=f"turn observations (default {turns})")
     if methods is not None:
         p.add_argument("--methods", default=methods, help=f"comma-separated methods (default {methods})")
-    p.add_argument("--routes", type=int, default=routes, help=f"virtual users (default {routes})")
-    p.add_argument("--length", type=int, default=length, help=f"route length M (default {length})")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1), help="local processes")
+    p.add_argument("--routes", type=positive_int, default=routes, help=f"virtual users (default {routes})")
+    p.add_argument("--length", type=int_in(2), default=length, help=f"route length M (default {length})")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="local processes")
     p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (runs the jobs there)")
-    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
-                   help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
+    if options:
+        p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                       help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
     p.add_argument("--observations", action="append", default=None, metavar="SPEC",
                    help="observation model of the virtual users (default bsd: BSD bits at accuracy α); a registered "
                         "name or module:Class[:json-kwargs], repeatable")
@@ -294,22 +319,10 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
                    help="transition model of the virtual users besides the turns (e.g. heading-change), repeatable")
 
 
-def method_options(args: argparse.Namespace) -> tuple[tuple[str, Any], ...]:
-    """``--option KEY=VALUE`` pairs (numbers parsed) as a hashable tuple for :class:`Condition`."""
-    out: list[tuple[str, Any]] = []
-    for item in getattr(args, "option", None) or []:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise DataError(f"--option {item!r}: expected KEY=VALUE")
-        parsed: Any = value
-        for cast in (int, float):
-            try:
-                parsed = cast(value)
-                break
-            except ValueError:
-                continue
-        out.append((key, parsed))
-    return tuple(out)
+def method_options(args: argparse.Namespace, methods: Sequence[str]) -> tuple[tuple[str, Any], ...]:
+    """``--option KEY=VALUE`` pairs, typed and checked against the options ``methods`` declare
+    (:func:`evaluation.methods.parse_method_options`), as a hashable tuple for :class:`Condition`."""
+    return tuple(parse_method_options(getattr(args, "option", None) or [], methods).items())
 
 
 def sensor_specs(args: argparse.Namespace) -> dict[str, tuple[str, ...]]:
@@ -334,13 +347,15 @@ def check_common(args: argparse.Namespace) -> None:
     load_models(list(specs["transitions"]), TransitionModel)
 
 
-def method_list(text: str) -> list[str]:
-    """Comma-separated method names, each checked against the registry."""
-    names = [m for m in text.split(",") if m]
+def method_list(text: str, single: bool = False) -> list[str]:
+    """Comma-separated method names, each checked against the registry (``single``: exactly one)."""
+    names = [m.strip() for m in text.split(",") if m.strip()]
     for m in names:
         get_method(m)
     if not names:
         raise DataError("--methods: expected at least one method")
+    if single and len(names) > 1:
+        raise DataError(f"--methods {text!r}: this experiment runs one method; give one of them")
     return names
 
 
