@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import boolean, existing_dir, float_in, one_of, positive_int, seed
 from evaluation.calibration import Calibration, calibration_on, choose_calibration
 from evaluation.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.histogram import HistogramFilter
@@ -136,7 +137,15 @@ def _filter_inputs(task: EvaluationTask):
         prior
 
 
-@register_method("bayes")
+#: the ``--option`` keys of the filter methods (``calibration`` and ``q`` also come from their own flags)
+FILTER_OPTIONS = {"q": float_in(0.5, 1.0, what="a classifier accuracy in [0.5, 1]"), "calibration": existing_dir,
+                  "bsd_model": one_of("mixture", "raw", "confusion"), "motion": one_of("uniform", "no-uturn"),
+                  "turn_eps": float_in(0.0, 1.0, hi_open=True, what="a turn error rate in [0, 1)"),
+                  "walkable": boolean}
+PARTICLE_OPTIONS = {**FILTER_OPTIONS, "particles": positive_int, "seed": seed}
+
+
+@register_method("bayes", options=FILTER_OPTIONS)
 def bayes_method(task: EvaluationTask) -> MethodOutput:
     """Histogram filter (exact Bayes filter over all states); estimate = most probable current state."""
     model, obs, info, trans, between, prior = _filter_inputs(task)
@@ -148,7 +157,7 @@ def bayes_method(task: EvaluationTask) -> MethodOutput:
     return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
 
 
-@register_method("particle")
+@register_method("particle", options=PARTICLE_OPTIONS)
 def particle_method(task: EvaluationTask) -> MethodOutput:
     """Particle filter over graph states (``--particles``, ``--seed``); estimate = heaviest state."""
     model, obs, info, trans, between, prior = _filter_inputs(task)
@@ -162,7 +171,7 @@ def particle_method(task: EvaluationTask) -> MethodOutput:
     return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
 
 
-@register_method("viterbi")
+@register_method("viterbi", options=FILTER_OPTIONS)
 def viterbi_method(task: EvaluationTask) -> MethodOutput:
     """Viterbi matcher: the most likely route (no-revisit rule relaxed to no immediate U-turn)."""
     model, obs, info, trans, between, prior = _filter_inputs(task)

@@ -486,8 +486,6 @@ def test_option_errors_name_the_option_and_the_known_keys() -> None:
         {"index": "scan", "top_k": 5, "progress": False}
 
 
-@pytest.mark.xfail(strict=True, reason="evaluation/filter_methods.py (bayes, particle, viterbi) does not declare its "
-                                       "--option keys yet; remove this mark when it does")
 def test_every_method_declares_its_options() -> None:
     """Undeclared methods accept any --option key (a typo passes silently): every method must declare its keys."""
     from evaluation.methods import METHOD_OPTIONS, available_methods

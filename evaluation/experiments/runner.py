@@ -126,6 +126,7 @@ def run_condition(map_path: str, cond: Condition) -> dict[str, Any]:
     graph = cached_graph(str(map_path))
     task = masked_task(graph, cond)
     task.options.setdefault("progress", False)
+    task.options.setdefault("seed", cond.seed)  # a particle filter draws from the condition's seed
     out = get_method(cond.method)(task)
     loc = localisation(out.estimates, task.routes, out.best_routes, task.graph)
     curve: dict[str, Any] = {
