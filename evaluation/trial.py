@@ -35,6 +35,7 @@ import numpy as np
 
 from maps.geodesy import EARTH_RADIUS_M, haversine_m, local_xy
 from maps.location_graph import LocationGraph
+from observation_models.odometry import OdometryModel
 from maps.errors import DataError
 
 SUCCESS_M = 5.0
@@ -210,6 +211,18 @@ def localise_sequence(filt: Any, sequence: TrialSequence, mode_radius_m: float =
             top.append(belief.top_k(keep_top))
     return TrialRun(estimate_latlon=est, estimate_state=states, seconds=time.perf_counter() - t0,
                     reinitialised=resets, mode_mass=mass, posterior_top=top or None)
+
+
+def odometry_reach(sequences: Sequence[TrialSequence], odometry: OdometryModel, spacing_m: float,
+                   index: int = 0) -> float:
+    """How far an odometry motion must reach so that no measured step is truncated by the map's reach.
+
+    The filter's odometry model gives weight up to ``cutoff_sigmas`` σ beyond
+    each measurement; the reach covers that for the longest measured step
+    (``sequence.between[index]``), plus one map spacing.
+    """
+    longest = max(float(np.max(s.between[index], initial=0.0)) for s in sequences)
+    return longest + odometry.cutoff_sigmas * odometry.sigma(longest) + max(float(spacing_m), 1.0)
 
 
 def smooth_run(run: TrialRun, sequence: TrialSequence, graph: LocationGraph, odometry: int = 0,

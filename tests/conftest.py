@@ -27,6 +27,12 @@ def streetlearn_dir() -> Path:
     return shared_path("streetlearn")
 
 
+@pytest.fixture(scope="session")
+def osm_dir() -> Path:
+    """../shared/data/osm, skipping when absent."""
+    return shared_path("osm")
+
+
 # ----------------------------------------------------------------------------- hypothesis profiles
 # "fast" runs in the default suite (a few examples per reader); "long" runs with the slow checks (-m slow).
 # Property-based tests take the profile as a parameter (see tests/test_fuzz_readers.py: fuzz_profiles).

@@ -398,9 +398,11 @@ def test_ctrl_c_during_build_map(fx: dict[str, Path], tmp_path: Path) -> None:
 
 
 def test_ctrl_c_during_trial(fx: dict[str, Path], tmp_path: Path) -> None:
+    # a particle filter of many particles keeps the filtering busy for seconds after its progress bar shows
     code, err = interrupt_when_busy(["trial", "--dataset", str(fx["area"]), "--osm", str(fx["big_grid"]),
-                                     "--spacing", "1", "--q", "0.8", "--json", str(tmp_path / "o" / "t.json"),
-                                     "--cache-dir", str(tmp_path / "cache")], tmp_path)
+                                     "--spacing", "1", "--q", "0.8", "--method", "particle", "--particles", "400000",
+                                     "--json", str(tmp_path / "o" / "t.json"), "--cache-dir", str(tmp_path / "cache")],
+                                    tmp_path, marker="trial (particle)", after=1.0)
     _assert_interrupted(code, err, "trial", tmp_path)
     cache = tmp_path / "cache"
     for path in cache.iterdir() if cache.exists() else []:  # a cache is kept, but only complete files

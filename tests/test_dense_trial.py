@@ -221,3 +221,30 @@ def test_dense_experiment_end_to_end(tmp_path):
     sparse = tmp_path / "sparse.npz"
     synthetic_city(seed=2, spacing=10.0).save(sparse)
     assert main(["experiment", "dense", "--map", str(sparse), "--out", str(tmp_path / "x")]) == 2
+
+
+@pytest.mark.slow
+def test_recorded_sequences_score_as_the_dataset(streetlearn_dir, osm_dir, tmp_path):
+    """Issue 12: the StreetLearn routes converted to sequence files give identical scores through trial --sequence."""
+    from evaluation.cli import main
+    from evaluation.sequence_files import streetlearn_to_sequences
+    from maps.streetlearn import StreetLearnArea
+
+    area = StreetLearnArea(streetlearn_dir / "wallstreet5k")
+    files = streetlearn_to_sequences(area, "bsd:resnet18", tmp_path / "seq", routes=range(4))
+    ll = area.latlon[area.test_routes[:4]].reshape(-1, 2)
+    bbox = f"{ll[:, 1].min() - 0.002},{ll[:, 0].min() - 0.002},{ll[:, 1].max() + 0.002},{ll[:, 0].max() + 0.002}"
+    osm = str(osm_dir / "manhattan_lower_financial_district.osm.pbf")
+    common = ["--osm", osm, f"--bbox={bbox}", "--q", "0.75", "--cache-dir", str(tmp_path / "cache"), "--quiet"]
+    assert main(["trial", "--dataset", str(area.folder), "--routes", "4", "--odometry-noise", "0", *common,
+                 "--json", str(tmp_path / "a.json")]) == 0
+    seq_args = [a for f in files for a in ("--sequence", str(f))]
+    assert main(["trial", *seq_args, *common, "--json", str(tmp_path / "b.json"), "--html", str(tmp_path / "v.html"),
+                 "--geojson", str(tmp_path / "t.geojson")]) == 0
+    a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
+    assert a["n_routes"] == b["n_routes"] == 4
+    for key in ("within_5m", "within_25m", "median_error_m", "distance_to_localise_m"):
+        assert a[key] == b[key], key
+    assert (tmp_path / "v.html").stat().st_size > 10_000
+    feats = json.loads((tmp_path / "t.geojson").read_text())["features"]
+    assert {f["properties"]["kind"] for f in feats} >= {"truth", "estimate", "posterior"}

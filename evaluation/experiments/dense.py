@@ -97,15 +97,15 @@ def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
 
 def run_dense_method(map_path: str, method: str, cfg: dict[str, Any]) -> dict[str, Any]:
     """One method on the experiment's virtual users (regenerated from the seed: every method sees the same)."""
-    from evaluation.trial import localise_sequence, score
+    from evaluation.trial import localise_sequence, odometry_reach, score
     from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
     from maps.location_graph import LocationGraph
 
     graph = LocationGraph.load(map_path)
     seqs = _sequences(graph, cfg)
     _, _, filt_obs, filt_between = _sensors(cfg)
-    longest = max(float(s.between[0].max(initial=0.0)) for s in seqs)
-    motion = OdometryMotion(max_distance_m=longest * 1.5 + 6.0, jump_probability=1e-3)
+    spacing = 2.0  # the dense maps of this experiment: 1–2 m (checked in run)
+    motion = OdometryMotion(max_distance_m=odometry_reach(seqs, filt_between[0], spacing), jump_probability=1e-3)
     if method == "bayes":
         filt = HistogramFilter(graph, filt_obs, filt_between, motion)
     else:

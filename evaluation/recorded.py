@@ -1,0 +1,124 @@
+"""A user's recorded routes (sequence files, :mod:`evaluation.sequence_files`) as trial sequences.
+
+Everything comes from the recording: the BSD bits (or the four views, turned
+into bits by a trained BSD model, as ``mapfilter predict-bsd`` makes), the
+heading column (turn codes between rows; a compass reading; the change of
+heading between rows) and the distance column (odometry). Only when asked
+(``gps_odometry_noise``) does the distance between consecutive GPS fixes,
+with multiplicative noise, stand in for a missing distance column — and the
+JSON says so. The truth, when the file has lat/lon, is used for scoring only.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from evaluation.sequence_files import RecordedSequence
+from evaluation.trial import TrialSequence
+from maps.errors import DataError
+from maps.geodesy import haversine_m
+from maps.turns import classify_turns, heading_change
+
+
+@dataclass(frozen=True)
+class RecordedSensors:
+    """Which recorded columns feed which model, and how.
+
+    Attributes
+    ----------
+    turn_mode, turn_threshold
+        Turn codes from the heading column (``"none"``: no turns).
+    compass
+        Use the heading column as a compass reading (its σ is the model's).
+    heading_change
+        Use the change of the heading column between rows as a heading-change measurement.
+    gps_odometry_noise
+        Without a distance column: the distance between consecutive GPS fixes times
+        ``1 + noise · N(0, 1)``; None: a distance column is required.
+    """
+
+    turn_mode: str = "lr"
+    turn_threshold: float = 60.0
+    compass: bool = False
+    heading_change: bool = False
+    gps_odometry_noise: float | None = None
+
+
+def bits_from_images(seq: RecordedSequence, model_path: str | os.PathLike[str], threshold: float = 0.5) -> np.ndarray:
+    """(L, 4) bits predicted from the four views of every row by a trained BSD model."""
+    from observation_models.images.bsd_cnn import TASK_OF_VIEW, VIEWS, load_bsd_model
+    from observation_models.images.proposals import read_image
+
+    assert seq.image_paths is not None
+    net = load_bsd_model(model_path)
+    images = [read_image(p) for row in seq.image_paths for p in row]
+    probs = net.predict_proba(images)  # (4L, 2): [p(junction), p(gap)] per view
+    p = np.array([probs[4 * i + k, TASK_OF_VIEW[v]] for i in range(seq.n_steps) for k, v in enumerate(VIEWS)])
+    return (p.reshape(seq.n_steps, 4) >= threshold).astype(np.uint8)
+
+
+def recorded_to_trial(seq: RecordedSequence, sensors: RecordedSensors, rng: np.random.Generator,
+                      bsd_model: str | os.PathLike[str] | None = None) -> tuple[TrialSequence, list[str]]:
+    """One recording as a trial sequence, and notes of what was derived how (for the JSON).
+
+    Observations: [bits, (compass heading)]; between: [odometry, (turn code), (heading change)].
+    """
+    where = str(seq.path) if seq.path is not None else seq.name
+    notes: list[str] = []
+    if seq.bits is not None:
+        bits = seq.bits
+    elif seq.image_paths is not None:
+        if bsd_model is None:
+            raise DataError(f"{where}: the rows give images, not bits: give --bsd-model (a trained BSD model)")
+        bits = bits_from_images(seq, bsd_model)
+        notes.append(f"bits predicted from the views by {bsd_model}")
+    else:
+        raise DataError(f"{where}: no bits and no images")
+    needs_heading = sensors.turn_mode != "none" or sensors.compass or sensors.heading_change
+    if needs_heading and seq.heading_deg is None:
+        raise DataError(f"{where}: column 'heading_deg' is needed for turns, --compass and --heading-change "
+                        "(or run with --turns none)")
+    n = seq.n_steps
+    if seq.distance_m is not None:
+        odometry = np.asarray(seq.distance_m[1:], dtype=np.float64)
+    elif sensors.gps_odometry_noise is not None:
+        if seq.truth_latlon is None:
+            raise DataError(f"{where}: no 'distance_m' column and no lat/lon to derive it from")
+        steps = haversine_m(seq.truth_latlon[:-1], seq.truth_latlon[1:])
+        odometry = np.maximum(steps * (1.0 + sensors.gps_odometry_noise * rng.standard_normal(n - 1)), 0.0)
+        notes.append(f"odometry: distance between GPS fixes × (1 + {sensors.gps_odometry_noise:g}·N(0,1)) "
+                     "(no distance column)")
+    else:
+        raise DataError(f"{where}: column 'distance_m' is missing (give --distance-from-gps NOISE to use the GPS "
+                        "fixes instead)")
+    observations: list[np.ndarray] = [bits]
+    between: list[np.ndarray] = [odometry]
+    heading = None if seq.heading_deg is None else np.asarray(seq.heading_deg, dtype=np.float64)
+    if sensors.compass:
+        assert heading is not None
+        observations.append(heading)
+    if sensors.turn_mode != "none":
+        assert heading is not None
+        between.append(classify_turns(heading_change(heading[:-1], heading[1:]), sensors.turn_mode,
+                                      sensors.turn_threshold).astype(np.int64))
+    if sensors.heading_change:
+        assert heading is not None
+        between.append(heading_change(heading[:-1], heading[1:]))
+    if seq.truth_latlon is not None:
+        travelled = np.concatenate([[0.0], np.cumsum(haversine_m(seq.truth_latlon[:-1], seq.truth_latlon[1:]))])
+        truth = seq.truth_latlon
+    else:
+        travelled = np.concatenate([[0.0], np.cumsum(odometry)])
+        truth = np.full((n, 2), np.nan)
+    return TrialSequence(truth_latlon=truth, observations=observations, between=between, travelled_m=travelled,
+                         name=seq.name, truth_heading_deg=heading), notes
+
+
+def recorded_extent(seqs: Sequence[RecordedSequence]) -> np.ndarray | None:
+    """(K, 2) every ground-truth position of the recordings (for the map's extent), or None when none has any."""
+    fixes = [s.truth_latlon for s in seqs if s.truth_latlon is not None]
+    return np.concatenate(fixes) if fixes else None
