@@ -55,8 +55,11 @@ def building_edges(buildings: Buildings) -> tuple[np.ndarray, np.ndarray, np.nda
     ring_ptr
         (B + 1,) int64: the edges of building ``b`` are ``seg[ring_ptr[b]:ring_ptr[b + 1]]``.
     """
+    polys = buildings.polygons
+    if isinstance(polys, np.ndarray) and polys.ndim == 3 and polys.shape[1] >= 3 and polys.shape[2] == 2:
+        return _array_ring_edges(np.asarray(polys, dtype=np.float64))
     parts, owners, counts = [], [], []
-    for b, poly in enumerate(buildings.polygons):
+    for b, poly in enumerate(polys):
         p = np.asarray(poly, dtype=np.float64).reshape(-1, 2)
         if p.shape[0] >= 2 and not np.array_equal(p[0], p[-1]):
             p = np.vstack([p, p[:1]])
@@ -70,10 +73,36 @@ def building_edges(buildings: Buildings) -> tuple[np.ndarray, np.ndarray, np.nda
     if not parts:
         return np.zeros((0, 4)), np.zeros(0, dtype=np.int32), ring_ptr
     seg = np.vstack(parts)
-    ok = np.all(np.isfinite(seg), axis=1)
-    if not ok.all():
-        raise DataError("building footprints contain NaN/inf coordinates")
+    _check_finite_edges(seg)
     return seg, np.concatenate(owners), ring_ptr
+
+
+def _check_finite_edges(seg: np.ndarray) -> None:
+    if not np.isfinite(seg).all():
+        raise DataError("building footprints contain NaN/inf coordinates")
+
+
+def _array_ring_edges(polys: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`building_edges` of a (B, P, 2) array of rings (P >= 3), without a loop over buildings.
+
+    Each ring is closed unless its last point repeats its first; the edges come
+    out in the same order as from the loop (building by building, along each ring).
+    """
+    b, p = polys.shape[:2]
+    closed = np.all(polys[:, 0] == polys[:, -1], axis=1)
+    # every edge i -> i + 1 of the P points, then the closing edge P-1 -> 0 of the open rings
+    seg = np.empty((b, p, 4))
+    seg[:, :-1, :2], seg[:, :-1, 2:] = polys[:, :-1], polys[:, 1:]
+    seg[:, -1, :2], seg[:, -1, 2:] = polys[:, -1], polys[:, 0]
+    counts = np.where(closed, p - 1, p)
+    if closed.any():
+        seg = seg.reshape(-1, 4)[(np.arange(p)[None, :] < counts[:, None]).ravel()]
+    else:
+        seg = seg.reshape(-1, 4)
+    _check_finite_edges(seg)
+    owner = np.repeat(np.arange(b, dtype=np.int32), counts)
+    ring_ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    return seg, owner, ring_ptr
 
 
 @nb.njit(cache=True)
@@ -145,6 +174,11 @@ def _poly_dist(seg: np.ndarray, ring_ptr: np.ndarray, a: int, b: int) -> float:
     return best
 
 
+# inside the front/back quadrant with a margin: |along| > |across| · _WEDGE_REL + _WEDGE_ABS_M. The margin
+# (10 µm) exceeds by far how far past an edge's end the tolerant hit test (1e-9 of its length) reaches.
+_WEDGE_REL, _WEDGE_ABS_M = 1.0 + 1e-6, 1e-5
+
+
 @nb.njit(parallel=True, cache=True)
 def _cast_rays(xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, owner: np.ndarray, ring_ptr: np.ndarray,
                cell_ptr: np.ndarray, cell_items: np.ndarray, x0: float, y0: float, cell: float, nx: int, ny: int,
@@ -160,10 +194,35 @@ def _cast_rays(xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, owner: np.n
     n_full = int(round(360.0 / step))
     half = int(round(180.0 / step))
     r2 = radius * radius
-    for s in nb.prange(xy.shape[0]):
+    n_states = xy.shape[0]
+    block = 256  # states per parallel task: the per-state buffers are allocated once per block
+    for blk in nb.prange((n_states + block - 1) // block):
+        hit = np.empty(2 * n_side)
+        hid = np.empty(2 * n_side, dtype=np.int64)
+        ray_dx = np.empty(2 * n_side)
+        ray_dy = np.empty(2 * n_side)
+        for s in range(blk * block, min(n_states, (blk + 1) * block)):
+            _cast_state(s, xy, heading, seg, owner, ring_ptr, cell_ptr, cell_items, x0, y0, cell, nx, ny, radius,
+                        r2, step, n_side, n_full, half, min_run, max_run, depth_jump, touch_tol, out_bits, out_raw,
+                        hit, hid, ray_dx, ray_dy)
+
+
+@nb.njit(cache=True)
+def _cast_state(s: int, xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, owner: np.ndarray,
+                ring_ptr: np.ndarray, cell_ptr: np.ndarray, cell_items: np.ndarray, x0: float, y0: float,
+                cell: float, nx: int, ny: int, radius: float, r2: float, step: float, n_side: int, n_full: int,
+                half: int, min_run: int, max_run: int, depth_jump: float, touch_tol: float, out_bits: np.ndarray,
+                out_raw: np.ndarray, hit: np.ndarray, hid: np.ndarray, ray_dx: np.ndarray, ray_dy: np.ndarray) -> None:
+    """One state of :func:`_cast_rays`, with caller-owned buffers for the hit distances and ray directions."""
+    if True:
         ox, oy, h = xy[s, 0], xy[s, 1], heading[s]
-        hit = np.full(2 * n_side, np.inf)
-        hid = np.full(2 * n_side, -1, dtype=np.int64)
+        fx, fy = np.sin(np.radians(h)), np.cos(np.radians(h))  # direction of travel (east, north)
+        hit[:] = np.inf
+        hid[:] = -1
+        for slot in range(2 * n_side):  # the direction of every side ray, computed once per state
+            jj = slot if slot < n_side else slot - n_side + half
+            a = np.radians(h + 45.0 + jj * step)
+            ray_dx[slot], ray_dy[slot] = np.sin(a), np.cos(a)
         ix0 = max(0, min(nx - 1, int((ox - radius - x0) // cell)))
         ix1 = max(0, min(nx - 1, int((ox + radius - x0) // cell)))
         iy0 = max(0, min(ny - 1, int((oy - radius - y0) // cell)))
@@ -182,6 +241,13 @@ def _cast_rays(xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, owner: np.n
                     t = 0.0 if ll == 0 else max(0.0, min(1.0, -(px * ex + py * ey) / ll))
                     cx, cy = px + t * ex, py + t * ey
                     if cx * cx + cy * cy > r2:
+                        continue
+                    # an edge strictly inside the front or the back quadrant (a convex wedge, so both ends
+                    # inside suffice; a margin keeps the boundary rays' tolerant hit test out) meets no side ray
+                    pa, pb = px * fx + py * fy, px * fy - py * fx
+                    qa, qb = qx * fx + qy * fy, qx * fy - qy * fx
+                    if (abs(pa) > abs(pb) * _WEDGE_REL + _WEDGE_ABS_M and abs(qa) > abs(qb) * _WEDGE_REL + _WEDGE_ABS_M
+                            and (pa > 0) == (qa > 0)):
                         continue
                     # angular span of the edge in ray-index units
                     up = ((np.degrees(np.arctan2(px, py)) - h - 45.0) % 360.0) / step
@@ -204,8 +270,7 @@ def _cast_rays(xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, owner: np.n
                             slot = n_side + jj - half
                         else:
                             continue
-                        a = np.radians(h + 45.0 + jj * step)
-                        dx, dy = np.sin(a), np.cos(a)
+                        dx, dy = ray_dx[slot], ray_dy[slot]
                         den = dx * ey - dy * ex
                         if abs(den) < 1e-12:
                             continue
@@ -259,22 +324,20 @@ def junction_distances(xy: np.ndarray, heading: np.ndarray, junction_xy: np.ndar
     if len(junction_xy) == 0 or n == 0:
         return front, back
     tree = cKDTree(junction_xy)
-    # neighbours within search_m, padded CSR-free: query_ball_point gives lists; flatten them
     for start in range(0, n, chunk):
         sl = slice(start, min(n, start + chunk))
-        lists = tree.query_ball_point(xy[sl], r=search_m)
-        lens = np.fromiter((len(li) for li in lists), dtype=np.int64, count=len(lists))
-        if lens.sum() == 0:
+        pairs = tree.sparse_distance_matrix(cKDTree(xy[sl]), search_m, output_type="ndarray")
+        if pairs.shape[0] == 0:
             continue
-        idx = np.fromiter((j for li in lists for j in li), dtype=np.int64, count=int(lens.sum()))
-        row = np.repeat(np.arange(len(lists)), lens)
+        idx, row = pairs["i"].astype(np.int64), pairs["j"].astype(np.int64)
+        del pairs
         d = junction_xy[idx] - xy[sl][row]
         dist = np.hypot(d[:, 0], d[:, 1])
         rel = np.mod(np.degrees(np.arctan2(d[:, 0], d[:, 1])) - heading[sl][row] + 180.0, 360.0) - 180.0
         valid = dist >= min_m
         for out, mask in ((front, np.abs(rel) <= 45.0), (back, np.abs(rel) >= 135.0)):
             m = valid & mask
-            best = np.full(len(lists), np.inf)
+            best = np.full(sl.stop - sl.start, np.inf)
             np.minimum.at(best, row[m], dist[m])
             best[~np.isfinite(best)] = np.nan
             out[sl] = best

@@ -8,8 +8,9 @@ import numpy as np
 
 from maps.bsd import compute_bsd
 from maps.location_graph import LocationGraph
+from maps.memory import build_nbytes, check_fits
 from maps.roads import Buildings, RoadNetwork
-from maps.sampling import sample_locations
+from maps.sampling import count_states, sample_locations
 
 
 def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: float = 10.0, radius: float = 30.0,
@@ -41,7 +42,15 @@ def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: floa
     LocationGraph
         With ``raw`` holding the BSD measurements plus ``edge_id``, ``offset_m``
         and ``direction`` of each state, and ``latlon`` when ``roads.to_latlon`` is set.
+
+    Raises
+    ------
+    DataError
+        If the map would not fit in the memory available (checked before any
+        state is made; see :mod:`maps.memory`), or on bad input.
     """
+    n_states = count_states(roads, spacing)
+    check_fits(build_nbytes(n_states), f"{name or roads.name}: map of {n_states:,} states at {spacing:g} m")
     states = sample_locations(roads, spacing, allow_uturns=allow_uturns, uturn_at_dead_ends=uturn_at_dead_ends)
     bits, raw = compute_bsd(states.xy, states.heading, roads.junction_xy(), buildings, radius=radius,
                             progress=progress, **bsd_options)

@@ -118,9 +118,10 @@ class LocationGraph:
         set_ = object.__setattr__
         set_(self, "heading", _frozen(heading))
         set_(self, "xy", _frozen(xy))
-        set_(self, "succ_indptr", _frozen(indptr.astype(np.int64)))
-        set_(self, "succ_indices", _frozen(indices.astype(np.int32)))
-        set_(self, "bsd", _frozen(bsd.astype(np.uint8)))
+        # no copy where the dtype already fits (a 10⁷-state map would otherwise hold each array twice)
+        set_(self, "succ_indptr", _frozen(indptr.astype(np.int64, copy=False)))
+        set_(self, "succ_indices", _frozen(indices.astype(np.int32, copy=False)))
+        set_(self, "bsd", _frozen(bsd.astype(np.uint8, copy=False)))
         set_(self, "latlon", None if latlon is None else _frozen(latlon))
         set_(self, "raw", raw)
 

@@ -20,9 +20,11 @@ is a dead end (no other way out) and ``uturn_at_dead_ends``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
+from maps._sampling_kernel import place_samples, polyline_lengths
 from maps.errors import DataError
 from maps.roads import RoadNetwork
 
@@ -69,29 +71,6 @@ def _compass(dx: np.ndarray, dy: np.ndarray) -> np.ndarray:
     return np.mod(np.degrees(np.arctan2(dx, dy)), 360.0)
 
 
-def _sample_edge(geom: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-    """Locations on one polyline: (k, 2) xy, (k,) forward heading, (k,) offset from ``u``, length."""
-    seg = np.diff(geom, axis=0)
-    seg_len = np.hypot(seg[:, 0], seg[:, 1])
-    cum = np.concatenate([[0.0], np.cumsum(seg_len)])
-    length = float(cum[-1])
-    k = max(1, int(round(length / spacing)))
-    s = (np.arange(k) + 0.5) * (length / k)
-    # segment containing each offset; zero-length pieces are skipped by searchsorted on cum
-    j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg) - 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        frac = np.where(seg_len[j] > 0, (s - cum[j]) / seg_len[j], 0.0)
-    xy = geom[j] + frac[:, None] * seg[j]
-    if length > 0:
-        # the tangent of a degenerate (zero-length) piece is that of the nearest real piece
-        good = np.flatnonzero(seg_len > 0)
-        jj = good[np.clip(np.searchsorted(good, j), 0, len(good) - 1)]
-        head = _compass(seg[jj, 0], seg[jj, 1])
-    else:
-        head = np.zeros(k)
-    return xy, head, s, length
-
-
 def sample_locations(roads: RoadNetwork, spacing: float = 10.0, allow_uturns: bool = False,
                      uturn_at_dead_ends: bool = True) -> SampledStates:
     """Place states every ``spacing`` metres along ``roads`` and link them into a directed graph.
@@ -126,40 +105,46 @@ def sample_locations(roads: RoadNetwork, spacing: float = 10.0, allow_uturns: bo
     eu = np.asarray(roads.edge_u, dtype=np.int64)
     ev = np.asarray(roads.edge_v, dtype=np.int64)
 
-    # ---- per edge samples, then directed segments (forward, then backward unless one-way)
-    xy_parts, head_parts, off_parts, edge_parts, dir_parts = [], [], [], [], []
-    ds_edge, ds_dir, ds_from, ds_to, ds_first, ds_count = [], [], [], [], [], []
-    n = 0
-    for e in range(m):
-        geom = np.asarray(roads.edge_geometry[e], dtype=np.float64)
-        xy, head, s, length = _sample_edge(geom, spacing)
-        k = len(s)
-        dirs = [(1, xy, head, s, eu[e], ev[e])]
-        if not oneway[e]:
-            dirs.append((-1, xy[::-1], np.mod(head[::-1] + 180.0, 360.0), length - s[::-1], ev[e], eu[e]))
-        for d, pxy, ph, po, a, b in dirs:
-            xy_parts.append(pxy)
-            head_parts.append(ph)
-            off_parts.append(po)
-            edge_parts.append(np.full(k, e, dtype=np.int64))
-            dir_parts.append(np.full(k, d, dtype=np.int8))
-            ds_edge.append(e)
-            ds_dir.append(d)
-            ds_from.append(a)
-            ds_to.append(b)
-            ds_first.append(n)
-            ds_count.append(k)
-            n += k
-    xy = np.concatenate(xy_parts)
-    heading = np.mod(np.concatenate(head_parts), 360.0)
-    ds_edge_a = np.asarray(ds_edge, dtype=np.int64)
-    ds_dir_a = np.asarray(ds_dir, dtype=np.int64)
-    ds_from_a = np.asarray(ds_from, dtype=np.int64)
-    ds_to_a = np.asarray(ds_to, dtype=np.int64)
-    first = np.asarray(ds_first, dtype=np.int64)
-    count = np.asarray(ds_count, dtype=np.int64)
+    # ---- locations along every polyline at once: k = max(1, round(L / spacing)) at the centres of k equal parts
+    pts, gptr, seg, seg_len, cum, length, k = _pieces(roads, spacing)
+    sample_ptr = np.concatenate([[0], np.cumsum(k)])
+    n_samples = int(sample_ptr[-1])
+    piece = np.empty(n_samples, dtype=np.int64)
+    tangent = np.empty(n_samples, dtype=np.int64)
+    frac, s_along = np.empty(n_samples), np.empty(n_samples)
+    place_samples(gptr, seg_len, cum, length, k, sample_ptr, piece, frac, tangent, s_along)
+    del cum
+    sample_xy = pts[piece] + frac[:, None] * seg[piece]
+    del piece, frac
+    sample_head = np.where(tangent >= 0, _compass(seg[tangent, 0], seg[tangent, 1]), 0.0)  # 0 on a zero-length road
+    del tangent, seg, seg_len, pts
+
+    # ---- directed segments: per edge forward, then backward unless one-way; their states in travel order
+    two_way = ~oneway
+    n_dirs = 1 + two_way.astype(np.int64)
+    n_ds = int(n_dirs.sum())
+    ds_edge_a = np.repeat(np.arange(m, dtype=np.int64), n_dirs)
+    ds_dir_a = np.ones(n_ds, dtype=np.int64)
+    ds_dir_a[np.cumsum(n_dirs)[two_way] - 1] = -1
+    fwd = ds_dir_a > 0
+    ds_from_a = np.where(fwd, eu[ds_edge_a], ev[ds_edge_a])
+    ds_to_a = np.where(fwd, ev[ds_edge_a], eu[ds_edge_a])
+    count = k[ds_edge_a]
+    first = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
     last = first + count - 1
-    n_ds = len(ds_edge_a)
+    n = int(count.sum())
+    # sample of each state: forward states run along the polyline's samples, backward ones against them
+    seg_id = np.repeat(np.arange(n_ds, dtype=np.int64), count)
+    pos = np.arange(n, dtype=np.int64) - first[seg_id]
+    back = ds_dir_a[seg_id] < 0
+    sample = sample_ptr[ds_edge_a[seg_id]] + np.where(back, count[seg_id] - 1 - pos, pos)
+    edge_id = ds_edge_a[seg_id]
+    direction = ds_dir_a[seg_id].astype(np.int8)
+    del pos
+    xy = sample_xy[sample]
+    heading = np.mod(np.where(back, np.mod(sample_head[sample] + 180.0, 360.0), sample_head[sample]), 360.0)
+    offset_m = np.where(back, length[edge_id] - s_along[sample], s_along[sample])
+    del sample, back, sample_xy, sample_head, s_along
 
     # reverse directed segment of each (same edge, other direction), -1 for one-way
     rev = np.full(n_ds, -1, dtype=np.int64)
@@ -182,25 +167,69 @@ def sample_locations(roads: RoadNetwork, spacing: float = 10.0, allow_uturns: bo
     is_uturn = cand == rev[rep]
     dead_end = deg == 1  # the only way out is the way back (when it is the reverse)
     keep = ~is_uturn | allow_uturns | (uturn_at_dead_ends & dead_end[rep])
-    j_src = last[rep[keep]]
     j_dst = first[cand[keep]]
+    n_junction = np.bincount(rep[keep], minlength=n_ds)
+    del within, cand, is_uturn, keep
 
-    # ---- along-segment transitions
-    seg_id = np.repeat(np.arange(n_ds), count)
-    pos = np.arange(n) - first[seg_id]
-    inner = pos < count[seg_id] - 1
-    a_src = np.flatnonzero(inner)
-    a_dst = a_src + 1
-
-    src = np.concatenate([a_src, j_src])
-    dst = np.concatenate([a_dst, j_dst])
-    o = np.argsort(src, kind="stable")  # along-segment first, then junction targets in ds order
-    indptr = np.concatenate([[0], np.cumsum(np.bincount(src, minlength=n))]).astype(np.int64)
-    indices = dst[o].astype(np.int32)
+    # ---- successors in CSR: a state inside a directed segment has one (the next along it), the last state
+    # of a segment has its junction targets (in directed-segment order); the rows come out in state order
+    inner = np.ones(n, dtype=bool)
+    inner[last] = False
+    out_deg = inner.astype(np.int64)
+    out_deg[last] = n_junction
+    indptr = np.concatenate([[0], np.cumsum(out_deg)]).astype(np.int64)
+    del out_deg
+    indices = np.empty(int(indptr[-1]), dtype=np.int32)
+    along = np.zeros(indices.shape[0], dtype=bool)
+    along[indptr[:-1][inner]] = True
+    indices[along] = np.flatnonzero(inner) + 1
+    indices[~along] = j_dst
 
     latlon = None
     if roads.to_latlon is not None:
         latlon = np.asarray(roads.to_latlon(xy), dtype=np.float64)
     return SampledStates(xy=xy, heading=heading, succ_indptr=indptr, succ_indices=indices,
-                         edge_id=np.concatenate(edge_parts), offset_m=np.concatenate(off_parts),
-                         direction=np.concatenate(dir_parts), latlon=latlon)
+                         edge_id=edge_id, offset_m=offset_m, direction=direction, latlon=latlon)
+
+
+def _pieces(roads: RoadNetwork, spacing: float) -> tuple[np.ndarray, ...]:
+    """Points, offsets, pieces, piece lengths, cumulative lengths, polyline lengths and locations per polyline."""
+    pts, gptr = _pack_polylines(roads.edge_geometry)
+    seg = pts[1:] - pts[:-1]  # pieces across two polylines are never read
+    seg_len = np.hypot(seg[:, 0], seg[:, 1])
+    cum = np.empty(pts.shape[0])
+    length = np.empty(gptr.shape[0] - 1)
+    polyline_lengths(gptr, seg_len, cum, length)
+    # Python's round() of the original per-edge code rounds half to even, as np.rint does
+    k = np.maximum(1, np.rint(length / spacing)).astype(np.int64)
+    return pts, gptr, seg, seg_len, cum, length, k
+
+
+def count_states(roads: RoadNetwork, spacing: float = 10.0) -> int:
+    """Number of states :func:`sample_locations` makes of ``roads`` at ``spacing``, without making them.
+
+    Raises
+    ------
+    DataError
+        If ``spacing`` is not a positive number.
+    """
+    if not np.isfinite(spacing) or spacing <= 0:
+        raise DataError(f"spacing {spacing!r}: expected a positive distance in metres")
+    if roads.n_edges == 0:
+        return 0
+    k = _pieces(roads, spacing)[-1]
+    return int((k * (1 + ~np.asarray(roads.oneway, dtype=bool))).sum())
+
+
+def _pack_polylines(geometry: Any) -> tuple[np.ndarray, np.ndarray]:
+    """All polylines as one (P, 2) float64 point array and (M + 1,) offsets into it.
+
+    ``geometry`` is a list of (P_i, 2) arrays or one (M, P, 2) array (all
+    polylines of P points, as the synthetic city makes them).
+    """
+    if isinstance(geometry, np.ndarray) and geometry.ndim == 3:
+        m, p = geometry.shape[:2]
+        return np.ascontiguousarray(geometry, dtype=np.float64).reshape(-1, 2), np.arange(m + 1, dtype=np.int64) * p
+    parts = [np.asarray(g, dtype=np.float64).reshape(-1, 2) for g in geometry]
+    counts = np.fromiter((len(g) for g in parts), dtype=np.int64, count=len(parts))
+    return np.concatenate(parts), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
