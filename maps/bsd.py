@@ -214,100 +214,99 @@ def _cast_state(s: int, xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, ow
                 half: int, min_run: int, max_run: int, depth_jump: float, touch_tol: float, out_bits: np.ndarray,
                 out_raw: np.ndarray, hit: np.ndarray, hid: np.ndarray, ray_dx: np.ndarray, ray_dy: np.ndarray) -> None:
     """One state of :func:`_cast_rays`, with caller-owned buffers for the hit distances and ray directions."""
-    if True:
-        ox, oy, h = xy[s, 0], xy[s, 1], heading[s]
-        fx, fy = np.sin(np.radians(h)), np.cos(np.radians(h))  # direction of travel (east, north)
-        hit[:] = np.inf
-        hid[:] = -1
-        for slot in range(2 * n_side):  # the direction of every side ray, computed once per state
-            jj = slot if slot < n_side else slot - n_side + half
-            a = np.radians(h + 45.0 + jj * step)
-            ray_dx[slot], ray_dy[slot] = np.sin(a), np.cos(a)
-        ix0 = max(0, min(nx - 1, int((ox - radius - x0) // cell)))
-        ix1 = max(0, min(nx - 1, int((ox + radius - x0) // cell)))
-        iy0 = max(0, min(ny - 1, int((oy - radius - y0) // cell)))
-        iy1 = max(0, min(ny - 1, int((oy + radius - y0) // cell)))
-        for iy in range(iy0, iy1 + 1):
-            for ix in range(ix0, ix1 + 1):
-                c = iy * nx + ix
-                for it in range(cell_ptr[c], cell_ptr[c + 1]):
-                    e = cell_items[it]
-                    px, py = seg[e, 0] - ox, seg[e, 1] - oy
-                    qx, qy = seg[e, 2] - ox, seg[e, 3] - oy
-                    if min(px, qx) > radius or max(px, qx) < -radius or min(py, qy) > radius or max(py, qy) < -radius:
-                        continue
-                    ex, ey = qx - px, qy - py
-                    ll = ex * ex + ey * ey
-                    t = 0.0 if ll == 0 else max(0.0, min(1.0, -(px * ex + py * ey) / ll))
-                    cx, cy = px + t * ex, py + t * ey
-                    if cx * cx + cy * cy > r2:
-                        continue
-                    # an edge strictly inside the front or the back quadrant (a convex wedge, so both ends
-                    # inside suffice; a margin keeps the boundary rays' tolerant hit test out) meets no side ray
-                    pa, pb = px * fx + py * fy, px * fy - py * fx
-                    qa, qb = qx * fx + qy * fy, qx * fy - qy * fx
-                    if (abs(pa) > abs(pb) * _WEDGE_REL + _WEDGE_ABS_M and abs(qa) > abs(qb) * _WEDGE_REL + _WEDGE_ABS_M
-                            and (pa > 0) == (qa > 0)):
-                        continue
-                    # angular span of the edge in ray-index units
-                    up = ((np.degrees(np.arctan2(px, py)) - h - 45.0) % 360.0) / step
-                    uq = ((np.degrees(np.arctan2(qx, qy)) - h - 45.0) % 360.0) / step
-                    du = uq - up
-                    if du > half:
-                        du -= n_full
-                    elif du < -half:
-                        du += n_full
-                    if abs(du) > half - 1 or cx * cx + cy * cy < 1e-12:
-                        lo, hi = 0, n_full - 1  # passes (nearly) through the origin: test every ray
-                    else:
-                        lo = int(np.ceil(min(up, up + du) - 1e-9))
-                        hi = int(np.floor(max(up, up + du) + 1e-9))
-                    for j in range(lo, hi + 1):
-                        jj = j % n_full
-                        if jj < n_side:
-                            slot = jj
-                        elif half <= jj < half + n_side:
-                            slot = n_side + jj - half
-                        else:
-                            continue
-                        dx, dy = ray_dx[slot], ray_dy[slot]
-                        den = dx * ey - dy * ex
-                        if abs(den) < 1e-12:
-                            continue
-                        tr = (px * ey - py * ex) / den
-                        w = (px * dy - py * dx) / den
-                        if tr >= 0.0 and tr <= radius and w >= -1e-9 and w <= 1.0 + 1e-9 and tr < hit[slot]:
-                            hit[slot] = tr
-                            hid[slot] = owner[e]
-        for side in range(2):
-            base = side * n_side
-            run = 0
-            best = 0
-            n_free = 0
-            dmin = np.inf
-            jump = False
-            prev = -1  # previous ray that hit a building (free rays in between are skipped)
-            for k in range(n_side):
-                if hit[base + k] > radius:
-                    run += 1
-                    n_free += 1
-                    if run > best:
-                        best = run
+    ox, oy, h = xy[s, 0], xy[s, 1], heading[s]
+    fx, fy = np.sin(np.radians(h)), np.cos(np.radians(h))  # direction of travel (east, north)
+    hit[:] = np.inf
+    hid[:] = -1
+    for slot in range(2 * n_side):  # the direction of every side ray, computed once per state
+        jj = slot if slot < n_side else slot - n_side + half
+        a = np.radians(h + 45.0 + jj * step)
+        ray_dx[slot], ray_dy[slot] = np.sin(a), np.cos(a)
+    ix0 = max(0, min(nx - 1, int((ox - radius - x0) // cell)))
+    ix1 = max(0, min(nx - 1, int((ox + radius - x0) // cell)))
+    iy0 = max(0, min(ny - 1, int((oy - radius - y0) // cell)))
+    iy1 = max(0, min(ny - 1, int((oy + radius - y0) // cell)))
+    for iy in range(iy0, iy1 + 1):
+        for ix in range(ix0, ix1 + 1):
+            c = iy * nx + ix
+            for it in range(cell_ptr[c], cell_ptr[c + 1]):
+                e = cell_items[it]
+                px, py = seg[e, 0] - ox, seg[e, 1] - oy
+                qx, qy = seg[e, 2] - ox, seg[e, 3] - oy
+                if min(px, qx) > radius or max(px, qx) < -radius or min(py, qy) > radius or max(py, qy) < -radius:
+                    continue
+                ex, ey = qx - px, qy - py
+                ll = ex * ex + ey * ey
+                t = 0.0 if ll == 0 else max(0.0, min(1.0, -(px * ex + py * ey) / ll))
+                cx, cy = px + t * ex, py + t * ey
+                if cx * cx + cy * cy > r2:
+                    continue
+                # an edge strictly inside the front or the back quadrant (a convex wedge, so both ends
+                # inside suffice; a margin keeps the boundary rays' tolerant hit test out) meets no side ray
+                pa, pb = px * fx + py * fy, px * fy - py * fx
+                qa, qb = qx * fx + qy * fy, qx * fy - qy * fx
+                if (abs(pa) > abs(pb) * _WEDGE_REL + _WEDGE_ABS_M and abs(qa) > abs(qb) * _WEDGE_REL + _WEDGE_ABS_M
+                        and (pa > 0) == (qa > 0)):
+                    continue
+                # angular span of the edge in ray-index units
+                up = ((np.degrees(np.arctan2(px, py)) - h - 45.0) % 360.0) / step
+                uq = ((np.degrees(np.arctan2(qx, qy)) - h - 45.0) % 360.0) / step
+                du = uq - up
+                if du > half:
+                    du -= n_full
+                elif du < -half:
+                    du += n_full
+                if abs(du) > half - 1 or cx * cx + cy * cy < 1e-12:
+                    lo, hi = 0, n_full - 1  # passes (nearly) through the origin: test every ray
                 else:
-                    run = 0
-                    dmin = min(dmin, hit[base + k])
-                    if depth_jump > 0 and prev >= 0 and not jump:
-                        b1, b2 = hid[base + prev], hid[base + k]
-                        if b1 != b2 and abs(hit[base + k] - hit[base + prev]) >= depth_jump:
-                            if _poly_dist(seg, ring_ptr, b1, b2) > touch_tol:
-                                jump = True
-                    prev = k
-            gap = (best >= min_run and best < max_run) or jump
-            col = 1 if side == 0 else 3  # RIGHT_GAP, LEFT_GAP
-            out_bits[s, col] = 1 if gap else 0
-            out_raw[s, side] = best
-            out_raw[s, 2 + side] = n_free
-            out_raw[s, 4 + side] = dmin if dmin <= radius else np.nan
+                    lo = int(np.ceil(min(up, up + du) - 1e-9))
+                    hi = int(np.floor(max(up, up + du) + 1e-9))
+                for j in range(lo, hi + 1):
+                    jj = j % n_full
+                    if jj < n_side:
+                        slot = jj
+                    elif half <= jj < half + n_side:
+                        slot = n_side + jj - half
+                    else:
+                        continue
+                    dx, dy = ray_dx[slot], ray_dy[slot]
+                    den = dx * ey - dy * ex
+                    if abs(den) < 1e-12:
+                        continue
+                    tr = (px * ey - py * ex) / den
+                    w = (px * dy - py * dx) / den
+                    if tr >= 0.0 and tr <= radius and w >= -1e-9 and w <= 1.0 + 1e-9 and tr < hit[slot]:
+                        hit[slot] = tr
+                        hid[slot] = owner[e]
+    for side in range(2):
+        base = side * n_side
+        run = 0
+        best = 0
+        n_free = 0
+        dmin = np.inf
+        jump = False
+        prev = -1  # previous ray that hit a building (free rays in between are skipped)
+        for k in range(n_side):
+            if hit[base + k] > radius:
+                run += 1
+                n_free += 1
+                if run > best:
+                    best = run
+            else:
+                run = 0
+                dmin = min(dmin, hit[base + k])
+                if depth_jump > 0 and prev >= 0 and not jump:
+                    b1, b2 = hid[base + prev], hid[base + k]
+                    if b1 != b2 and abs(hit[base + k] - hit[base + prev]) >= depth_jump:
+                        if _poly_dist(seg, ring_ptr, b1, b2) > touch_tol:
+                            jump = True
+                prev = k
+        gap = (best >= min_run and best < max_run) or jump
+        col = 1 if side == 0 else 3  # RIGHT_GAP, LEFT_GAP
+        out_bits[s, col] = 1 if gap else 0
+        out_raw[s, side] = best
+        out_raw[s, 2 + side] = n_free
+        out_raw[s, 4 + side] = dmin if dmin <= radius else np.nan
 
 
 # --------------------------------------------------------------------------- junctions

@@ -36,11 +36,10 @@ _PER_LATLON = 16
 _PER_EDGE = 4  # succ_indices, int32
 
 # Peak resident memory of building a map, above the graph it returns, per state (roads, buildings, building
-# edges and their grid, sampling and BSD temporaries). Measured with
-# ``python -m evaluation.benchmarks.bench_scale`` (column "build peak" minus "RSS before build", less the graph):
-# the largest per-state figure over synthetic cities at 10 m and 2 m from 10⁴ to 2·10⁶ states and the lower
-# Manhattan extract at 1 m, rounded up.
-BUILD_BYTES_PER_STATE = 300
+# edges and their grid, sampling and BSD temporaries). Measured with ``python -m evaluation.benchmarks.bench_scale``
+# as ("build peak" - "RSS before build") / states - graph_nbytes / states on synthetic cities of 10⁶ and 2·10⁶
+# states at 10 m and 10⁶ at 2 m: 148-232 B, of which ~60 B are libraries the first build loads (~60 MiB, once).
+BUILD_BYTES_PER_STATE = 200
 
 
 def graph_nbytes(n_states: int, n_edges: int | None = None, latlon: bool = True, n_raw: int = N_RAW_DEFAULT) -> int:
@@ -89,10 +88,10 @@ def _meminfo_available(meminfo: Path = Path("/proc/meminfo")) -> int | None:
     return None
 
 
-def _cgroup_headroom() -> int | None:
-    """Limit minus usage of this process's memory cgroup (v2, then v1); None without a finite limit."""
-    pairs = ((Path("/sys/fs/cgroup/memory.max"), Path("/sys/fs/cgroup/memory.current")),
-             (Path("/sys/fs/cgroup/memory/memory.limit_in_bytes"), Path("/sys/fs/cgroup/memory/memory.usage_in_bytes")))
+def _cgroup_headroom(root: Path = Path("/sys/fs/cgroup")) -> int | None:
+    """Limit minus usage of the memory cgroup under ``root`` (v2, then v1); None without a finite limit."""
+    pairs = ((root / "memory.max", root / "memory.current"),
+             (root / "memory" / "memory.limit_in_bytes", root / "memory" / "memory.usage_in_bytes"))
     for limit_path, usage_path in pairs:
         try:
             limit_text = limit_path.read_text().strip()

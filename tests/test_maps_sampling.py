@@ -135,3 +135,35 @@ def test_turn_patterns_at_the_junction() -> None:
     # along a straight segment: never a turn
     src = np.flatnonzero(np.diff(st.succ_indptr) == 1)
     assert not edge_turns(st.heading, src, st.succ_indices[st.succ_indptr[src]], "binary", 60.0)[:5].any()
+
+
+def test_polylines_as_list_or_one_array_give_the_same_states() -> None:
+    from maps.sampling import count_states
+    from maps.synthetic import CityParams, synthetic_roads
+
+    roads = synthetic_roads(CityParams(blocks_x=5, blocks_y=4), np.random.default_rng(3))
+    assert isinstance(roads.edge_geometry, np.ndarray) and roads.edge_geometry.shape[1:] == (3, 2)
+    as_list = RoadNetwork(node_xy=roads.node_xy, edge_u=roads.edge_u, edge_v=roads.edge_v,
+                          edge_geometry=[g.copy() for g in roads.edge_geometry], oneway=roads.oneway)
+    for spacing in (10.0, 1.5):
+        a, b = sample_locations(roads, spacing), sample_locations(as_list, spacing)
+        for field in ("xy", "heading", "succ_indptr", "succ_indices", "edge_id", "offset_m", "direction"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), field
+        assert count_states(roads, spacing) == a.n_states
+
+
+def test_count_states_matches_sampling_on_degenerate_polylines() -> None:
+    from maps.sampling import count_states
+
+    # repeated points (zero-length pieces), a zero-length road and a one-way road
+    geom = [np.array([[0, 0], [0, 0], [30, 0], [30, 0], [30, 40]], float), np.array([[30, 40], [30, 40]], float),
+            np.array([[30, 40], [0, 0]], float)]
+    roads = RoadNetwork(node_xy=np.array([[0, 0], [30, 40]], float), edge_u=np.array([0, 1, 1]),
+                        edge_v=np.array([1, 1, 0]), edge_geometry=geom, oneway=np.array([False, False, True]))
+    st = sample_locations(roads, spacing=7.0)
+    assert count_states(roads, 7.0) == st.n_states == 2 * 10 + 2 * 1 + 7
+    first = _states_of(st, 0, 1)
+    assert np.allclose(st.heading[first[:4]], 90.0) and np.allclose(st.heading[first[-5:]], 0.0)
+    assert np.allclose(st.heading[_states_of(st, 1, 1)], 0.0)  # no direction on a zero-length road
+    with pytest.raises(DataError, match="spacing"):
+        count_states(roads, 0.0)

@@ -1,0 +1,35 @@
+"""The city-scale benchmark runs end to end (tiny maps; the speed targets are checked by running it, not here)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from evaluation.benchmarks import bench_scale
+
+
+@pytest.mark.slow
+def test_bench_scale_end_to_end(tmp_path, capsys):
+    out = tmp_path / "bench"
+    assert bench_scale.main(["--sizes", "600", "--dense-sizes", "1500", "--osm", "", "--out", str(out)]) == 0
+    payload = json.loads((out / "bench_scale.json").read_text())
+    sparse, dense = payload["results"]
+    assert sparse["spec"]["spacing"] == 10.0 and dense["spec"]["spacing"] == bench_scale.DENSE_SPACING_M
+    assert set(sparse["methods"]) == {"uniform", "no-uturn", "particle"}
+    assert set(dense["methods"]) == {"uniform", "no-uturn", "odometry", "particle"}
+    for r in (sparse, dense):
+        assert r["n_states"] > 300 and r["build_s"] > 0 and r["build_peak_mib"] >= r["rss_before_build_mib"] > 0
+        for name, m in r["methods"].items():
+            assert m["seconds_per_step"] > 0, name
+            if "bound_s" in m:
+                assert 0 < m["bound_s"] and m["bound_bytes"] >= 8 * r["n_states"]
+    printed = capsys.readouterr().out
+    assert printed.count("synthetic 10 m") == 2 and "synthetic 2 m" in printed  # both tables, one row per map
+    assert (out / "bench_scale.md").read_text().strip() in printed
+    assert (out / "bench_scale.png").stat().st_size > 10_000
+
+
+def test_bench_scale_bad_sizes(capsys):
+    assert bench_scale.main(["--sizes", "ten", "--out", "/nonexistent/never-written"]) == 2
+    assert "--sizes" in capsys.readouterr().err
