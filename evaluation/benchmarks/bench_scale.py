@@ -31,6 +31,7 @@ Run from the repository root::
 
 ``--big-sizes`` maps are built and stepped with uniform motion only (the
 no-U-turn chain and the particle filter are left out to bound the run time).
+``--from-json A.json B.json --out DIR`` prints and plots saved runs together.
 Writes ``bench_scale.json``, ``bench_scale.md`` (the printed tables) and
 ``bench_scale.png`` (time per step against states, log-log) to ``--out``.
 """
@@ -281,9 +282,10 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     out: dict[str, Any] = {"spec": spec, "import_s": time.perf_counter() - t0, "peak_reset": reset_peak(),
                            "load_average_start": os.getloadavg()[0]}
     base = current_mib()
-    t = time.perf_counter()
+    t, cpu = time.perf_counter(), time.process_time()
     graph = build_map(spec)
-    out.update(build_s=time.perf_counter() - t, build_peak_mib=peak_mib(), rss_before_build_mib=base,
+    out.update(build_s=time.perf_counter() - t, build_cpu_s=time.process_time() - cpu, build_peak_mib=peak_mib(),
+               rss_before_build_mib=base,
                n_states=graph.n_states, n_edges=graph.n_edges, name=spec_label(spec))
     gc.collect()
     out["map_rss_mib"] = current_mib()
@@ -359,13 +361,15 @@ def _cell(seconds: float | None, bound: float | None) -> str:
 
 def tables(results: list[dict[str, Any]]) -> str:
     """The two markdown tables: maps (build, memory) and time per step (ms, × bound)."""
-    ok = [r for r in results if "error" not in r]
-    lines = ["| map | states | transitions | build s | RSS before build MiB | build peak MiB | map RSS MiB |"
+    kinds = list(dict.fromkeys(r["name"] for r in results if "error" not in r))
+    ok = sorted((r for r in results if "error" not in r), key=lambda r: (kinds.index(r["name"]), r["n_states"]))
+    lines = ["| map | states | transitions | build s (CPU s) | RSS before build MiB | build peak MiB | map RSS MiB |"
              " + histogram (uniform) peak MiB | + odometry peak MiB | load avg |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in ok:
         m = r["methods"]
         odo = m.get("odometry", {}).get("peak_mib")
-        lines.append(f"| {r['name']} | {r['n_states']:,} | {r['n_edges']:,} | {r['build_s']:.1f} |"
+        cpu = f"{r['build_cpu_s']:.1f}" if "build_cpu_s" in r else "–"  # not recorded by the first runs
+        lines.append(f"| {r['name']} | {r['n_states']:,} | {r['n_edges']:,} | {r['build_s']:.1f} ({cpu}) |"
                      f" {r['rss_before_build_mib']:,.0f} | {r['build_peak_mib']:,.0f} |"
                      f" {r['map_rss_mib']:,.0f} | {m['uniform']['peak_mib']:,.0f} | {'–' if odo is None else f'{odo:,.0f}'} |"
                      f" {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
@@ -394,35 +398,65 @@ def tables(results: list[dict[str, Any]]) -> str:
 
 
 def plot(results: list[dict[str, Any]], target: Path) -> None:
-    """Time per step against the number of states, log-log, one line per method and the bounds dashed."""
+    """Time per step against the number of states, log-log: a colour per method, a marker per kind of map
+    (synthetic 10 m, dense synthetic, OSM), the bandwidth bounds dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
 
     from maps.atomic import save_figure
 
     ok = sorted((r for r in results if "error" not in r), key=lambda r: r["n_states"])
-    series = {"step() uniform": ("uniform", "seconds_per_step"), "run_batch uniform": ("uniform", "batch_seconds_per_step"),
-              "step() no-U-turn": ("no-uturn", "seconds_per_step"),
-              "run_batch no-U-turn": ("no-uturn", "batch_seconds_per_step"),
-              "step() odometry": ("odometry", "seconds_per_step"), "particle step()": ("particle", "seconds_per_step"),
-              "bound uniform": ("uniform", "bound_s"), "bound odometry": ("odometry", "bound_s")}
-    fig, ax = plt.subplots(figsize=(7.5, 5))
-    for label, (method, key) in series.items():
-        pts = [(r["n_states"], r["methods"][method][key]) for r in ok if method in r["methods"]]
-        if pts:
-            x, y = zip(*pts)
-            ax.loglog(x, np.array(y) * 1e3, "--" if label.startswith("bound") else "-o", label=label, ms=4)
-    ax.axhline(5.0, color="grey", lw=0.8, ls=":")
+    series = {"step() uniform": ("uniform", "seconds_per_step", "C0", "-"),
+              "run_batch uniform": ("uniform", "batch_seconds_per_step", "C0", "--"),
+              "step() no-U-turn": ("no-uturn", "seconds_per_step", "C1", "-"),
+              "run_batch no-U-turn": ("no-uturn", "batch_seconds_per_step", "C1", "--"),
+              "step() odometry": ("odometry", "seconds_per_step", "C2", "-"),
+              "particle step()": ("particle", "seconds_per_step", "C3", "-"),
+              "bound uniform": ("uniform", "bound_s", "C0", ":"), "bound odometry": ("odometry", "bound_s", "C2", ":")}
+    kinds = list(dict.fromkeys(r["name"] for r in ok))
+    markers = dict(zip(kinds, "osD^v<>"))
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    for label, (method, key, color, style) in series.items():
+        for kind in kinds:
+            pts = [(r["n_states"], r["methods"][method][key]) for r in ok
+                   if r["name"] == kind and method in r["methods"]]
+            if pts:
+                x, y = zip(*pts)
+                ax.loglog(x, np.array(y) * 1e3, color=color, ls=style, marker=markers[kind], ms=4, lw=1.2)
+    ax.axhline(5.0, color="grey", lw=0.8, ls="-", alpha=0.5)
+    handles = [Line2D([], [], color=c, ls=st, label=lab) for lab, (_, _, c, st) in series.items()]
+    handles += [Line2D([], [], color="k", ls="none", marker=markers[k], label=k) for k in kinds]
+    ax.legend(handles=handles, fontsize=7, ncol=2)
     ax.set_xlabel("states")
     ax.set_ylabel("time per step (ms)")
     ax.set_title(f"filter step cost ({ROUTES} routes × {STEPS} steps, BSD q = {ACCURACY}, binary turns)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
     fig.tight_layout()
     save_figure(fig, target, dpi=120)
     plt.close(fig)
+
+
+def _replot(paths: list[str], out_dir: Path | None) -> int:
+    """Tables and plot of the results of several saved runs, as one run would have printed them."""
+    results = []
+    for p in paths:
+        try:
+            results += json.loads(Path(p).read_text())["results"]
+        except (OSError, ValueError, KeyError) as exc:
+            print(f"bench_scale: --from-json {p}: not a bench_scale.json ({exc})", file=sys.stderr)
+            return 2
+    text = tables(results)
+    print(text)
+    if out_dir is not None:
+        from maps.atomic import atomic_open
+
+        with atomic_open(out_dir / "bench_scale.md") as fh:
+            fh.write(text + "\n")
+        plot(results, out_dir / "bench_scale.png")
+    return 0
 
 
 def _sizes(values: list[str]) -> list[int]:
@@ -455,12 +489,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help=f"small maps only ({QUICK_SIZES}, dense {QUICK_DENSE_SIZES}, no OSM)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=False, help="folder for bench_scale.json / .md / .png")
+    p.add_argument("--from-json", nargs="+", metavar="JSON",
+                   help="print the tables and draw the plot of earlier runs' bench_scale.json files (together)")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     p.add_argument("--methods", default="all", choices=("all", "uniform"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         print(json.dumps(run_map(json.loads(args.worker), args.methods)))
         return 0
+    if args.from_json:
+        return _replot(args.from_json, Path(args.out) if args.out else None)
     try:
         sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
         dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
