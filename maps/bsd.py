@@ -231,6 +231,13 @@ def _cast_state(s: int, xy: np.ndarray, heading: np.ndarray, seg: np.ndarray, ow
             c = iy * nx + ix
             for it in range(cell_ptr[c], cell_ptr[c + 1]):
                 e = cell_items[it]
+                # an edge lies in every cell its box touches: take it in the first of those this state visits
+                # (rows, then columns, as _grid_fill boxes it), where the loop met it first anyway
+                if ix > ix0 or iy > iy0:
+                    ex0 = max(0, min(nx - 1, int((min(seg[e, 0], seg[e, 2]) - x0) // cell)))
+                    ey0 = max(0, min(ny - 1, int((min(seg[e, 1], seg[e, 3]) - y0) // cell)))
+                    if max(ex0, ix0) != ix or max(ey0, iy0) != iy:
+                        continue
                 px, py = seg[e, 0] - ox, seg[e, 1] - oy
                 qx, qy = seg[e, 2] - ox, seg[e, 3] - oy
                 if min(px, qx) > radius or max(px, qx) < -radius or min(py, qy) > radius or max(py, qy) < -radius:
