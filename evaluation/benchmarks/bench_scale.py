@@ -323,7 +323,8 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
         rows["particle"] = r
         _log(f"  particle: step {r['seconds_per_step'] * 1e3:.2f} ms")
     out["methods"] = rows
-    out["peak_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    # the peak of the whole process: each stage's (reset_peak also resets ru_maxrss on Linux)
+    out["process_peak_mib"] = max([out["build_peak_mib"], peak_mib()] + [r["peak_mib"] for r in rows.values()])
     out["total_s"] = time.perf_counter() - t0
     out["load_average_end"] = os.getloadavg()[0]  # other processes on the machine inflate wall times
     return out
