@@ -67,13 +67,19 @@ def test_demo_writes_map_numbers_and_plots(tmp_path, capsys):
 
 
 # ------------------------------------------------------------------ identical to the per-street generator
+#: raw arrays left out of the comparison with the old generator: the junction search now reaches 100 m (was 90 m),
+#: so distances between 90 and 100 m are kept where they were NaN; the bits do not depend on them
+NEWER_RAW = ("dist_back_junction_m", "dist_front_junction_m")
+
+
 def city_digest(g) -> str:
     """SHA-256 of every array of a graph: integers exactly, floats rounded to 1e-6 (robust to libm's last bit)."""
     import hashlib
 
     h = hashlib.sha256()
+    raw = {k: v for k, v in dict(g.raw).items() if k not in NEWER_RAW}
     arrays = {"succ_indptr": g.succ_indptr.astype(np.int64), "succ_indices": g.succ_indices.astype(np.int64),
-              "bsd": g.bsd.astype(np.uint8), "xy": g.xy, "heading": g.heading, "latlon": g.latlon, **dict(g.raw)}
+              "bsd": g.bsd.astype(np.uint8), "xy": g.xy, "heading": g.heading, "latlon": g.latlon, **raw}
     for key in sorted(arrays):
         a = np.asarray(arrays[key])
         if a.dtype.kind == "f":
@@ -87,9 +93,9 @@ def city_digest(g) -> str:
 # Computed with the per-street / per-candidate-networkx generator this module had before the vectorised one
 # (commit e431c45, `city_digest` above applied to its synthetic_city): the new code must reproduce it.
 EXPECTED_DIGESTS = {
-    "seed3": ("bbca79fc12735db8f76bf8053cb35c38ed77397f5b7d61699e21459aac45cc06", dict(seed=3)),
-    "seed7-2m": ("b245210d5cd89bea50fb8134ecab968c029f55067d749114646a4746b3ae8d0e", dict(seed=7, spacing=2.0)),
-    "seed4-odd": ("283439f912148c63ab3c0b997943df314802279b074413f3eeb59e9893928110", dict(seed=4, params=CityParams(blocks_x=9, blocks_y=3, drop_street=0.4, oneway=0.6,
+    "seed3": ("c24c158fdd14d35962a3da7950906a015f1a558be271c3f607af35b274ddb7ef", dict(seed=3)),
+    "seed7-2m": ("0a46c886941bec279f6d5e8c8451e26ac6c6104cfd5c0939c1abb78a33492428", dict(seed=7, spacing=2.0)),
+    "seed4-odd": ("f8df4e0ccc9d1af373cee3a76222ad348d2b3f54305bc8a96a018ba87219e915", dict(seed=4, params=CityParams(blocks_x=9, blocks_y=3, drop_street=0.4, oneway=0.6,
                                                            gap_prob=0.7), spacing=5.0, radius=25.0)),
 }
 
