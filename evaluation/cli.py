@@ -45,6 +45,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.predict_bsd",
     "evaluation.commands.ldd_eval",
     "evaluation.commands.trial",
+    "evaluation.commands.localise",
 )
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143

@@ -120,6 +120,7 @@ class LiveLocaliser:
         t0 = time.perf_counter()
         first = self.filt.t == 0
         belief = self.filt.step(observation, None if first else between)
+        self.last_belief = belief
         latlon = belief.mode_position(self.mode_radius_m)
         _, mass = belief.mode(self.mode_radius_m)
         self._run = self._run + 1 if mass >= self.localised_mass else 0

@@ -34,6 +34,17 @@ def test_build_map_writes_a_loadable_map(cross_osm: Path, tmp_path: Path, capsys
     assert png.stat().st_size > 10_000
 
 
+def test_build_map_geojson_opens_as_features(cross_osm: Path, tmp_path: Path) -> None:
+    out, gj = tmp_path / "m.npz", tmp_path / "m.geojson"
+    assert main(["build-map", "--osm", str(cross_osm), "--spacing", "10", "--out", str(out), "--geojson", str(gj),
+                 "--quiet"]) == 0
+    collection = json.loads(gj.read_text())
+    kinds = [f["properties"]["kind"] for f in collection["features"]]
+    assert kinds.count("state") == 60 and "road" in kinds  # every state with its heading and pattern, the roads
+    state = next(f for f in collection["features"] if f["properties"]["kind"] == "state")
+    assert {"heading", "bsd"} <= set(state["properties"]) and len(state["geometry"]["coordinates"]) == 2
+
+
 @pytest.mark.parametrize("extra,msg", [(["--spacing", "0"], "spacing"), (["--radius", "-3"], "radius"),
                                        (["--bbox", "10,10,10.1,10.1"], "no drive roads"),
                                        (["--bbox", "1,2,3"], "bbox")])

@@ -36,6 +36,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=output_file, required=True, help="output map .npz")
     p.add_argument("--plot", type=output_figure,
                    help="write the map coloured by BSD pattern and the pattern histogram here (PNG)")
+    p.add_argument("--geojson", type=output_file,
+                   help="write the map as GeoJSON here: states (heading, BSD pattern), roads, buildings")
+    p.add_argument("--geojson-states", action="store_true",
+                   help="with --geojson: include every state (large for dense maps; roads and buildings always)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -85,6 +89,13 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         plot_map(graph, args.plot, roads=osm.roads, buildings=osm.buildings)
         print(f"plot -> {args.plot}")
+    if args.geojson:
+        from maps.basemap import Basemap
+        from maps.geojson import map_collection, write_geojson
+
+        states = args.geojson_states or graph.n_states <= 50_000  # a dense city's every state is a big file
+        write_geojson(args.geojson, map_collection(graph, Basemap.from_osm(osm), states=states))
+        print(f"geojson -> {args.geojson} ({'with' if states else 'without'} the {graph.n_states} states)")
     return 0
 
 
