@@ -48,6 +48,12 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.localise",
 )
 
+
+def command_name(module: str) -> str:
+    """``evaluation.commands.build_map`` → ``build-map`` (every command module's ``NAME`` follows this rule)."""
+    return module.rsplit(".", 1)[1].replace("_", "-")
+
+
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
 
 
@@ -74,8 +80,13 @@ def _finish(parser: argparse.ArgumentParser) -> None:
                 _finish(sub)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every registered sub-command."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every registered sub-command.
+
+    ``only``: import and describe just that command (the others are listed
+    by name): a command's module may import heavy libraries (torch), and
+    ``mapfilter evaluate`` need not pay for ``train-bsd``'s.
+    """
     from mapfilter import __version__
 
     parser = CommandParser(prog="mapfilter", description="Localisation on 2-D maps from weak observations.")
@@ -83,12 +94,22 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show the traceback of a failure")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMAND_MODULES:
+        if only is not None and command_name(name) != only:
+            sub.add_parser(command_name(name))
+            continue
         module = importlib.import_module(name)
         p = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
     _finish(parser)
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str | None:
+    """The sub-command an argument list names (the first word that is not an option), if a known one."""
+    names = {command_name(m) for m in COMMAND_MODULES}
+    word = next((a for a in argv if not a.startswith("-")), None)
+    return word if word in names else None
 
 
 def _exception_chain(exc: BaseException) -> Iterator[BaseException]:
@@ -215,7 +236,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     with _signals_raise_safely():
         try:
             try:
-                args = build_parser().parse_args(argv)
+                args = build_parser(_command_of(argv)).parse_args(argv)
             except SystemExit as exc:  # argparse: --help, --version, or one error line already printed
                 return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else EXIT_BAD_INPUT)
             prog, debug = args._prog, bool(getattr(args, "debug", False))

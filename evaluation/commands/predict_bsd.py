@@ -11,7 +11,6 @@ from evaluation.arguments import existing_dir, existing_file, open_probability, 
 from maps.atomic import atomic_open
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
-from observation_models.images.bsd_cnn import load_bsd_model, predict_bsd
 
 NAME = "predict-bsd"
 HELP = "Predict each location's BSD from images named <location>_<view>.<ext> (view: front/right/back/left)."
@@ -30,6 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Predict and write the CSV atomically."""
+    from observation_models.images.bsd_cnn import load_bsd_model, predict_bsd  # torch: only when the command runs
     if not 0.0 < args.threshold < 1.0:
         raise DataError(f"--threshold {args.threshold}: expected a probability in (0, 1)")
     model = load_bsd_model(args.model, args.device)

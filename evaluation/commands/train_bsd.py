@@ -9,7 +9,6 @@ from evaluation.arguments import (existing_dir, existing_file, non_negative_int,
                                   positive_float, positive_int, seed)
 from maps.atomic import write_json
 from maps.errors import DataError
-from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd
 
 NAME = "train-bsd"
 HELP = "Train the CNN junction/gap classifiers (shared backbone) that turn four views into a BSD."
@@ -42,6 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, print TPR/TNR/accuracy per classifier (Table 6.1 layout)."""
+    from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd  # torch: when it runs
     from observation_models.images.backbones import load_backbone
 
     if args.epochs < 1 or args.batch_size < 1 or args.patience < 1 or not 0 < args.val_fraction < 1:
