@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from mapfilter._setup import FilterSetup, TransitionSetup, checked, per_model
+from mapfilter._setup import FilterSetup, checked, per_model, scaled_exp, scaled_exp_rows
 from mapfilter.belief import Belief
 from mapfilter.motion import MotionModel
 from maps.errors import DataError
@@ -52,8 +52,8 @@ class FilterBase:
         if between is None or not tr.models:
             return np.ones(tr.fwd["evidence"].max(initial=0) + 1), np.ones(tr.fwd["conditional"].max(initial=0) + 1), 0.0
         logs = tr.log_tables(tr.measurements(between))
-        ev, ev_hi = TransitionSetup.linear(logs["evidence"])
-        cond, _ = TransitionSetup.linear(logs["conditional"])
+        ev, ev_hi = scaled_exp(logs["evidence"])
+        cond, _ = scaled_exp(logs["conditional"])
         return ev, cond, ev_hi
 
     def _check_between(self, between: Any, n_routes: int, n_steps: int) -> list[Any] | None:
@@ -77,7 +77,7 @@ class FilterBase:
             return (np.broadcast_to(ones_ev, (n_rows, n_meas, ones_ev.size)),
                     np.broadcast_to(ones_cond, (n_rows, n_meas, ones_cond.size)))
         logs = tr.log_tables_many(trans, rows, n_rows, n_steps - 1)
-        return TransitionSetup.linear_many(logs["evidence"]), TransitionSetup.linear_many(logs["conditional"])
+        return scaled_exp_rows(logs["evidence"]), scaled_exp_rows(logs["conditional"])
 
     def _explain_bad_likelihood(self, obs: list[Any], rows: slice, m: int, r: int) -> None:
         for model, b in zip(self.setup.obs.models, obs):

@@ -83,6 +83,28 @@ def checked(values: Any, shape: tuple[int, ...], model: Any, method: str) -> np.
     return arr
 
 
+def scaled_exp(log_values: np.ndarray) -> tuple[np.ndarray, float]:
+    """``exp(log_values - max)`` and that max: likelihoods relative to the best (max 1), no under- or overflow.
+
+    Where every entry is -inf (nothing possible) the result is all 0 and the max 0.
+    """
+    hi = float(np.max(log_values)) if log_values.size else 0.0
+    if not np.isfinite(hi):
+        return np.zeros_like(log_values, dtype=np.float64), 0.0
+    with np.errstate(over="ignore", under="ignore"):  # -1e308 - 1e308 is -inf: weight 0, as it should be
+        return np.exp(log_values - hi), hi
+
+
+def scaled_exp_rows(log_values: np.ndarray) -> np.ndarray:
+    """:func:`scaled_exp` of every row (last axis)."""
+    if not log_values.shape[-1]:
+        return np.zeros_like(log_values, dtype=np.float64)
+    hi = np.max(log_values, axis=-1, keepdims=True)
+    ok = np.isfinite(hi)
+    with np.errstate(over="ignore", under="ignore", invalid="ignore"):
+        return np.where(ok, np.exp(log_values - np.where(ok, hi, 0.0)), 0.0)
+
+
 def per_model(values: Any, n_models: int, what: str) -> list[Any]:
     """One value per model: the value itself for one model, else a sequence of ``n_models`` (None = not measured)."""
     if n_models == 1:
@@ -287,21 +309,6 @@ class TransitionSetup:
                         tab[i] += checked(m.log_likelihood(v, moves), (len(moves),), m, "log_likelihood")
             out[g] = tab.reshape(n_rows, n_meas, -1)
         return out
-
-    @staticmethod
-    def linear_many(log_tab: np.ndarray) -> np.ndarray:
-        """:meth:`linear` of every row (last axis) of ``log_tab``."""
-        hi = np.max(log_tab, axis=-1, keepdims=True) if log_tab.shape[-1] else np.zeros(log_tab.shape[:-1] + (1,))
-        with np.errstate(invalid="ignore"):
-            return np.where(np.isfinite(hi), np.exp(log_tab - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
-
-    @staticmethod
-    def linear(log_tab: np.ndarray) -> tuple[np.ndarray, float]:
-        """``exp(log_tab - max)`` and the max (0 where every entry is -inf: then all weights are 0)."""
-        hi = float(np.max(log_tab)) if log_tab.size else 0.0
-        if not np.isfinite(hi):
-            return np.zeros_like(log_tab), 0.0
-        return np.exp(log_tab - hi), hi
 
 
 class FilterSetup:

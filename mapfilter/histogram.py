@@ -31,6 +31,7 @@ import numpy as np
 
 from mapfilter import _histogram_kernel as K
 from mapfilter._base import FilterBase
+from mapfilter._setup import scaled_exp, scaled_exp_rows
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
@@ -89,7 +90,7 @@ class HistogramFilter(FilterBase):
         s = self.setup
         ll = s.obs.log_likelihood(observation)
         hi, _, _ = K.check_log_likelihood(ll)
-        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
+        lik, _ = scaled_exp(ll)
         first = self.t == 0
         ev, cond, ev_hi = self._step_tables(None if first else between)
         # one serial fused pass: on a loaded machine parallel regions per step cost more than they save
@@ -184,7 +185,5 @@ class HistogramFilter(FilterBase):
     def _likelihood_table(self, k: int) -> np.ndarray:
         """(K, N) likelihood per outcome of tabulated model ``k``, each row scaled to a maximum of 1."""
         if self._lik_t[k] is None:
-            t = self.setup.obs.table_t(k)
-            hi = t.max(axis=1, keepdims=True)
-            self._lik_t[k] = np.ascontiguousarray(np.exp(t - np.where(np.isfinite(hi), hi, 0.0)))
+            self._lik_t[k] = np.ascontiguousarray(scaled_exp_rows(self.setup.obs.table_t(k)))
         return self._lik_t[k]  # type: ignore[return-value]

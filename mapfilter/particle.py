@@ -40,6 +40,7 @@ import numpy as np
 from mapfilter import _histogram_kernel as HK
 from mapfilter import _particle_kernel as K
 from mapfilter._base import FilterBase
+from mapfilter._setup import scaled_exp, scaled_exp_rows
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
@@ -99,7 +100,7 @@ class ParticleFilter(FilterBase):
         s = self.setup
         ll = s.obs.log_likelihood(observation)
         hi, _, _ = HK.check_log_likelihood(ll)
-        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
+        lik, _ = scaled_exp(ll)
         first = self.t == 0
         ev, cond, _ = self._step_tables(None if first else between)
         best, _, reinit, resampled = K.route_step(
@@ -140,10 +141,9 @@ class ParticleFilter(FilterBase):
             ids = np.arange(lo, rows.stop, dtype=np.int64)
             for m in range(n_steps):
                 ll = s.obs.log_likelihood_many(obs, rows, m, k)
-                hi = ll.max(axis=1, keepdims=True)
                 if np.isnan(ll).any() or np.isposinf(ll).any():
                     self._explain_bad_likelihood(obs, rows, m, 0)
-                liks = np.where(np.isfinite(hi), np.exp(ll - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
+                liks = scaled_exp_rows(ll)
                 mm = max(m - 1, 0)
                 est[rows, m], pmax[rows, m], reinit[rows, m] = K.run_many(
                     states, logws, m == 0, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
