@@ -32,6 +32,7 @@ from evaluation._viewer_page import PAGE
 from maps.atomic import atomic_open
 from maps.basemap import Basemap
 from maps.errors import DataError
+from maps.geodesy import check_latlon
 
 _Q = 1e-6  # degrees per stored unit
 
@@ -127,15 +128,7 @@ class TrialView:
 
 
 def _latlon(value: Any, name: str, n: int | None = None) -> np.ndarray:
-    a = np.asarray(value, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
-        want = f"({n}, 2)" if n is not None else "(K, 2)"
-        raise DataError(f"TrialView.{name}: expected a {want} latitude/longitude array, got shape {a.shape}")
-    ok = np.isfinite(a).all(axis=1)
-    if np.any(np.abs(a[ok, 0]) > 90) or np.any(np.abs(a[ok, 1]) > 180):
-        raise DataError(f"TrialView.{name}: latitude must lie in [-90, 90] and longitude in [-180, 180]")
-    return a
-
+    return check_latlon(value, f"TrialView.{name}", n)
 
 def top_k_points(posterior: np.ndarray, latlon: np.ndarray, k: int = 300) -> tuple[np.ndarray, np.ndarray]:
     """The ``k`` heaviest states of a posterior over the map: ((k, 2) lat/lon, (k,) probability), heaviest first.

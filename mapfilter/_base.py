@@ -46,6 +46,17 @@ class FilterBase:
         for m, obs in enumerate(observations):
             yield self.step(obs, None if (m == 0 or between_list is None) else between_list[m - 1])
 
+    def _step_inputs(self, observation: Any, between: Any) -> tuple[bool, np.ndarray, float, np.ndarray, np.ndarray,
+                                                                    float]:
+        """(first step, likelihood relative to the best state, log of that best, evidence and conditional tables
+        of the transitions, log of the best evidence weight) of one step."""
+        s = self.setup
+        ll = s.obs.log_likelihood(observation)
+        lik, hi = scaled_exp(ll)
+        first = self.t == 0
+        ev, cond, ev_hi = self._step_tables(None if first else between)
+        return first, lik, hi, ev, cond, ev_hi
+
     def _step_tables(self, between: Any) -> tuple[np.ndarray, np.ndarray, float]:
         """Linear evidence and conditional tables of one step (ones when nothing is measured)."""
         tr = self.setup.trans

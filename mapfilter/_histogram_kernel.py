@@ -50,6 +50,44 @@ def check_log_likelihood(ll):
 
 # ---------------------------------------------------------------- many routes, parallel over routes
 @njit(cache=True)
+def _jump_update(nb, start, lik, loc, jump, moved):
+    """Mix the jump into predicted masses ``nb`` (their sum ``moved``) and weigh by the likelihood, in place.
+
+    Returns (total, best filter state, its unnormalised value). Called once per
+    step: the loop stays inside.
+    """
+    a = (1.0 - jump) / moved if moved > 0.0 else 0.0
+    total, best, best_v = 0.0, 0, -1.0
+    for j in range(nb.shape[0]):
+        v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
+        nb[j] = v
+        total += v
+        if v > best_v:
+            best, best_v = j, v
+    return total, best, best_v
+
+
+@njit(cache=True)
+def _restart(nb, start, lik, loc):
+    """The collapse: the start prior × the likelihood (the prior alone when that excludes every state), in place.
+
+    Returns (total, best filter state, its unnormalised value).
+    """
+    total, best, best_v = 0.0, 0, -1.0
+    for j in range(nb.shape[0]):
+        v = start[j] * lik[loc[j]]
+        nb[j] = v
+        total += v
+    if not total > 0.0:
+        nb[:] = start
+        total = start.sum()
+    for j in range(nb.shape[0]):
+        if nb[j] > best_v:
+            best, best_v = j, nb[j]
+    return total, best, best_v
+
+
+@njit(cache=True)
 def _route_step(b, b_scale, nb, scale, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull,
                 ev_pull, ev_tab, cond_fwd, cond_pull, cond_tab, has_cond, jump, lik, cond_sorted, prune):
     """:func:`step_one` serially, for one route of a parallel batch, in as few passes as possible.
@@ -115,27 +153,10 @@ def _route_step(b, b_scale, nb, scale, first, loc, start, fwd_indptr, w_fwd, pre
                 if v > best_v:
                     best, best_v = j, v
         if jump > 0.0:
-            a = (1.0 - jump) / moved if moved > 0.0 else 0.0
-            for j in range(s_count):
-                v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
-                nb[j] = v
-                total += v
-                if v > best_v:
-                    best, best_v = j, v
+            total, best, best_v = _jump_update(nb, start, lik, loc, jump, moved)
     if total > 0.0 and np.isfinite(total):
         return total, False, best, best_v
-    # collapse: restart from the start prior × likelihood (or the prior alone)
-    total, best, best_v = 0.0, 0, -1.0
-    for j in range(s_count):
-        v = start[j] * lik[loc[j]]
-        nb[j] = v
-        total += v
-    if not total > 0.0:
-        nb[:] = start
-        total = start.sum()
-    for j in range(s_count):
-        if nb[j] > best_v:
-            best, best_v = j, nb[j]
+    total, best, best_v = _restart(nb, start, lik, loc)
     return total, True, best, best_v
 
 
@@ -273,27 +294,11 @@ def run_many_rows(loc, start, pred_indptr, pred_src, w_rows, row_of, jump, lik_t
                         if v > best_v:
                             best, best_v = j, v
                 if jump > 0.0:
-                    a = (1.0 - jump) / moved if moved > 0.0 else 0.0
-                    for j in range(s_count):
-                        v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
-                        nb[j] = v
-                        total += v
-                        if v > best_v:
-                            best, best_v = j, v
+                    total, best, best_v = _jump_update(nb, start, lik, loc, jump, moved)
             flag = False
             if not (total > 0.0 and np.isfinite(total)):  # collapse: restart from the start prior × likelihood
                 flag = True
-                total, best, best_v = 0.0, 0, -1.0
-                for j in range(s_count):
-                    v = start[j] * lik[loc[j]]
-                    nb[j] = v
-                    total += v
-                if not total > 0.0:
-                    nb[:] = start
-                    total = start.sum()
-                for j in range(s_count):
-                    if nb[j] > best_v:
-                        best, best_v = j, nb[j]
+                total, best, best_v = _restart(nb, start, lik, loc)
             b, nb = nb, b
             b_scale = 1.0 / total
             reinit[r, m] = flag

@@ -31,7 +31,7 @@ import numpy as np
 
 from mapfilter import _histogram_kernel as K
 from mapfilter._base import FilterBase
-from mapfilter._setup import scaled_exp, scaled_exp_rows
+from mapfilter._setup import scaled_exp_rows
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
@@ -88,11 +88,7 @@ class HistogramFilter(FilterBase):
             Ignored at the first step.
         """
         s = self.setup
-        ll = s.obs.log_likelihood(observation)
-        hi, _, _ = K.check_log_likelihood(ll)
-        lik, _ = scaled_exp(ll)
-        first = self.t == 0
-        ev, cond, ev_hi = self._step_tables(None if first else between)
+        first, lik, hi, ev, cond, ev_hi = self._step_inputs(observation, between)
         # one serial fused pass: on a loaded machine parallel regions per step cost more than they save
         total, flag, best, best_v = K._route_step(
             self._belief, 1.0, self._scratch, self._scale, first, s.chain.loc, s.start, s.chain.indptr, s.w_fwd,

@@ -37,10 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from mapfilter import _histogram_kernel as HK
 from mapfilter import _particle_kernel as K
 from mapfilter._base import FilterBase
-from mapfilter._setup import scaled_exp, scaled_exp_rows
+from mapfilter._setup import scaled_exp_rows
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
@@ -98,11 +97,7 @@ class ParticleFilter(FilterBase):
     def step(self, observation: Any = None, between: Any = None) -> Belief:
         """Absorb one observation and what was measured since the previous one (see HistogramFilter.step)."""
         s = self.setup
-        ll = s.obs.log_likelihood(observation)
-        hi, _, _ = HK.check_log_likelihood(ll)
-        lik, _ = scaled_exp(ll)
-        first = self.t == 0
-        ev, cond, _ = self._step_tables(None if first else between)
+        first, lik, _, ev, cond, _ = self._step_inputs(observation, between)
         best, _, reinit, resampled = K.route_step(
             self.state, self.logw, first, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
             s.w_fwd, s.trans.fwd["evidence"], ev, s.trans.fwd["conditional"], cond, 0.0 if first else s.jump, lik,

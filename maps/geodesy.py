@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+
+from maps.errors import DataError
 
 EARTH_RADIUS_M = 6_371_008.8  # mean Earth radius (IUGG)
 
@@ -34,3 +38,15 @@ def offset_latlon(latlon: np.ndarray, dxy: np.ndarray) -> np.ndarray:
     lat, lon = float(latlon[0]), float(latlon[1])
     return np.array([lat + np.degrees(dxy[1] / EARTH_RADIUS_M),
                      lon + np.degrees(dxy[0] / (EARTH_RADIUS_M * np.cos(np.radians(lat))))])
+
+
+def check_latlon(latlon: Any, what: str, n: int | None = None) -> np.ndarray:
+    """(n, 2) float64 latitude/longitude (NaN rows allowed: unknown); DataError naming ``what`` otherwise."""
+    a = np.asarray(latlon, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
+        want = f"({n}, 2)" if n is not None else "(n, 2)"
+        raise DataError(f"{what}: expected a {want} latitude/longitude array, got shape {a.shape}")
+    ok = np.isfinite(a).all(axis=1)
+    if np.any(np.abs(a[ok, 0]) > 90) or np.any(np.abs(a[ok, 1]) > 180):
+        raise DataError(f"{what}: latitude must lie in [-90, 90] and longitude in [-180, 180]")
+    return a

@@ -30,6 +30,7 @@ import numpy as np
 from maps.atomic import atomic_open
 from maps.basemap import Basemap
 from maps.errors import DataError
+from maps.geodesy import check_latlon
 from maps.location_graph import BSD_BIT_NAMES, LocationGraph
 
 _DECIMALS = 7
@@ -52,17 +53,6 @@ def _number(value: Any) -> float | int | None:
     if not math.isfinite(v):
         return None
     return int(v) if isinstance(value, (int, np.integer)) else v
-
-
-def _check_latlon(latlon: Any, what: str, n: int | None = None) -> np.ndarray:
-    a = np.asarray(latlon, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
-        want = f"({n}, 2)" if n is not None else "(n, 2)"
-        raise DataError(f"{what}: expected a {want} latitude/longitude array, got shape {a.shape}")
-    ok = np.isfinite(a).all(axis=1)
-    if np.any(np.abs(a[ok, 0]) > 90) or np.any(np.abs(a[ok, 1]) > 180):
-        raise DataError(f"{what}: latitude must lie in [-90, 90] and longitude in [-180, 180]")
-    return a
 
 
 def feature(geometry: dict[str, Any], **properties: Any) -> Feature:
@@ -203,10 +193,10 @@ def track_collection(estimate_latlon: np.ndarray, truth_latlon: np.ndarray | Non
     DataError
         On misshaped arrays, coordinates out of range, or a posterior step out of range.
     """
-    est = _check_latlon(estimate_latlon, "estimate_latlon")
+    est = check_latlon(estimate_latlon, "estimate_latlon")
     n = est.shape[0]
-    truth = None if truth_latlon is None else _check_latlon(truth_latlon, "truth_latlon", n)
-    smooth = None if smoothed_latlon is None else _check_latlon(smoothed_latlon, "smoothed_latlon", n)
+    truth = None if truth_latlon is None else check_latlon(truth_latlon, "truth_latlon", n)
+    smooth = None if smoothed_latlon is None else check_latlon(smoothed_latlon, "smoothed_latlon", n)
     for arr, what in ((error_m, "error_m"), (time_s, "time_s")):
         if arr is not None and np.asarray(arr).shape != (n,):
             raise DataError(f"{what}: expected {n} values (one per step), got shape {np.asarray(arr).shape}")
@@ -232,7 +222,7 @@ def track_collection(estimate_latlon: np.ndarray, truth_latlon: np.ndarray | Non
     for step, (ll, weight) in sorted((posterior or {}).items()):
         if not 0 <= int(step) < n:
             raise DataError(f"posterior step {step}: expected a step in [0, {n})")
-        ll = _check_latlon(ll, f"posterior[{step}] latlon")
+        ll = check_latlon(ll, f"posterior[{step}] latlon")
         w = np.asarray(weight, dtype=np.float64)
         if w.shape != (ll.shape[0],):
             raise DataError(f"posterior[{step}] weight: expected {ll.shape[0]} values, got shape {w.shape}")
