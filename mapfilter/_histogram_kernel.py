@@ -276,6 +276,17 @@ def run_many_rows(loc, start, pred_indptr, pred_src, w_rows, row_of, jump, lik_t
                     total += v
                     if v > best_v:
                         best, best_v = j, v
+            elif jump == 0.0 and identity:  # the common sparse case, one pass (written out: the hot loop)
+                w = w_rows[row_of[r, m - 1]]
+                for j in range(s_count):
+                    acc = 0.0
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += b[pred_src[t]] * w[t]
+                    v = b_scale * acc * lik[j]
+                    nb[j] = v
+                    total += v
+                    if v > best_v:
+                        best, best_v = j, v
             else:
                 w = w_rows[row_of[r, m - 1]]
                 moved = 0.0
