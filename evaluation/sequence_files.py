@@ -34,6 +34,7 @@ import io
 import json
 import math
 import os
+import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -450,3 +451,31 @@ def streetlearn_to_sequences(area: Any, source: str, out_dir: str | os.PathLike[
                                distance_m=distance, truth_latlon=ll, name=f"{area.name}-{net}-route{r:03d}")
         written.append(write_sequence(out_dir / f"{seq.name}.{fmt}", seq))
     return written
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m evaluation.sequence_files AREA --out DIR``: the published test routes as sequence files."""
+    import argparse
+
+    from maps.streetlearn import StreetLearnArea
+
+    p = argparse.ArgumentParser(description="Write a StreetLearn area's published test routes as sequence files.")
+    p.add_argument("area", help="StreetLearn area folder")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net> (default bsd:resnet18)")
+    p.add_argument("--routes", type=int, default=None, help="the first N routes (default all)")
+    p.add_argument("--format", default="csv", choices=("csv", "jsonl"))
+    args = p.parse_args(argv)
+    try:
+        area = StreetLearnArea(args.area)
+        routes = None if args.routes is None else range(args.routes)
+        files = streetlearn_to_sequences(area, args.observations, args.out, routes, args.format)
+    except DataError as exc:
+        print(f"sequence_files: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {len(files)} sequence files to {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
