@@ -93,6 +93,8 @@ class LocationGraph:
         xy = np.asarray(self.xy, dtype=np.float64)
         if xy.shape != (n, 2):
             raise DataError(f"LocationGraph.xy: expected shape ({n}, 2), got {xy.shape}")
+        if np.isinf(xy).any():
+            raise DataError("LocationGraph.xy: expected finite metres (NaN where a position is unknown), found inf")
         indptr = np.asarray(self.succ_indptr)
         indices = np.asarray(self.succ_indices)
         if indptr.shape != (n + 1,) or not np.issubdtype(indptr.dtype, np.integer):
@@ -112,6 +114,8 @@ class LocationGraph:
             latlon = np.asarray(self.latlon, dtype=np.float64)
             if latlon.shape != (n, 2):
                 raise DataError(f"LocationGraph.latlon: expected shape ({n}, 2), got {latlon.shape}")
+            if not np.isfinite(xy).all():
+                raise DataError("LocationGraph.xy: a graph with lat/lon needs every metric position, found NaN")
         raw: dict[str, np.ndarray] = {}
         for key, value in dict(self.raw).items():
             arr = np.asarray(value, dtype=np.float64)
