@@ -122,6 +122,12 @@ def task_transitions(task: EvaluationTask) -> tuple[list[Any], list[Any] | None]
     return models, (between or None)
 
 
+def _active(task: EvaluationTask) -> dict[str, float]:
+    """The histogram filter's active-set threshold when ``options["active_threshold"]`` sets it (0: exact)."""
+    value = task.options.get("active_threshold")
+    return {} if value is None else {"active_threshold": float(value)}
+
+
 def _motion(task: EvaluationTask):
     return motion_by_name(str(task.options.get("motion", "no-uturn")))
 
@@ -141,7 +147,8 @@ def _filter_inputs(task: EvaluationTask):
 FILTER_OPTIONS = {"q": float_in(0.5, 1.0, what="a classifier accuracy in [0.5, 1]"), "calibration": existing_dir,
                   "bsd_model": one_of("mixture", "raw", "confusion"), "motion": one_of("uniform", "no-uturn"),
                   "turn_eps": float_in(0.0, 1.0, hi_open=True, what="a turn error rate in [0, 1)"),
-                  "walkable": boolean}
+                  "walkable": boolean,
+                  "active_threshold": float_in(0.0, 1.0, hi_open=True, what="an active-set threshold in [0, 1)")}
 PARTICLE_OPTIONS = {**FILTER_OPTIONS, "particles": positive_int, "seed": seed}
 
 
@@ -149,7 +156,7 @@ PARTICLE_OPTIONS = {**FILTER_OPTIONS, "particles": positive_int, "seed": seed}
 def bayes_method(task: EvaluationTask) -> MethodOutput:
     """Histogram filter (exact Bayes filter over all states); estimate = most probable current state."""
     model, obs, info, trans, between, prior = _filter_inputs(task)
-    hf = HistogramFilter(task.graph, model, trans, _motion(task), prior=prior)
+    hf = HistogramFilter(task.graph, model, trans, _motion(task), prior=prior, **_active(task))
     t0 = time.perf_counter()
     res = hf.run_batch(obs, between)
     seconds = time.perf_counter() - t0

@@ -20,11 +20,19 @@ class FilterBase:
     Subclasses implement :meth:`reset`, :meth:`step` and ``run_batch``.
     """
 
+    #: memory the filter adds per filter state to its chain and setup (checked before anything is allocated)
+    bytes_per_state: float = 0.0
+
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
-        self.setup = FilterSetup(graph, motion, observations, transitions, prior)
+        self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.setup = FilterSetup(graph, motion, observations, transitions, prior,
+                                 extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__)
         self.graph = graph
         self.reset()
+
+    def _extra_bytes_per_state(self) -> float:
+        return float(self.bytes_per_state)
 
     def reset(self, prior: np.ndarray | None = None) -> None:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -86,3 +94,20 @@ class FilterBase:
                     model, "log_likelihood_many")
         raise DataError(f"observations: route {rows.start + r} step {m}: the summed log-likelihood holds NaN or +inf")
 
+    def _tabulated_likelihood(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tabulated model ``k``: (K, N) likelihood per outcome (rows scaled to a maximum of 1), the log of each
+        row's scale, and each row averaged over the start prior."""
+        s = self.setup
+        hit = self._tabulated.get(k)
+        if hit is None:
+            log_t = np.asarray(s.obs.tables[k])
+            hi = log_t.max(axis=0)
+            hi = np.where(np.isfinite(hi), hi, 0.0)
+            lik_t = np.ascontiguousarray(log_t.T)
+            lik_t -= hi[:, None]
+            np.exp(lik_t, out=lik_t)
+            hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]))
+        if hit[0] != s.prior_version:
+            hit = (s.prior_version, hit[1], hit[2], hit[1] @ s.start_graph)
+        self._tabulated[k] = hit
+        return hit[1], hit[2], hit[3]

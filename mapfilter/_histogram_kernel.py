@@ -1,22 +1,42 @@
-"""numba kernels of the histogram filter: one predict–update step over a chain, for one route or many.
+"""numba kernels of the histogram filter: one predict–update step over a chain, on the whole map or on an active set.
 
-A step, for belief ``b`` over the chain's filter states:
+A step, for the belief ``b · b_scale`` over the chain's filter states:
 
 1. *conditional* transition weights (a control input, e.g. odometry) are
-   normalised over each source's moves: ``scale[s] = b[s] / Σ_t w[t] c[t]``;
-2. predict by *pulling* through the reversed chain:
-   ``pred[j] = Σ_{t → j} scale[src t] · w[t] · e[t] · c[t]`` (``e``: evidence
-   weights of the moves, e.g. the turn likelihood) — race-free in parallel;
+   normalised over each source's moves: ``b[s] / Σ_t w[t] c[t]``;
+2. predict: ``pred[j] = Σ_{t: s → j} b[s] · w[t] · e[t] · c[t]`` (``e``: the
+   evidence weights of the moves, e.g. the turn likelihood);
 3. jump: ``pred ← (1 - p) pred / Σ pred + p · start`` when ``p > 0``;
-4. update: ``b'[j] = pred[j] · exp(ll[loc j] - max ll)``, normalised. When the
-   evidence excludes every state, the belief restarts from the start prior
-   times the likelihood (or the prior alone) and the step is flagged.
+4. update: ``b'[j] = pred[j] · exp(ll[loc j] - max ll)``. When the evidence
+   excludes every state, the belief restarts from the start prior times the
+   likelihood (or the prior alone) and the step is flagged.
 
-Transition weights come as integer codes per transition plus a small table
-per step (``e[t] = ev_tab[ev_code[t]]``), in forward and in pull order; a
-model without codes is a table of one weight per transition with the
-identity (forward) or the pull permutation (pull) as codes. Tables are
-linear (already exponentiated, maximum 1), so the inner loops have no exp.
+Two ways to predict, one result:
+
+* **dense** — every filter state *pulls* through the reversed chain (race
+  free, sequential reads): the cost of the whole map;
+* **active set** — only the states holding mass (``act``) *push* along their
+  forward transitions into a zeroed scratch, listing the states they reach:
+  the cost of the belief. After the update, states below ``threshold`` × the
+  largest are dropped. Their mass, and the jump's mass spread over the prior,
+  form the **background**: a scalar share ``bg`` of the belief assumed spread
+  like the start prior, moved by the jump and weighed by the prior-averaged
+  likelihood ``lik_mean = Σ start · lik``. It is never written state by state
+  unless ``materialise`` asks (the filter's fallback to the full map, when the
+  background's share grows: the evidence turned against the active set).
+
+With ``threshold = 0`` the step is the exact filter (dense, jump written at
+every state). Transition weights come as integer codes per transition plus a
+small table per step (``e[t] = ev_tab[ev_code[t]]``), in forward and in pull
+order; a model without codes is a table of one weight per transition. Tables
+and likelihoods are linear (exponentiated, maximum 1), so inner loops have no
+exp, except for a likelihood given in log form (``log_lik``: any model's
+(N,) vector, exponentiated at the states a step touches).
+
+The loops are written out in the step, not in helper functions: numba does not
+inline a cached helper called per state, and that call costs many times the
+work. The one helper used per state, :func:`_lik`, is inlined at the IR level
+(``inline="always"``; measured as fast as the loop written out).
 """
 
 from __future__ import annotations
@@ -48,121 +68,518 @@ def check_log_likelihood(ll):
     return hi, -1, -1
 
 
-# ---------------------------------------------------------------- many routes, parallel over routes
 @njit(cache=True)
-def _route_step(b, b_scale, nb, scale, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull,
-                ev_pull, ev_tab, cond_fwd, cond_pull, cond_tab, has_cond, jump, lik, cond_sorted, prune):
-    """:func:`step_one` serially, for one route of a parallel batch, in as few passes as possible.
+def prior_mean_likelihood(ll, hi, start_graph):
+    """``Σ_i start_graph[i] · exp(ll[i] - hi)``: the likelihood averaged over the start prior (graph states)."""
+    acc = 0.0
+    for i in range(ll.shape[0]):
+        w = start_graph[i]
+        if w > 0.0:
+            acc += w * np.exp(ll[i] - hi)
+    return acc
 
-    The belief is ``b * b_scale`` (kept unnormalised between steps: the
-    normalisation folds into the next pull); ``lik`` (N,) is the likelihood
-    over graph states, already exponentiated (maximum 1). Writes the
-    unnormalised new belief to ``nb`` and returns ``(total, reinitialised,
-    best, best value)``, best and value meaningful when filter states are
-    graph states.
+
+@njit(cache=True)
+def _background_evidence(ev_tab, ev_mass):
+    """Share of the prior-spread background surviving a step's evidence table (1 when uncoded: a bound)."""
+    if ev_mass.shape[0] == 0:
+        return 1.0
+    acc = 0.0
+    for c in range(min(ev_mass.shape[0], ev_tab.shape[0])):
+        acc += ev_tab[c] * ev_mass[c]
+    return acc
+
+
+@njit(cache=True, inline="always")
+def _lik(lik, loc, j, identity, log_lik, hi):
+    """Likelihood of filter state ``j``: linear, or ``exp(log - hi)`` (``hi = inf``: every state excluded)."""
+    i = j if identity else loc[j]
+    if log_lik:
+        return np.exp(lik[i] - hi)
+    return lik[i]
+
+
+@njit(cache=True)
+def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
+               start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
+               cond_pull, has_ev, pull_has_ev, ev_tab, has_cond, cond_tab, cond_sorted, prune, jump, bg, lik, log_lik,
+               hi, lik_mean, threshold, push_limit):
+    """One step of one route. The new (unnormalised) belief is written to ``nb``, its active list to ``nact``.
+
+    Parameters
+    ----------
+    b, b_scale, b_max
+        The belief is ``b · b_scale`` (with the background share: they sum to
+        1); ``b_max`` the largest entry of ``b``. ``bg`` is the background's
+        share *after* the move (its share times the transition evidence it
+        survives, :func:`_background_evidence`). When ``n_act >= 0``, ``b``
+        is zero outside ``act[:n_act]``.
+    nb, nb_dirty
+        (S,) scratch for the new belief; must be all zero for an active-set
+        step unless ``nb_dirty`` (then it is zeroed first).
+    act, n_act, nact
+        (S,) int32 active states of ``b`` (``n_act = -1``: no list, dense) and
+        the list written for ``nb``.
+    scale
+        (S,) scratch of the conditional normalisation of a dense step (size 0 without a conditional group).
+    has_ev, pull_has_ev
+        Whether the pushes and the pulls multiply by ``ev_tab`` (False where
+        ``w_fwd`` / ``w_pull`` already hold prior × evidence, or nothing was measured).
+    first, materialise
+        First step (pred = start), and whether the background is to be written
+        at every state (the exact filter's jump, or a fallback to the full map).
+    start_idx
+        The start prior's support when it is small (an active first step), else size 0.
+    threshold, push_limit
+        States below ``threshold`` × the largest are dropped (0: exact, dense);
+        an active set larger than ``push_limit`` states runs dense.
+
+    Returns
+    -------
+    z, kept, reinitialised, best, best_v, n_new, bg_mass, b_dirty, fallback
+        ``z`` the normaliser of the whole new belief (kept + dropped +
+        background; ``log z`` is the step's log evidence up to the scales),
+        ``kept`` the mass of the states kept in ``nb``, ``best``/``best_v`` the
+        largest entry of ``nb``, ``n_new`` the length of ``nact`` (-1: dense),
+        ``bg_mass`` the background's new mass (unnormalised: share ``bg_mass / z``),
+        ``b_dirty`` whether ``b`` is left non-zero (else zeroed: the next
+        scratch), ``fallback`` whether the active set collapsed to the
+        background and the step ran on the full map.
     """
     s_count = b.shape[0]
-    total = 0.0
-    best, best_v = 0, -1.0
-    cond_limit = _last_nonzero(cond_tab) if cond_sorted else cond_tab.shape[0]
+    cond_limit = cond_tab.shape[0]
+    if has_cond and cond_sorted:
+        cond_limit = _last_nonzero(cond_tab)
+    active = threshold > 0.0
+    sparse = (not first) and (not materialise) and active and 0 <= n_act <= push_limit
     if first:
-        for j in range(s_count):
-            v = b[j] * b_scale * lik[loc[j]]
+        sparse = active and start_idx.shape[0] > 0
+    if sparse and nb_dirty:
+        nb[:] = 0.0
+    n_new = 0
+    moved = 0.0
+    best, best_v = 0, 0.0
+    kept = 0.0
+    if first:
+        # ------------------------------------------------------------ first step: the start prior × likelihood
+        if sparse:
+            for i in range(start_idx.shape[0]):
+                j = start_idx[i]
+                v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                if v > 0.0:
+                    nb[j] = v
+                    nact[n_new] = j
+                    n_new += 1
+                    kept += v
+                    if v > best_v:
+                        best, best_v = j, v
+        else:
+            for j in range(s_count):
+                v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                nb[j] = v
+                kept += v
+                if v > best_v:
+                    best, best_v = j, v
+        a, c = 1.0, 0.0
+    elif sparse:
+        # ------------------------------------------------------------ active set: push from the states with mass
+        for i in range(n_act):
+            s = act[i]
+            f = b[s] * b_scale
+            if has_cond:
+                z = 0.0
+                for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
+                    cc = cond_fwd[t]
+                    if cc > cond_limit:  # codes ascend within a row: the rest weigh 0
+                        break
+                    z += w_fwd[t] * cond_tab[cc]
+                if not z > 0.0:
+                    continue
+                f /= z
+                for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
+                    cc = cond_fwd[t]
+                    if cc > cond_limit:
+                        break
+                    v = f * w_fwd[t] * cond_tab[cc]
+                    if has_ev:
+                        v *= ev_tab[ev_fwd[t]]
+                    if v > 0.0:
+                        j = fwd_dst[t]
+                        if nb[j] == 0.0:
+                            nact[n_new] = j
+                            n_new += 1
+                        nb[j] += v
+                        moved += v
+            elif has_ev:
+                for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
+                    v = f * w_fwd[t] * ev_tab[ev_fwd[t]]
+                    if v > 0.0:
+                        j = fwd_dst[t]
+                        if nb[j] == 0.0:
+                            nact[n_new] = j
+                            n_new += 1
+                        nb[j] += v
+                        moved += v
+            else:
+                for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
+                    v = f * w_fwd[t]
+                    if v > 0.0:
+                        j = fwd_dst[t]
+                        if nb[j] == 0.0:
+                            nact[n_new] = j
+                            n_new += 1
+                        nb[j] += v
+                        moved += v
+        a, c = 1.0, bg
+        if jump > 0.0:
+            d = moved + bg
+            a = (1.0 - jump) / d if d > 0.0 else 0.0
+            c = ((1.0 - jump) * bg / d if d > 0.0 else 0.0) + jump
+        for i in range(n_new):
+            j = nact[i]
+            v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
             nb[j] = v
-            total += v
+            kept += v
             if v > best_v:
                 best, best_v = j, v
     else:
-        # the loops are written out here, not in helper functions: numba does not inline a cached helper
-        # into these loops, and the call per state costs 30x the work (measured)
-        src, f = b, b_scale
+        # ------------------------------------------------------------ dense: every state pulls
+        src = b
+        f = b_scale
         if has_cond:
-            floor = 0.0
-            if prune > 0.0:
-                for s in range(s_count):
-                    floor = max(floor, b[s])
-                floor *= prune
+            floor = prune * b_max
             for s in range(s_count):
                 scale[s] = 0.0
                 if b[s] > floor:
                     z = 0.0
                     for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
-                        c = cond_fwd[t]
-                        if c > cond_limit:  # codes ascend within a row: the rest weigh 0
+                        cc = cond_fwd[t]
+                        if cc > cond_limit:
                             break
-                        z += w_fwd[t] * cond_tab[c]
+                        z += w_fwd[t] * cond_tab[cc]
                     if z > 0.0:
                         scale[s] = b[s] * b_scale / z
-            src, f = scale, 1.0
-        moved = 0.0
-        for j in range(s_count):
-            acc = 0.0
-            for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                c = cond_pull[t]
-                if c > cond_limit:  # codes ascend within a row: the rest weigh 0
-                    break
-                sc = src[pred_src[t]]
-                if sc != 0.0:
-                    acc += sc * w_pull[t] * ev_tab[ev_pull[t]] * cond_tab[c]
-            pred = f * acc
-            if jump > 0.0:
-                nb[j] = pred
-                moved += pred
-            else:
-                v = pred * lik[loc[j]]
-                nb[j] = v
-                total += v
-                if v > best_v:
-                    best, best_v = j, v
-        if jump > 0.0:
-            a = (1.0 - jump) / moved if moved > 0.0 else 0.0
+            src = scale
+            f = 1.0
+        a, c = 1.0, bg
+        if jump > 0.0 or (materialise and bg > 0.0):
+            # the jump needs the moved mass first: predict, then update in a second pass
             for j in range(s_count):
-                v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
+                acc = 0.0
+                if has_cond:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        cc = cond_pull[t]
+                        if cc > cond_limit:
+                            break
+                        sc = src[pred_src[t]]
+                        if sc != 0.0:
+                            w = w_pull[t] * cond_tab[cc]
+                            if pull_has_ev:
+                                w *= ev_tab[ev_pull[t]]
+                            acc += sc * w
+                elif pull_has_ev:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t] * ev_tab[ev_pull[t]]
+                else:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t]
+                acc *= f
+                nb[j] = acc
+                moved += acc
+            if jump > 0.0:
+                d = moved + bg
+                a = (1.0 - jump) / d if d > 0.0 else 0.0
+                c = ((1.0 - jump) * bg / d if d > 0.0 else 0.0) + jump
+            if materialise:
+                for j in range(s_count):
+                    v = (a * nb[j] + c * start[j]) * _lik(lik, loc, j, identity, log_lik, hi)
+                    nb[j] = v
+                    kept += v
+                    if v > best_v:
+                        best, best_v = j, v
+                c = 0.0
+            else:
+                for j in range(s_count):
+                    v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                    nb[j] = v
+                    kept += v
+                    if v > best_v:
+                        best, best_v = j, v
+        elif not (has_cond or pull_has_ev or log_lik):
+            # the common case written plainly (a sparse map, turn codes folded into the weights): one pass
+            if identity:
+                for j in range(s_count):
+                    acc = 0.0
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t]
+                    v = f * acc * lik[j]
+                    nb[j] = v
+                    kept += v
+                    if v > best_v:
+                        best, best_v = j, v
+            else:
+                for j in range(s_count):
+                    acc = 0.0
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t]
+                    v = f * acc * lik[loc[j]]
+                    nb[j] = v
+                    kept += v
+                    if v > best_v:
+                        best, best_v = j, v
+        else:
+            # no jump, no background to write: predict and update in one pass
+            for j in range(s_count):
+                acc = 0.0
+                if has_cond:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        cc = cond_pull[t]
+                        if cc > cond_limit:
+                            break
+                        sc = src[pred_src[t]]
+                        if sc != 0.0:
+                            w = w_pull[t] * cond_tab[cc]
+                            if pull_has_ev:
+                                w *= ev_tab[ev_pull[t]]
+                            acc += sc * w
+                elif pull_has_ev:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t] * ev_tab[ev_pull[t]]
+                else:
+                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
+                        acc += src[pred_src[t]] * w_pull[t]
+                v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
                 nb[j] = v
-                total += v
+                kept += v
                 if v > best_v:
                     best, best_v = j, v
-    if total > 0.0 and np.isfinite(total):
-        return total, False, best, best_v
-    # collapse: restart from the start prior × likelihood (or the prior alone)
-    total, best, best_v = 0.0, 0, -1.0
-    for j in range(s_count):
-        v = start[j] * lik[loc[j]]
-        nb[j] = v
-        total += v
-    if not total > 0.0:
-        nb[:] = start
-        total = start.sum()
-    for j in range(s_count):
-        if nb[j] > best_v:
-            best, best_v = j, nb[j]
-    return total, True, best, best_v
+    # the background, unless written out above, keeps its mass spread like the prior: weighed by the prior-mean
+    # likelihood (also at the active states, whose own mass is tracked apart)
+    bg_mass = c * lik_mean
+    fallback = False
+    b_dirty = not (n_act >= 0)
+    if n_act >= 0 and not first:
+        for i in range(n_act):  # leave b zeroed: it is the next step's scratch
+            b[act[i]] = 0.0
+    elif first:
+        b_dirty = True
+    if not (kept > 0.0 and np.isfinite(kept)):
+        # the active set (or the whole map) is excluded: the full map, from the background or the prior
+        fallback = kept == 0.0 and bg_mass > 0.0 and np.isfinite(bg_mass)
+        kept, best, best_v = 0.0, 0, 0.0
+        for j in range(s_count):
+            v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+            nb[j] = v
+            kept += v
+            if v > best_v:
+                best, best_v = j, v
+        reinit = not fallback
+        if not kept > 0.0:
+            reinit = True
+            fallback = False
+            kept = 0.0
+            for j in range(s_count):
+                nb[j] = start[j]
+                kept += start[j]
+                if start[j] > best_v:
+                    best, best_v = j, start[j]
+        if fallback:  # the background, written out: it held the whole mass
+            scale_bg = bg_mass / kept
+            for j in range(s_count):
+                nb[j] *= scale_bg
+            kept, best_v = bg_mass, best_v * scale_bg
+        bg_mass = 0.0
+        sparse = False
+        n_new = -1
+        if active:
+            n_new = 0
+            sparse = True  # list the survivors below, over every state
+            for j in range(s_count):
+                if nb[j] > 0.0:
+                    if n_new <= push_limit:
+                        nact[n_new] = j
+                    n_new += 1
+            if n_new > push_limit:
+                n_new = -1
+                sparse = False
+    else:
+        reinit = False
+    # ---------------------------------------------------------------- drop what is below the threshold
+    dropped = 0.0
+    if active:
+        # branch-free compaction (zeros from hard evidence are frequent and unpredictable): write every index,
+        # advance only past the kept ones
+        thr = max(threshold * best_v, np.nextafter(0.0, 1.0))
+        k = 0
+        if sparse:
+            for i in range(n_new):
+                j = nact[i]
+                v = nb[j]
+                keep = v >= thr
+                dropped += 0.0 if keep else v
+                nb[j] = v if keep else 0.0
+                nact[k] = j
+                k += keep
+        else:
+            for j in range(s_count):
+                v = nb[j]
+                keep = v >= thr
+                dropped += 0.0 if keep else v
+                nb[j] = v if keep else 0.0
+                nact[k] = j
+                k += keep
+            if k > push_limit:
+                k = -1
+        n_new = k
+    else:
+        n_new = -1
+    kept -= dropped
+    z = kept + dropped + bg_mass
+    return z, kept, reinit, best, best_v, n_new, bg_mass + dropped, b_dirty, fallback
 
 
 @njit(cache=True)
-def _graph_argmax(b, inv_total, loc, identity, best, best_v, node):
-    """Most probable graph state and its probability (marginalising lifted states into ``node``)."""
+def normalised_support(nb, nact, n, inv, loc, identity, node):
+    """Graph states holding mass in ``nb`` (listed in ``nact[:n]``) and their probabilities ``nb · inv``.
+
+    Lifted filter states are summed into their graph state (``node``: zeroed
+    (N,) scratch, left zeroed). Returns (states ascending, probabilities, best, its probability).
+    """
+    idx = np.empty(n, dtype=np.int64)
     if identity:
-        return best, best_v * inv_total
-    node[:] = 0.0
-    for k in range(b.shape[0]):
-        node[loc[k]] += b[k]
-    g = 0
-    for i in range(1, node.shape[0]):
-        if node[i] > node[g]:
-            g = i
-    return g, node[g] * inv_total
+        for i in range(n):
+            idx[i] = nact[i]
+        idx.sort()
+        p = np.empty(n)
+        for i in range(n):
+            p[i] = nb[idx[i]] * inv
+        m = n
+    else:
+        m = 0
+        for i in range(n):
+            g = loc[nact[i]]
+            if node[g] == 0.0:
+                idx[m] = g
+                m += 1
+            node[g] += nb[nact[i]]
+        idx = idx[:m]
+        idx.sort()
+        p = np.empty(m)
+        for i in range(m):
+            p[i] = node[idx[i]] * inv
+            node[idx[i]] = 0.0
+    best, best_p = -1, -1.0
+    for i in range(m):
+        if p[i] > best_p:
+            best, best_p = idx[i], p[i]
+    return idx, p, best, best_p
+
+
+@njit(cache=True)
+def marginal_dense(nb, inv, loc, n_graph):
+    """(N,) probabilities ``nb · inv`` of lifted filter states summed into their graph states, and the best one."""
+    out = np.zeros(n_graph)
+    for j in range(nb.shape[0]):
+        out[loc[j]] += nb[j]
+    best, best_p = 0, -1.0
+    for i in range(n_graph):
+        v = out[i] * inv
+        out[i] = v
+        if v > best_p:
+            best, best_p = i, v
+    return out, best
+
+
+@njit(cache=True)
+def _graph_best(nb, nact, n_new, inv, loc, identity, best, best_v, node):
+    """Most probable graph state and its probability of a new belief (lifted states summed into ``node``: zeroed
+    (N,) scratch, left zeroed)."""
+    if identity:
+        return best, best_v * inv
+    g_best, g_v = 0, -1.0
+    if n_new >= 0:
+        for i in range(n_new):
+            node[loc[nact[i]]] += nb[nact[i]]
+        for i in range(n_new):
+            g = loc[nact[i]]
+            v = node[g]
+            if v > g_v or (v == g_v and g < g_best):
+                g_best, g_v = g, v
+        for i in range(n_new):
+            node[loc[nact[i]]] = 0.0
+        return g_best, g_v * inv
+    for k in range(nb.shape[0]):
+        node[loc[k]] += nb[k]
+    for i in range(node.shape[0]):
+        if node[i] > g_v:
+            g_best, g_v = i, node[i]
+        node[i] = 0.0
+    return g_best, g_v * inv
 
 
 @njit(cache=True, parallel=True)
-def step_many(beliefs, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull, ev_pull, ev_tabs,
-              cond_fwd, cond_pull, cond_tabs, has_cond, jump, ll, n_graph, cond_sorted, prune):
-    """One step for R normalised beliefs (R, S) in place; ``ev_tabs``/``cond_tabs`` (R, C), ``ll`` (R, N).
+def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, cond_fwd, pred_indptr, pred_src,
+               w_pull_rows, ev_pull, cond_pull, row_of, has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune,
+               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass):
+    """Whole routes of tabulated observations in parallel (``prange`` over routes), every step in the kernel.
+
+    ``lik_t`` (K, N) likelihood of each outcome at each graph state (each row's
+    maximum 1) and ``lik_means`` (K,) each row averaged over the start prior;
+    ``codes`` (R, L) observed outcomes; ``w_fwd_rows`` / ``w_pull_rows`` (U, T)
+    prior transition weights (× the evidence, when it is precomputed:
+    ``has_ev`` False), ``row_of`` (R, max(L-1, 1)) the row of each route and
+    step; ``ev_tabs`` / ``cond_tabs`` (R, max(L-1, 1), C) the transition
+    tables; ``ev_mass`` (C,) the prior-spread walker's move mass per evidence
+    code (size 0: bounded by 1). Returns estimates (R, L), their probability
+    (R, L), reinitialised (R, L).
+    """
+    n_routes, n_steps = codes.shape
+    s_count = loc.shape[0]
+    identity = s_count == n_graph
+    est = np.empty((n_routes, n_steps), dtype=np.int64)
+    pmax = np.empty((n_routes, n_steps))
+    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
+    for r in prange(n_routes):
+        b = np.zeros(s_count)
+        nb = np.zeros(s_count)
+        act = np.empty(s_count, dtype=np.int32)
+        nact = np.empty(s_count, dtype=np.int32)
+        scale = np.empty(s_count if has_cond else 0)
+        node = np.zeros(0 if identity else n_graph)
+        n_act, b_scale, b_max, bg, nb_dirty, materialise = -1, 1.0, 1.0, 0.0, False, threshold <= 0.0
+        for m in range(n_steps):
+            mm = max(m - 1, 0)
+            u = row_of[r, mm]
+            code = codes[r, m]
+            jump_m = 0.0 if m == 0 else jump
+            bg_moved = bg * _background_evidence(ev_tabs[r, mm], ev_mass) if m > 0 else bg
+            z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, _ = step_route(
+                b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, m == 0, materialise, loc, identity, start,
+                start_idx, fwd_indptr, fwd_dst, w_fwd_rows[u], ev_fwd, cond_fwd, pred_indptr, pred_src,
+                w_pull_rows[u], ev_pull, cond_pull, has_ev, has_ev, ev_tabs[r, mm], has_cond, cond_tabs[r, mm], cond_sorted,
+                prune, jump_m, bg_moved, lik_t[code], False, 0.0, lik_means[code], threshold, push_limit)
+            b, nb = nb, b
+            act, nact = nact, act
+            n_act, nb_dirty = n_new, b_dirty
+            b_scale, b_max = 1.0 / z, best_v
+            bg = bg_mass / z
+            materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share)
+            reinit[r, m] = flag
+            est[r, m], pmax[r, m] = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
+    return est, pmax, reinit
+
+
+@njit(cache=True, parallel=True)
+def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat, first, loc, start, start_idx,
+                fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull, cond_pull,
+                has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune, jump, ll, start_graph, n_graph, threshold,
+                push_limit, fallback_share, ev_mass):
+    """One step of R routes in place (state (R, S) arrays and (R,) scalars), ``ll`` (R, N) log-likelihoods.
 
     Returns estimates (R,), their probability (R,), reinitialised (R,); -1 in
     the estimates of routes whose ``ll`` holds NaN or +inf (the caller raises).
     """
-    n_routes, s_count = beliefs.shape
+    n_routes, s_count = bs.shape
     identity = s_count == n_graph
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
@@ -173,129 +590,24 @@ def step_many(beliefs, first, loc, start, fwd_indptr, w_fwd, pred_indptr, pred_s
             est[r] = -1
             pmax[r] = np.nan
             continue
-        lik = np.zeros(n_graph)
-        if hi > -np.inf:
-            for i in range(n_graph):
-                lik[i] = np.exp(ll[r, i] - hi)
-        nb = np.empty(s_count)
-        scale = np.empty(s_count) if has_cond else nb
-        total, flag, best, best_v = _route_step(beliefs[r], 1.0, nb, scale, first, loc, start, fwd_indptr, w_fwd,
-                                                pred_indptr, pred_src, w_pull, ev_pull, ev_tabs[r], cond_fwd,
-                                                cond_pull, cond_tabs[r], has_cond, jump, lik, cond_sorted, prune)
-        inv = 1.0 / total
-        for k in range(s_count):
-            beliefs[r, k] = nb[k] * inv
+        if not hi > -np.inf:
+            hi = np.inf  # every state excluded: every likelihood exp(-inf) = 0
+        need_mean = not mat[r] and (bgs[r] > 0.0 or jump > 0.0)
+        mean = prior_mean_likelihood(ll[r], hi, start_graph) if need_mean else 0.0
+        scale = np.empty(s_count if has_cond else 0)
+        b, nb, act, nact = bs[r], nbs[r], acts[r], nacts[r]
+        bg_moved = bgs[r] * _background_evidence(ev_tabs[r], ev_mass) if not first else bgs[r]
+        z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, _ = step_route(
+            b, b_scales[r], b_maxs[r], nb, dirty[r], act, n_acts[r], nact, scale, first, mat[r], loc, identity, start,
+            start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
+            cond_pull, has_ev, has_ev, ev_tabs[r], has_cond, cond_tabs[r], cond_sorted, prune, jump, bg_moved, ll[r], True, hi,
+            mean, threshold, push_limit)
+        # the new belief is in nbs[r]: swap the rows' roles by copying back (the arrays are the caller's)
+        n_acts[r], dirty[r] = n_new, b_dirty
+        b_scales[r], b_maxs[r] = 1.0 / z, best_v
+        bgs[r] = bg_mass / z
+        mat[r] = threshold <= 0.0 or (jump > 0.0 and bgs[r] > fallback_share)
         reinit[r] = flag
-        est[r], pmax[r] = _graph_argmax(nb, inv, loc, identity, best, best_v, np.empty(0 if identity else n_graph))
-    return est, pmax, reinit
-
-
-@njit(cache=True, parallel=True)
-def run_many_tables(loc, start, fwd_indptr, w_fwd, pred_indptr, pred_src, w_pull, ev_pull, ev_tabs, cond_fwd,
-                    cond_pull, cond_tabs, has_cond, jump, lik_t, codes, n_graph, cond_sorted, prune):
-    """Whole routes of discrete observations in parallel, every step in the kernel.
-
-    ``lik_t`` (K, N) likelihood of each outcome at each graph state scaled so
-    each row's maximum is 1, ``codes`` (R, L) observed outcomes,
-    ``ev_tabs``/``cond_tabs`` (R, max(L-1, 1), C) the transition tables of each
-    route and step. Returns estimates (R, L), max posterior (R, L), reinitialised (R, L).
-    """
-    n_routes, n_steps = codes.shape
-    s_count = loc.shape[0]
-    identity = s_count == n_graph
-    est = np.empty((n_routes, n_steps), dtype=np.int64)
-    pmax = np.empty((n_routes, n_steps))
-    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
-    for r in prange(n_routes):
-        b = start.copy()
-        nb = np.empty(s_count)
-        scale = np.empty(s_count) if has_cond else nb
-        node = np.empty(0 if identity else n_graph)
-        b_scale = 1.0
-        for m in range(n_steps):
-            mm = max(m - 1, 0)
-            total, flag, best, best_v = _route_step(b, b_scale, nb, scale, m == 0, loc, start, fwd_indptr, w_fwd,
-                                                    pred_indptr, pred_src, w_pull, ev_pull, ev_tabs[r, mm],
-                                                    cond_fwd, cond_pull, cond_tabs[r, mm], has_cond, jump,
-                                                    lik_t[codes[r, m]], cond_sorted, prune)
-            b, nb = nb, b
-            b_scale = 1.0 / total
-            reinit[r, m] = flag
-            est[r, m], pmax[r, m] = _graph_argmax(b, b_scale, loc, identity, best, best_v, node)
-    return est, pmax, reinit
-
-
-@njit(cache=True, parallel=True)
-def run_many_rows(loc, start, pred_indptr, pred_src, w_rows, row_of, jump, lik_t, codes, n_graph):
-    """:func:`run_many_tables` for the common sparse case: no conditional model, few distinct evidence tables.
-
-    ``w_rows`` (U, T) the prior × evidence weight of every transition (pull
-    order) for each of the U distinct evidence tables, ``row_of`` (R, max(L-1, 1))
-    which one each route and step uses: one gather per transition, as the
-    published-benchmark kernel had.
-    """
-    n_routes, n_steps = codes.shape
-    s_count = loc.shape[0]
-    identity = s_count == n_graph
-    est = np.empty((n_routes, n_steps), dtype=np.int64)
-    pmax = np.empty((n_routes, n_steps))
-    reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
-    for r in prange(n_routes):
-        b = start.copy()
-        nb = np.empty(s_count)
-        node = np.empty(0 if identity else n_graph)
-        b_scale = 1.0
-        for m in range(n_steps):
-            lik = lik_t[codes[r, m]]
-            total, best, best_v = 0.0, 0, -1.0
-            if m == 0:
-                for j in range(s_count):
-                    v = b[j] * lik[loc[j]]
-                    nb[j] = v
-                    total += v
-                    if v > best_v:
-                        best, best_v = j, v
-            else:
-                w = w_rows[row_of[r, m - 1]]
-                moved = 0.0
-                for j in range(s_count):
-                    acc = 0.0
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += b[pred_src[t]] * w[t]
-                    pred = b_scale * acc
-                    if jump > 0.0:
-                        nb[j] = pred
-                        moved += pred
-                    else:
-                        v = pred * lik[loc[j]]
-                        nb[j] = v
-                        total += v
-                        if v > best_v:
-                            best, best_v = j, v
-                if jump > 0.0:
-                    a = (1.0 - jump) / moved if moved > 0.0 else 0.0
-                    for j in range(s_count):
-                        v = (a * nb[j] + jump * start[j]) * lik[loc[j]]
-                        nb[j] = v
-                        total += v
-                        if v > best_v:
-                            best, best_v = j, v
-            flag = False
-            if not (total > 0.0 and np.isfinite(total)):  # collapse: restart from the start prior × likelihood
-                flag = True
-                total, best, best_v = 0.0, 0, -1.0
-                for j in range(s_count):
-                    v = start[j] * lik[loc[j]]
-                    nb[j] = v
-                    total += v
-                if not total > 0.0:
-                    nb[:] = start
-                    total = start.sum()
-                for j in range(s_count):
-                    if nb[j] > best_v:
-                        best, best_v = j, nb[j]
-            b, nb = nb, b
-            b_scale = 1.0 / total
-            reinit[r, m] = flag
-            est[r, m], pmax[r, m] = _graph_argmax(b, b_scale, loc, identity, best, best_v, node)
+        node = np.zeros(0 if identity else n_graph)
+        est[r], pmax[r] = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)
     return est, pmax, reinit

@@ -124,10 +124,8 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
                 u = uniforms[1, i]
                 if u < jump and logw[i] > -np.inf:  # u / jump is a fresh uniform given u < jump
                     target = u / jump * total
-                    j = 0
-                    while j < start_cdf.shape[0] - 1 and start_cdf[j] <= target:
-                        j += 1
-                    state[i] = j
+                    # the first state whose CDF exceeds the target (binary search: the map may be millions)
+                    state[i] = min(np.searchsorted(start_cdf, target, side="right"), start_cdf.shape[0] - 1)
         for i in range(n_p):
             if logw[i] > -np.inf:
                 lv = lik[loc[state[i]]]
@@ -175,17 +173,45 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
 
 @njit(cache=True, parallel=True)
 def run_many(states, logws, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tabs, cond_fwd,
-             cond_tabs, jump, liks, scheme, ess_frac, seed, route_ids, m, n_graph):
-    """:func:`route_step` for a chunk of routes (rows of ``states``); ``liks`` (R, N), ``*_tabs`` (R, C)."""
+             cond_tabs, jump, lik_rows, row_of, scheme, ess_frac, seed, route_ids, m, nodes):
+    """:func:`route_step` for a chunk of routes (rows of ``states``); route ``k`` weighs by ``lik_rows[row_of[k]]``
+    (a tabulated model's rows and the observed outcomes, or one row per route), ``*_tabs`` (R, C);
+    ``nodes`` (threads, N) zeroed scratch, left zeroed."""
     n_routes, n_p = states.shape
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
     reinit = np.zeros(n_routes, dtype=np.bool_)
-    for k in prange(n_routes):
-        node = np.zeros(n_graph)
-        u = np.empty((3, n_p))
-        _fill_uniforms(seed, route_ids[k], m, u)
-        b, p, f, _ = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd,
-                                ev_tabs[k], cond_fwd, cond_tabs[k], jump, liks[k], u, scheme, ess_frac, node)
-        est[k], pmax[k], reinit[k] = b, p, f
+    n_chunks = nodes.shape[0]
+    for c in prange(n_chunks):  # one scratch per chunk of routes: no (N,) allocation per route and step
+        for k in range(c, n_routes, n_chunks):
+            u = np.empty((3, n_p))
+            _fill_uniforms(seed, route_ids[k], m, u)
+            b, p, f, _ = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices, w_fwd,
+                                    ev_fwd, ev_tabs[k], cond_fwd, cond_tabs[k], jump, lik_rows[row_of[k]], u, scheme,
+                                    ess_frac, nodes[c])
+            est[k], pmax[k], reinit[k] = b, p, f
     return est, pmax, reinit
+
+
+@njit(cache=True)
+def particle_support(locs, w, node):
+    """Graph states holding particles (ascending) and their summed normalised weights ``w``.
+
+    ``node`` (N,) zeroed scratch, left zeroed: the cost is the particles', not the map's.
+    """
+    idx = np.empty(locs.shape[0], dtype=np.int64)
+    m = 0
+    for i in range(locs.shape[0]):
+        g = locs[i]
+        if node[g] == 0.0 and w[i] > 0.0:
+            idx[m] = g
+            m += 1
+        node[g] += w[i]
+    idx = idx[:m]
+    idx.sort()
+    p = np.empty(m)
+    for i in range(m):
+        p[i] = node[idx[i]]
+    for i in range(locs.shape[0]):
+        node[locs[i]] = 0.0
+    return idx, p

@@ -20,6 +20,8 @@ from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel, TransitionModel
 
+#: a start prior on at most this share of the filter states starts on the active set (else the first step is dense)
+SMALL_START_SHARE = 0.25
 _MAX_JOINT_CODES = 1 << 20  # joint code tables up to this size; beyond, weights are materialised per move
 #: with a control input (odometry), states below this share of the largest probability are not moved (speed)
 PRUNE = 1e-12
@@ -74,6 +76,8 @@ def checked(values: Any, shape: tuple[int, ...], model: Any, method: str) -> np.
     if arr.shape != shape:
         raise DataError(f"{model_name(model)}.{method}: expected shape {shape}, got {arr.shape}")
     flat = arr.reshape(-1)
+    if flat.size == 0 or flat.max() < np.inf:  # a vectorised max is NaN when any entry is: the fast common case
+        return arr
     _, i_nan, i_inf = check_log_likelihood(flat)
     if i_nan >= 0:
         raise DataError(f"{model_name(model)}.{method}: returned NaN at index {np.unravel_index(i_nan, shape)}")
@@ -304,17 +308,44 @@ class TransitionSetup:
         return np.exp(log_tab - hi), hi
 
 
+#: bytes of a filter's chain and setup per filter state (loc, start flags and weights, both row pointers) and
+#: per transition at the build's peak (targets, weights, moves, pull order and codes, the sort's temporaries);
+#: measured with tracemalloc on synthetic cities (tests/test_maps_memory.py checks the estimate stays above)
+SETUP_BYTES_PER_STATE = 48
+SETUP_BYTES_PER_TRANSITION = 110
+#: per graph state and outcome of a tabulated observation model: its log table and the filter's linear copy
+TABLE_BYTES_PER_OUTCOME = 16
+
+
+def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float, what: str) -> int:
+    """Refuse (a :class:`DataError` with the estimate) a filter whose chain and arrays exceed the memory available.
+
+    Called before the chain is built: the motion model's
+    :meth:`~mapfilter.motion.MotionModel.size_estimate` gives its size. The
+    observation models' own tables are theirs (like any model's output) and
+    are not counted here; 16 outcomes (BSD) add 256 B per graph state.
+    """
+    from maps.memory import check_filter_memory
+
+    estimate = getattr(motion, "size_estimate", None)
+    n_states, n_transitions = estimate(graph) if callable(estimate) else (graph.n_states, graph.n_edges)
+    return check_filter_memory(int(n_states), int(n_transitions), SETUP_BYTES_PER_STATE + extra_per_state,
+                               SETUP_BYTES_PER_TRANSITION, f"{what} with {motion!r}",
+                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states)
+
+
 class FilterSetup:
     """Graph, motion chain (forward and pull order), start prior, observation and transition setups."""
 
     def __init__(self, graph: LocationGraph, motion: MotionModel | None, observations: Any, transitions: Any,
-                 prior: np.ndarray | None) -> None:
+                 prior: np.ndarray | None, extra_per_state: float = 0.0, what: str = "filter") -> None:
         if not isinstance(graph, LocationGraph):
             raise DataError(f"graph: expected a LocationGraph, got {type(graph).__name__}")
         self.graph = graph
         self.motion = motion if motion is not None else UniformSuccessors()
         if not callable(getattr(self.motion, "chain", None)):
             raise DataError(f"motion: {type(self.motion).__name__} is not a mapfilter.motion.MotionModel")
+        self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what)
         self.jump = float(getattr(self.motion, "jump_probability", 0.0))
         c = self.chain = self.motion.chain(graph)
         self.obs = ObservationSetup(graph, observations)
@@ -323,7 +354,9 @@ class FilterSetup:
         src = np.repeat(np.arange(c.n_states, dtype=np.int32), np.diff(c.indptr))
         order = self.trans.pull_order()
         counts = np.bincount(c.indices, minlength=c.n_states)
-        self.pred_indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+        # int32 row pointers where they fit: 4 bytes less to stream per state in every dense step
+        ptr_type = np.int32 if c.n_transitions < 2**31 - 1 else np.int64
+        self.pred_indptr = np.concatenate([[0], np.cumsum(counts)]).astype(ptr_type)
         self.pred_src = src[order]
         self.w_fwd = np.ascontiguousarray(c.weight, dtype=np.float64)
         self.w_pull = self.w_fwd[order]
@@ -337,6 +370,22 @@ class FilterSetup:
         if not start.sum() > 0:
             raise DataError("prior: no start state of the motion model has prior weight")
         self.start = start / start.sum()
+        # the start prior over graph states (for the prior-mean likelihood of the background) and its support
+        # when small (a first step on the active set)
+        self.start_graph = self.start if self.identity else np.bincount(self.chain.loc, weights=self.start,
+                                                                        minlength=self.graph.n_states)
+        support = np.flatnonzero(self.start)
+        small = support.size <= SMALL_START_SHARE * self.chain.n_states
+        self.start_idx = support.astype(np.int32) if small else np.zeros(0, dtype=np.int32)
+        # the prior-spread walker's move mass per evidence code (coded evidence): Σ start[src] · w over each code's
+        # moves, so the background's share surviving a step's evidence table ``ev`` is ``ev @ ev_mass``
+        if self.trans.coded["evidence"] and self.trans.groups["evidence"]:
+            src_w = np.repeat(self.start, np.diff(self.chain.indptr)) * self.w_fwd
+            self.ev_mass = np.bincount(self.trans.fwd["evidence"], weights=src_w,
+                                       minlength=int(self.trans.fwd["evidence"].max(initial=0)) + 1)
+        else:
+            self.ev_mass = np.zeros(0)  # uncoded evidence: bounded by 1 (the tables' maximum)
+        self.prior_version = getattr(self, "prior_version", -1) + 1
 
     @property
     def identity(self) -> bool:

@@ -1,9 +1,15 @@
-"""The belief a filter reports after each step, on sparse and dense maps alike."""
+"""The belief a filter reports after each step, on sparse and dense maps alike.
+
+A belief is either dense — one probability per graph state — or held on its
+*support*, the states with mass (an active-set step of the histogram filter,
+the particles' states): then every summary (best state, top-k, entropy, the
+best mode's mean position) costs the support, not the map, and the (N,)
+vector is only built when asked for (:attr:`Belief.probabilities`).
+"""
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -11,14 +17,13 @@ from maps.geodesy import offset_latlon
 from maps.location_graph import LocationGraph
 
 
-@dataclass(frozen=True, eq=False)
 class Belief:
     """Posterior over the graph states after one step.
 
-    Attributes
+    Parameters
     ----------
     probabilities
-        (N,) posterior probability of each graph state (sums to 1, never NaN).
+        (N,) posterior probability of each graph state (sums to 1, never NaN); or None with ``support``.
     step
         0-based index of the observation just absorbed.
     reinitialised
@@ -29,6 +34,18 @@ class Belief:
         The graph the belief is over (needed for positions: :meth:`mode_position`).
     best
         The most probable state when the filter already knows it (else computed).
+    support
+        ``(states, probabilities)``: the states holding mass (ascending) and
+        theirs (summing to 1); every other state has probability 0.
+    n_states
+        N, with ``support`` (default: the graph's).
+    outside_mass
+        Share of the filter's mass that the reported probabilities leave out
+        (dropped below an active-set threshold, or the jump's mass spread over
+        the prior); 0 for the exact filter.
+    scale
+        With ``probabilities``: they are ``probabilities · scale`` (unnormalised
+        weights, normalised when first read: a filter hands over its buffer, no copy per step).
 
     Examples
     --------
@@ -36,36 +53,58 @@ class Belief:
     >>> b = Belief(np.array([0.1, 0.7, 0.2]), step=0)
     >>> b.argmax, b.top_k(2)[0].tolist(), round(b.entropy, 3)
     (1, [1, 2], 0.802)
+    >>> s = Belief(step=0, support=(np.array([1, 2]), np.array([0.7, 0.3])), n_states=5)
+    >>> s.argmax, s.probabilities.tolist()
+    (1, [0.0, 0.7, 0.3, 0.0, 0.0])
     """
 
-    probabilities: np.ndarray
-    step: int
-    reinitialised: bool = False
-    log_evidence: float = 0.0
-    graph: LocationGraph | None = None
-    best: int | None = None
+    def __init__(self, probabilities: np.ndarray | None = None, step: int = 0, reinitialised: bool = False,
+                 log_evidence: float = 0.0, graph: LocationGraph | None = None, best: int | None = None,
+                 support: tuple[np.ndarray, np.ndarray] | None = None, n_states: int | None = None,
+                 outside_mass: float = 0.0, scale: float = 1.0) -> None:
+        if (probabilities is None) == (support is None):
+            raise ValueError("Belief: give either probabilities or support")
+        self.step, self.reinitialised, self.log_evidence = step, reinitialised, log_evidence
+        self.graph, self.best, self.outside_mass = graph, best, float(outside_mass)
+        self._dense = probabilities
+        self._scale = float(scale)
+        self._support = support
+        if support is not None:
+            n = n_states if n_states is not None else (graph.n_states if graph is not None else None)
+            if n is None:
+                raise ValueError("Belief: a support needs n_states or a graph")
+            self._n = int(n)
+        else:
+            self._n = int(np.shape(probabilities)[0])
+
+    # ------------------------------------------------------------------ the distribution
+    @property
+    def n_states(self) -> int:
+        return self._n
 
     @property
-    def argmax(self) -> int:
-        """Most probable graph state (lowest index on ties)."""
-        return int(np.argmax(self.probabilities)) if self.best is None else int(self.best)
+    def is_sparse(self) -> bool:
+        """True when the belief is held on its support (the (N,) vector is built on demand)."""
+        return self._support is not None
 
     @property
-    def max_probability(self) -> float:
-        return float(self.probabilities[self.argmax])
-
-    def top_k(self, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
-        """The ``k`` most probable states (descending) and their probabilities."""
-        k = min(int(k), self.probabilities.shape[0])
-        idx = np.argpartition(-self.probabilities, k - 1)[:k]
-        idx = idx[np.lexsort((idx, -self.probabilities[idx]))]
-        return idx, self.probabilities[idx]
+    def support(self) -> tuple[np.ndarray, np.ndarray]:
+        """The states with non-zero probability (ascending) and their probabilities."""
+        if self._support is None:
+            p = self.probabilities
+            idx = np.flatnonzero(p)
+            self._support = (idx, p[idx])
+        return self._support
 
     @functools.cached_property
-    def entropy(self) -> float:
-        """Shannon entropy of the posterior in nats."""
-        p = self.probabilities[self.probabilities > 0]
-        return float(-(p * np.log(p)).sum())
+    def probabilities(self) -> np.ndarray:
+        """(N,) posterior probability of each graph state."""
+        if self._dense is not None:
+            return self._dense if self._scale == 1.0 else self._dense * self._scale
+        idx, p = self._support  # type: ignore[misc]
+        out = np.zeros(self._n)
+        out[idx] = p
+        return out
 
     @property
     def posterior(self) -> np.ndarray:
@@ -77,14 +116,54 @@ class Belief:
         with np.errstate(divide="ignore"):
             return np.log(self.probabilities)
 
+    @property
+    def argmax(self) -> int:
+        """Most probable graph state (lowest index on ties)."""
+        if self.best is not None:
+            return int(self.best)
+        if self._dense is not None:
+            return int(np.argmax(self._dense))
+        idx, p = self._support  # type: ignore[misc]
+        return int(idx[np.argmax(p)]) if idx.size else 0
+
+    @property
+    def max_probability(self) -> float:
+        if self._dense is not None:
+            return float(self._dense[self.argmax] * self._scale)
+        idx, p = self._support  # type: ignore[misc]
+        k = np.searchsorted(idx, self.argmax)
+        return float(p[k]) if k < idx.size and idx[k] == self.argmax else 0.0
+
+    def top_k(self, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
+        """The ``k`` most probable states (descending; lowest index first on ties) and their probabilities."""
+        k = min(int(k), self._n)
+        if self._dense is not None or self._support[0].size < k:  # type: ignore[index]
+            p_all = self.probabilities
+            idx = np.argpartition(-p_all, k - 1)[:k]
+            idx = idx[np.lexsort((idx, -p_all[idx]))]
+            return idx, p_all[idx]
+        states, p = self._support  # type: ignore[misc]
+        pick = np.argpartition(-p, k - 1)[:k] if k < p.size else np.arange(p.size)
+        pick = pick[np.lexsort((states[pick], -p[pick]))]
+        return states[pick], p[pick]
+
+    @functools.cached_property
+    def entropy(self) -> float:
+        """Shannon entropy of the posterior in nats."""
+        p = self.support[1]
+        p = p[p > 0]
+        return float(-(p * np.log(p)).sum())
+
+    # ------------------------------------------------------------------ positions
     def mode(self, radius_m: float = 10.0) -> tuple[np.ndarray, float]:
-        """States of the best mode (within ``radius_m`` of the most probable one) and the mode's mass."""
+        """States of the best mode (within ``radius_m`` of the most probable one, holding mass) and its mass."""
         g = self._graph()
         head = self.argmax
         if radius_m <= 0 or not g.positions_known:
             return np.array([head]), self.max_probability
-        near = np.flatnonzero(np.sum((g.xy - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m)
-        return near, float(self.probabilities[near].sum())
+        idx, p = self.support
+        near = np.sum((g.xy[idx] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
+        return idx[near], float(p[near].sum())
 
     def mode_xy(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) posterior mean position (metres) of the best mode.
@@ -93,11 +172,15 @@ class Belief:
         belief would average to a point between the modes.
         """
         g = self._graph()
-        near, mass = self.mode(radius_m)
-        w = self.probabilities[near]
-        if not mass > 0:
-            return g.xy[self.argmax].copy()
-        return (g.xy[near] * w[:, None]).sum(axis=0) / w.sum()
+        head = self.argmax
+        if radius_m <= 0 or not g.positions_known:
+            return g.xy[head].copy()
+        idx, p = self.support
+        near = np.sum((g.xy[idx] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
+        w = p[near]
+        if not w.sum() > 0:
+            return g.xy[head].copy()
+        return (g.xy[idx[near]] * w[:, None]).sum(axis=0) / w.sum()
 
     def mode_position(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) latitude/longitude of the best mode's mean when the graph has them, else its metric xy."""
@@ -112,3 +195,8 @@ class Belief:
         if self.graph is None:
             raise ValueError("this belief carries no graph: positions are unknown")
         return self.graph
+
+    def __repr__(self) -> str:
+        kind = f"support of {self.support[0].size:,}" if self.is_sparse else "dense"
+        return (f"Belief(step={self.step}, argmax={self.argmax}, p={self.max_probability:.3g}, {kind} over "
+                f"{self._n:,} states{', reinitialised' if self.reinitialised else ''})")

@@ -9,6 +9,20 @@ every state the filter restarts from its prior times the current likelihood
 and flags the step; it never returns NaN. A model that returns NaN or +inf is
 refused with a :class:`~maps.errors.DataError` naming it.
 
+**Cost that follows the belief.** With ``active_threshold > 0`` (the
+default) states holding less than that share of the most probable one are
+dropped after each update and the filter renormalises; once the belief is
+concentrated a step touches only the states that hold mass (they push along
+their moves) and the likelihood only there (tabulated models; any other model
+still returns its (N,) vector). What is dropped, and the jump's mass spread
+over the prior, is kept as one number: the *background*, the share of the mass
+assumed spread like the prior. When the evidence turns against the active set
+the background's share grows; with a jump probability, past
+:data:`FALLBACK_SHARE` the next step runs on the full map with the background
+written out (re-localisation), as it does whenever the evidence excludes
+every active state. ``active_threshold = 0`` is the
+exact filter on the full map every step.
+
 Examples
 --------
 >>> import numpy as np
@@ -24,6 +38,7 @@ Examples
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -34,14 +49,24 @@ from mapfilter._base import FilterBase
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, collect_steps
 from mapfilter.motion import MotionModel
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
 
-_BATCH_BYTES = 256 << 20  # memory for per-route transition tables in one chunk of routes
-_MAX_WEIGHT_ROWS = 64  # distinct evidence tables precomputed as per-transition weights (run_many_rows)
+_BATCH_BYTES = 256 << 20  # memory for per-route tables and beliefs in one chunk of routes
+_WEIGHT_ROW_BYTES = 64 << 20  # distinct evidence tables precomputed as per-transition weights, up to this size
+#: default active-set threshold: states below this share of the most probable one are dropped
+ACTIVE_THRESHOLD = 1e-12
+#: the background (dropped mass and the jump's) beyond this share of the belief: the next step runs on the full map
+FALLBACK_SHARE = 0.1
+#: active sets up to this share of the filter states push along their moves; larger ones pull, state by state
+PUSH_SHARE = 1 / 32
+
+#: memory of the filter beyond its chain and setup (bytes per filter state): two beliefs, two active lists
+BYTES_PER_STATE = 8 + 8 + 4 + 4
 
 
 class HistogramFilter(FilterBase):
-    """Exact Bayes filter over all states of ``graph``.
+    """Exact Bayes filter over all states of ``graph`` (or, with an active-set threshold, over those with mass).
 
     Parameters
     ----------
@@ -56,21 +81,43 @@ class HistogramFilter(FilterBase):
         Motion model (default :class:`~mapfilter.motion.UniformSuccessors`).
     prior
         (N,) initial weights over graph states (default uniform).
+    active_threshold
+        Drop states below this share of the most probable state after each
+        update, in [0, 1) (default :data:`ACTIVE_THRESHOLD`; 0: the exact filter, every state every step).
+
+    Attributes
+    ----------
+    n_fallbacks
+        Steps since :meth:`reset` that fell back to the full map (the background written out).
     """
 
+    bytes_per_state = BYTES_PER_STATE
+
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
-                 motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
+                 motion: MotionModel | None = None, prior: np.ndarray | None = None,
+                 active_threshold: float = ACTIVE_THRESHOLD) -> None:
+        if isinstance(active_threshold, bool) or not (np.isfinite(active_threshold) and 0.0 <= active_threshold < 1.0):
+            raise DataError(f"active_threshold: expected a share in [0, 1), got {active_threshold!r}")
+        self.active_threshold = float(active_threshold)
+        self._pull_rows: dict[bytes, np.ndarray | None] = {}  # evidence table → weights (None: seen once)
         super().__init__(graph, observations, transitions, motion, prior)
-        self._lik_t: list[np.ndarray | None] = [None] * len(self.setup.obs.models)
 
     # ------------------------------------------------------------- one route
     def reset(self, prior: np.ndarray | None = None) -> None:
         """Restart from ``prior`` (N,) over graph states (the filter's prior if None)."""
+        s = self.setup
         if prior is not None:
-            self.setup.reset_prior(prior)
-        self._belief = self.setup.start.copy()
-        self._scratch = np.empty_like(self._belief)
-        self._scale = np.empty_like(self._belief) if self.setup.trans.has_conditional else self._scratch
+            s.reset_prior(prior)
+        n_s = s.chain.n_states
+        if getattr(self, "_b", None) is None or self._b.shape[0] != n_s:
+            self._b, self._nb = np.zeros(n_s), np.zeros(n_s)
+            self._act, self._nact = np.empty(n_s, dtype=np.int32), np.empty(n_s, dtype=np.int32)
+            self._scale = np.empty(n_s if s.trans.has_conditional else 0)
+            self._node = np.zeros(0 if s.identity else self.graph.n_states)
+        self._n_act, self._b_scale, self._b_max, self._bg = -1, 1.0, 1.0, 0.0
+        self._nb_dirty, self._materialise = True, self.active_threshold <= 0.0
+        self._push_limit = max(0, min(n_s - 1, int(PUSH_SHARE * n_s)))
+        self.n_fallbacks = 0
         self.t = 0
 
     def step(self, observation: Any = None, between: Any = None) -> Belief:
@@ -87,31 +134,92 @@ class HistogramFilter(FilterBase):
             Ignored at the first step.
         """
         s = self.setup
-        ll = s.obs.log_likelihood(observation)
-        hi, _, _ = K.check_log_likelihood(ll)
-        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
         first = self.t == 0
+        lik, log_lik, lik_hi, log_hi, mean = self._step_likelihood(observation, first)
         ev, cond, ev_hi = self._step_tables(None if first else between)
-        # one serial fused pass: on a loaded machine parallel regions per step cost more than they save
-        total, flag, best, best_v = K._route_step(
-            self._belief, 1.0, self._scratch, self._scale, first, s.chain.loc, s.start, s.chain.indptr, s.w_fwd,
-            s.pred_indptr, s.pred_src, s.w_pull, s.trans.pull["evidence"], ev, s.trans.fwd["conditional"],
-            s.trans.pull["conditional"], cond, s.trans.has_conditional, 0.0 if first else s.jump, lik,
-            s.trans.cond_sorted, s.prune)
-        self._scratch *= 1.0 / total
-        self._belief, self._scratch = self._scratch, self._belief
-        if not s.trans.has_conditional:
-            self._scale = self._scratch
-        if s.identity:
-            probs = self._belief.copy()
-        else:
-            probs = np.bincount(s.chain.loc, weights=self._belief, minlength=self.graph.n_states)
-            best = int(np.argmax(probs))
-        log_ev = -np.inf if flag else float(np.log(total) + hi + ev_hi)
-        belief = Belief(probs, step=self.t, reinitialised=bool(flag), log_evidence=log_ev, graph=self.graph,
-                        best=int(best))
+        has_ev = bool(s.trans.groups["evidence"]) and not first and between is not None
+        w_pull, pull_has_ev = self._pull_weights(ev) if has_ev else (s.w_pull, False)
+        if sys.getrefcount(self._nb) > 2:  # a belief handed out still holds this buffer: write a new one
+            self._nb, self._nb_dirty = np.empty_like(self._nb), True
+        bg_moved = self._bg * (float(ev @ s.ev_mass) if s.ev_mass.size and not first else 1.0)
+        # one serial pass: on a loaded machine parallel regions per step cost more than they save
+        z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, fallback = K.step_route(
+            self._b, self._b_scale, self._b_max, self._nb, self._nb_dirty, self._act, self._n_act, self._nact,
+            self._scale, first, self._materialise, s.chain.loc, s.identity, s.start, s.start_idx, s.chain.indptr,
+            s.chain.indices, s.w_fwd, s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr,
+            s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
+            s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
+            log_lik, lik_hi, mean, self.active_threshold, self._push_limit)
+        self._b, self._nb = self._nb, self._b
+        self._act, self._nact = self._nact, self._act
+        self._n_act, self._nb_dirty = n_new, b_dirty
+        self._b_scale, self._b_max, self._bg = 1.0 / z, best_v, bg_mass / z
+        self._materialise = self._fallback_due(self._bg)
+        self.n_fallbacks += int(fallback)
+        inv = 1.0 / kept
+        log_ev = -np.inf if flag else float(np.log(z) + log_hi + ev_hi)
+        common = dict(step=self.t, reinitialised=bool(flag), log_evidence=log_ev, graph=self.graph,
+                      outside_mass=self._bg)
         self.t += 1
-        return belief
+        if n_new >= 0:
+            idx, p, g_best, _ = K.normalised_support(self._b, self._act, n_new, inv, s.chain.loc, s.identity,
+                                                     self._node)
+            return Belief(support=(idx, p), n_states=self.graph.n_states, best=int(g_best), **common)
+        if s.identity:  # the buffer itself, normalised when read (the next step writes elsewhere)
+            return Belief(self._b, best=int(best), scale=inv, **common)
+        probs, g_best = K.marginal_dense(self._b, inv, s.chain.loc, self.graph.n_states)
+        return Belief(probs, best=int(g_best), **common)
+
+    def _fallback_due(self, background: float) -> bool:
+        """Whether the next step runs on the full map: the exact filter, or a jump model whose background grew.
+
+        Without a jump the background is only the dropped tails: it is
+        reported (:attr:`Belief.outside_mass`) but never written out (the
+        exact filter would restart only when the evidence excludes every
+        state: the active set's collapse, handled in the kernel).
+        """
+        return self.active_threshold <= 0.0 or (self.setup.jump > 0.0 and background > FALLBACK_SHARE)
+
+    def _pull_weights(self, ev: np.ndarray) -> tuple[np.ndarray, bool]:
+        """Prior × evidence weight of every move in pull order for the evidence table ``ev``, when it recurs.
+
+        Turn codes give a few distinct tables; a table seen before gets its
+        weights materialised (one multiply less per move and step, and no
+        gather of codes), up to :data:`_WEIGHT_ROW_BYTES`. Returns (weights,
+        whether the kernel must still multiply by ``ev``).
+        """
+        s = self.setup
+        key = ev.tobytes()
+        row = self._pull_rows.get(key, False)
+        if row is None:
+            cached = sum(r.nbytes for r in self._pull_rows.values() if r is not None)
+            if cached + s.w_pull.nbytes <= _WEIGHT_ROW_BYTES:
+                row = self._pull_rows[key] = s.w_pull * ev[s.trans.pull["evidence"]]
+        elif row is False and len(self._pull_rows) < 8:
+            self._pull_rows[key] = None  # seen once: materialised at the next sighting
+        if row is None or row is False:
+            return s.w_pull, True
+        return row, False
+
+    def _step_likelihood(self, observation: Any, first: bool) -> tuple[np.ndarray, bool, float, float, float]:
+        """The likelihood of one step for the kernel: (values, in log form?, their max, log of the scale, prior mean).
+
+        One tabulated model: its linear table row (gathered at the states a
+        step touches). Otherwise the summed (N,) log-likelihood of the models.
+        """
+        s = self.setup
+        if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
+            m = s.obs.models[0]
+            code = int(np.asarray(m.encode(observation)).reshape(-1)[0])
+            lik_t, row_hi, means = self._tabulated_likelihood(0)
+            return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code])
+        ll = s.obs.log_likelihood(observation)
+        hi = float(ll.max()) if ll.size else -np.inf
+        if not hi > -np.inf:
+            return ll, True, np.inf, -np.inf, 0.0  # every state excluded: each likelihood is exp(-inf) = 0
+        need_mean = not first and not self._materialise and (self._bg > 0.0 or s.jump > 0.0)
+        mean = K.prior_mean_likelihood(ll, hi, s.start_graph) if need_mean else 0.0
+        return ll, True, hi, hi, mean
 
     # ---------------------------------------------------------- many routes
     def run_batch(self, observations: Any, between: Any = None,
@@ -139,7 +247,8 @@ class HistogramFilter(FilterBase):
         pmax = np.empty((n_routes, n_steps))
         reinit = np.zeros((n_routes, n_steps), dtype=bool)
         width = max(s.trans.fwd["evidence"].shape[0], 1) if not all(s.trans.coded.values()) else 1
-        chunk = max(1, min(n_routes, _BATCH_BYTES // (8 * width * max(n_steps, 1))))
+        per_route = 8 * width * max(n_steps, 1) + 24 * s.chain.n_states
+        chunk = max(1, min(n_routes, _BATCH_BYTES // per_route))
         for lo in range(0, n_routes, chunk):
             rows = slice(lo, min(lo + chunk, n_routes))
             est[rows], pmax[rows], reinit[rows] = self._run_chunk(obs, trans, rows, rows.stop - lo, n_steps)
@@ -150,41 +259,50 @@ class HistogramFilter(FilterBase):
         ev, cond = self._batch_tables(trans, rows, n_rows, n_steps)
         ev, cond = np.ascontiguousarray(ev), np.ascontiguousarray(cond)
         n = self.graph.n_states
+        n_s = s.chain.n_states
+        push_limit = max(0, min(n_s - 1, int(PUSH_SHARE * n_s)))
+        has_ev = bool(s.trans.groups["evidence"]) and trans is not None
+        thr = self.active_threshold
         if len(s.obs.models) == 1 and s.obs.all_tabulated:
             m = s.obs.models[0]
             codes = np.ascontiguousarray(np.asarray(m.encode(m.select(obs[0], rows)), dtype=np.int64))
-            if not s.trans.has_conditional:
-                rows_ev, row_of = np.unique(ev.reshape(-1, ev.shape[-1]), axis=0, return_inverse=True)
-                if rows_ev.shape[0] <= _MAX_WEIGHT_ROWS:  # few distinct tables (turn codes): one gather per move
-                    w_rows = np.ascontiguousarray(s.w_pull[None, :] * rows_ev[:, s.trans.pull["evidence"]])
-                    return K.run_many_rows(s.chain.loc, s.start, s.pred_indptr, s.pred_src, w_rows,
-                                           np.ascontiguousarray(row_of.reshape(ev.shape[:2]), dtype=np.int64),
-                                           s.jump, self._likelihood_table(0), codes, n)
-            return K.run_many_tables(s.chain.loc, s.start, s.chain.indptr, s.w_fwd, s.pred_indptr, s.pred_src, s.w_pull,
-                                     s.trans.pull["evidence"], ev, s.trans.fwd["conditional"],
-                                     s.trans.pull["conditional"], cond, s.trans.has_conditional, s.jump,
-                                     self._likelihood_table(0), codes, n, s.trans.cond_sorted, s.prune)
-        beliefs = np.tile(s.start, (n_rows, 1))
+            w_fwd_rows, w_pull_rows = s.w_fwd[None, :], s.w_pull[None, :]
+            row_of = np.zeros(ev.shape[:2], dtype=np.int64)
+            if has_ev and not s.trans.has_conditional:
+                rows_ev, inverse = np.unique(ev.reshape(-1, ev.shape[-1]), axis=0, return_inverse=True)
+                if rows_ev.shape[0] * s.chain.n_transitions * 16 <= _WEIGHT_ROW_BYTES:
+                    # few distinct evidence tables (turn codes): prior × evidence per move, one gather per move
+                    w_fwd_rows = np.ascontiguousarray(s.w_fwd[None, :] * rows_ev[:, s.trans.fwd["evidence"]])
+                    w_pull_rows = np.ascontiguousarray(s.w_pull[None, :] * rows_ev[:, s.trans.pull["evidence"]])
+                    row_of = np.ascontiguousarray(inverse.reshape(ev.shape[:2]), dtype=np.int64)
+                    has_ev = False
+            lik_t, _, means = self._tabulated_likelihood(0)
+            return K.run_routes(s.chain.loc, s.start, s.start_idx, s.chain.indptr, s.chain.indices, w_fwd_rows,
+                                s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr, s.pred_src,
+                                w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
+                                s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, means,
+                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+        bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
+        acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
+        n_acts = np.full(n_rows, -1, dtype=np.int64)
+        b_scales, b_maxs, bgs = np.ones(n_rows), np.ones(n_rows), np.zeros(n_rows)
+        dirty, mat = np.ones(n_rows, dtype=bool), np.full(n_rows, thr <= 0.0)
         est = np.empty((n_rows, n_steps), dtype=np.int64)
         pmax = np.empty((n_rows, n_steps))
         reinit = np.zeros((n_rows, n_steps), dtype=bool)
         for m in range(n_steps):
             ll = np.ascontiguousarray(s.obs.log_likelihood_many(obs, rows, m, n_rows))
             mm = max(m - 1, 0)
-            est[:, m], pmax[:, m], reinit[:, m] = K.step_many(
-                beliefs, m == 0, s.chain.loc, s.start, s.chain.indptr, s.w_fwd, s.pred_indptr, s.pred_src, s.w_pull,
-                s.trans.pull["evidence"], np.ascontiguousarray(ev[:, mm]), s.trans.fwd["conditional"],
-                s.trans.pull["conditional"], np.ascontiguousarray(cond[:, mm]), s.trans.has_conditional,
-                0.0 if m == 0 else s.jump, ll, n, s.trans.cond_sorted, s.prune)
+            est[:, m], pmax[:, m], reinit[:, m] = K.step_routes(
+                bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat, m == 0, s.chain.loc, s.start,
+                s.start_idx, s.chain.indptr, s.chain.indices, s.w_fwd, s.trans.fwd["evidence"],
+                s.trans.fwd["conditional"], s.pred_indptr, s.pred_src, s.w_pull, s.trans.pull["evidence"],
+                s.trans.pull["conditional"], has_ev and m > 0, np.ascontiguousarray(ev[:, mm]),
+                s.trans.has_conditional, np.ascontiguousarray(cond[:, mm]), s.trans.cond_sorted, s.prune,
+                0.0 if m == 0 else s.jump, ll, s.start_graph, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+            bs, nbs = nbs, bs
+            acts, nacts = nacts, acts
             if (est[:, m] < 0).any():  # a model's output held NaN / +inf: name it
                 r = int(np.flatnonzero(est[:, m] < 0)[0])
                 self._explain_bad_likelihood(obs, rows, m, r)
         return est, pmax, reinit
-
-    def _likelihood_table(self, k: int) -> np.ndarray:
-        """(K, N) likelihood per outcome of tabulated model ``k``, each row scaled to a maximum of 1."""
-        if self._lik_t[k] is None:
-            t = self.setup.obs.table_t(k)
-            hi = t.max(axis=1, keepdims=True)
-            self._lik_t[k] = np.ascontiguousarray(np.exp(t - np.where(np.isfinite(hi), hi, 0.0)))
-        return self._lik_t[k]  # type: ignore[return-value]

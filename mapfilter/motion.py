@@ -118,6 +118,13 @@ class MotionModel:
                      indptr=graph.succ_indptr.astype(np.int64), indices=graph.succ_indices.astype(np.int64),
                      weight=w / np.where(tot[src] > 0, tot[src], 1.0), moves=edge_moves(graph))
 
+    def size_estimate(self, graph: LocationGraph) -> tuple[int, int]:
+        """(filter states, transitions) the chain of ``graph`` will have, without building it (for memory checks).
+
+        The default is the first-order chain's: the graph's states and edges.
+        """
+        return graph.n_states, graph.n_edges
+
     def __repr__(self) -> str:
         jump = f"jump_probability={self.jump_probability:g}" if self.jump_probability else ""
         return f"{type(self).__name__}({jump})"
@@ -149,20 +156,30 @@ class NoUTurn(MotionModel):
         ip, ix = graph.succ_indptr.astype(np.int64), graph.succ_indices.astype(np.int64)
         src = graph.edge_sources().astype(np.int64)
         pref = self.edge_weights(graph).astype(np.float64)
-        # start states: any successor; arrival via e: successors of dst[e] except the way back to src[e]
-        rows = [np.arange(ip[s], ip[s + 1]) for s in range(n)]
-        for e in range(e_count):
-            out = np.arange(ip[ix[e]], ip[ix[e] + 1])
-            rows.append(out[ix[out] != src[e]])
-        counts = np.array([r.size for r in rows], dtype=np.int64)
-        edge = np.concatenate(rows).astype(np.int64) if rows else np.zeros(0, np.int64)
-        owner = np.repeat(np.arange(n + e_count), counts)
+        out_deg = np.diff(ip)
+        # rows: start state s → every out-edge of s; arrival via e → the out-edges of dst[e] (in successor order)
+        # except those back to src[e]. Each row is a run of consecutive edge ids, so all rows are one gather.
+        row_lo = np.concatenate([ip[:-1], ip[ix]])
+        row_len = np.concatenate([out_deg, out_deg[ix]])
+        owner = np.repeat(np.arange(n + e_count, dtype=np.int64), row_len)
+        run_start = np.repeat(np.cumsum(row_len) - row_len, row_len)
+        edge = row_lo[owner] + (np.arange(owner.size, dtype=np.int64) - run_start)
+        back = np.zeros(owner.size, dtype=bool)
+        arrival = owner >= n
+        back[arrival] = ix[edge[arrival]] == src[owner[arrival] - n]
+        edge, owner = edge[~back], owner[~back]
+        counts = np.bincount(owner, minlength=n + e_count).astype(np.int64)
         tot = np.bincount(owner, weights=pref[edge], minlength=n + e_count)
         weight = pref[edge] / np.where(tot[owner] > 0, tot[owner], 1.0)
         return Chain(loc=np.concatenate([np.arange(n), ix]).astype(np.int64),
                      start=np.concatenate([np.ones(n, bool), np.zeros(e_count, bool)]),
                      indptr=np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), indices=n + edge,
                      weight=weight, moves=edge_moves(graph).take(edge))
+
+    def size_estimate(self, graph: LocationGraph) -> tuple[int, int]:
+        """Filter states N + E and at most Σ_e outdeg(dst e) transitions (the U-turns are fewer)."""
+        out_deg = np.diff(graph.succ_indptr)
+        return graph.n_states + graph.n_edges, int(out_deg.sum() + out_deg[graph.succ_indices].sum())
 
 
 def motion_by_name(name: str, jump_probability: float = 0.0) -> MotionModel:

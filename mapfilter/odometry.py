@@ -25,18 +25,20 @@ from observation_models.base import Moves
 
 
 @njit(cache=True)
-def _reachable(indptr: np.ndarray, indices: np.ndarray, xy: np.ndarray, max_dist: float):
-    """CSR of the states reachable from each state within ``max_dist`` metres (shortest path length)."""
+def _reachable(indptr: np.ndarray, indices: np.ndarray, xy: np.ndarray, max_dist: float, sources: np.ndarray):
+    """CSR of the states reachable from each of ``sources`` within ``max_dist`` metres (shortest path length)."""
     n = indptr.shape[0] - 1
-    out_ptr = np.zeros(n + 1, dtype=np.int64)
-    cap = 16 * n + 16
+    n_src = sources.shape[0]
+    out_ptr = np.zeros(n_src + 1, dtype=np.int64)
+    cap = 16 * n_src + 16
     out_dst = np.empty(cap, dtype=np.int32)
     out_len = np.empty(cap, dtype=np.float32)
     best = np.full(n, np.inf)
     touched = np.empty(n, dtype=np.int32)
     stack = np.empty(1024, dtype=np.int32)
     k = 0
-    for s in range(n):
+    for si in range(n_src):
+        s = sources[si]
         # depth-first relaxation: the road graph branches rarely, so this is near linear
         n_touched = 0
         top = 0
@@ -81,7 +83,7 @@ def _reachable(indptr: np.ndarray, indices: np.ndarray, xy: np.ndarray, max_dist
             k += 1
         for i in range(n_touched):
             best[touched[i]] = np.inf
-        out_ptr[s + 1] = k
+        out_ptr[si + 1] = k
     return out_ptr, out_dst[:k].copy(), out_len[:k].copy()
 
 
@@ -116,13 +118,26 @@ class OdometryMotion(MotionModel):
     def build_chain(self, graph: LocationGraph) -> Chain:
         if not graph.positions_known:
             raise DataError(f"{graph.name}: odometry motion needs metric positions for every state")
-        ptr, dst, length = _reachable(graph.succ_indptr, graph.succ_indices, graph.xy, self.max_distance_m)
         n = graph.n_states
+        ptr, dst, length = _reachable(graph.succ_indptr, graph.succ_indices, graph.xy, self.max_distance_m,
+                                      np.arange(n, dtype=np.int64))
         counts = np.diff(ptr)
         src = np.repeat(np.arange(n, dtype=np.int32), counts)
         weight = 1.0 / np.repeat(np.maximum(counts, 1), counts).astype(np.float64)
         return Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool), indptr=ptr,
                      indices=dst.astype(np.int64), weight=weight, moves=Moves(graph, src, dst, length))
+
+    def size_estimate(self, graph: LocationGraph, sample: int = 2000) -> tuple[int, int]:
+        """States and reachable pairs, the pairs extrapolated from ``sample`` states drawn evenly (seed 0)."""
+        n = graph.n_states
+        if not graph.positions_known or n == 0:
+            return n, 0
+        if n <= sample:
+            picks = np.arange(n, dtype=np.int64)
+        else:
+            picks = np.sort(np.random.default_rng(0).choice(n, sample, replace=False)).astype(np.int64)
+        ptr, _, _ = _reachable(graph.succ_indptr, graph.succ_indices, graph.xy, self.max_distance_m, picks)
+        return n, int(np.ceil(ptr[-1] / picks.size * n))
 
     def __repr__(self) -> str:
         jump = f", jump_probability={self.jump_probability:g}" if self.jump_probability else ""

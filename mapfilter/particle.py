@@ -35,9 +35,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 
-from mapfilter import _histogram_kernel as HK
 from mapfilter import _particle_kernel as K
 from mapfilter._base import FilterBase
 from mapfilter.belief import Belief
@@ -64,6 +64,9 @@ class ParticleFilter(FilterBase):
     seed
         Seed of the filter's generator (``reset`` restarts it).
     """
+
+    #: memory per filter state beyond the chain and setup: the start prior's CDF and the marginal scratch
+    bytes_per_state = 16
 
     def __init__(self, graph: LocationGraph, observations: Any = None, n_particles: int = 10000,
                  transitions: Any = None, motion: MotionModel | None = None, resampling: str = "systematic",
@@ -97,9 +100,7 @@ class ParticleFilter(FilterBase):
     def step(self, observation: Any = None, between: Any = None) -> Belief:
         """Absorb one observation and what was measured since the previous one (see HistogramFilter.step)."""
         s = self.setup
-        ll = s.obs.log_likelihood(observation)
-        hi, _, _ = HK.check_log_likelihood(ll)
-        lik = np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
+        lik = self._step_likelihood(observation)
         first = self.t == 0
         ev, cond, _ = self._step_tables(None if first else between)
         best, _, reinit, resampled = K.route_step(
@@ -108,10 +109,21 @@ class ParticleFilter(FilterBase):
             self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node)
         self.n_resampled += int(resampled)
         w = np.ones(self.n_particles) if resampled else np.exp(self.logw - self.logw.max())
-        probs = np.bincount(self.locations, weights=w / w.sum(), minlength=self.graph.n_states)
-        belief = Belief(probs, step=self.t, reinitialised=bool(reinit), graph=self.graph, best=int(best))
+        idx, p = K.particle_support(self.locations, w / w.sum(), self._node)
+        belief = Belief(support=(idx, p), n_states=self.graph.n_states, step=self.t, reinitialised=bool(reinit),
+                        graph=self.graph, best=int(best))
         self.t += 1
         return belief
+
+    def _step_likelihood(self, observation: Any) -> np.ndarray:
+        """(N,) likelihood over graph states, maximum 1: a tabulated model's row, else exp of the summed models."""
+        s = self.setup
+        if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
+            m = s.obs.models[0]
+            return self._tabulated_likelihood(0)[0][int(np.asarray(m.encode(observation)).reshape(-1)[0])]
+        ll = s.obs.log_likelihood(observation)
+        hi = float(ll.max()) if ll.size else -np.inf
+        return np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
 
     def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,
                   chunk: int = 64) -> BatchResult:
@@ -131,6 +143,8 @@ class ParticleFilter(FilterBase):
         est = np.empty((n_routes, n_steps), dtype=np.int64)
         pmax = np.empty((n_routes, n_steps))
         reinit = np.zeros((n_routes, n_steps), dtype=bool)
+        tabulated = len(s.obs.models) == 1 and s.obs.all_tabulated
+        nodes = np.zeros((max(1, min(chunk, n_routes, numba.get_num_threads())), n))
         for lo in range(0, n_routes, chunk):
             rows = slice(lo, min(lo + chunk, n_routes))
             k = rows.stop - lo
@@ -138,17 +152,25 @@ class ParticleFilter(FilterBase):
             states = np.zeros((k, self.n_particles), dtype=np.int64)
             logws = np.zeros((k, self.n_particles))
             ids = np.arange(lo, rows.stop, dtype=np.int64)
+            if tabulated:  # the outcome's row of the linear table: no (R, N) likelihoods per step
+                m0 = s.obs.models[0]
+                codes = np.asarray(m0.encode(m0.select(obs[0], rows)), dtype=np.int64).reshape(k, n_steps)
+                lik_t = self._tabulated_likelihood(0)[0]
             for m in range(n_steps):
-                ll = s.obs.log_likelihood_many(obs, rows, m, k)
-                hi = ll.max(axis=1, keepdims=True)
-                if np.isnan(ll).any() or np.isposinf(ll).any():
-                    self._explain_bad_likelihood(obs, rows, m, 0)
-                liks = np.where(np.isfinite(hi), np.exp(ll - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
+                if tabulated:
+                    lik_rows, row_of = lik_t, np.ascontiguousarray(codes[:, m])
+                else:
+                    ll = s.obs.log_likelihood_many(obs, rows, m, k)
+                    hi = ll.max(axis=1, keepdims=True)
+                    if np.isnan(ll).any() or np.isposinf(ll).any():
+                        self._explain_bad_likelihood(obs, rows, m, 0)
+                    lik_rows = np.where(np.isfinite(hi), np.exp(ll - np.where(np.isfinite(hi), hi, 0.0)), 0.0)
+                    row_of = np.arange(k, dtype=np.int64)
                 mm = max(m - 1, 0)
                 est[rows, m], pmax[rows, m], reinit[rows, m] = K.run_many(
                     states, logws, m == 0, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
                     s.w_fwd, s.trans.fwd["evidence"], np.ascontiguousarray(ev_all[:, mm]),
                     s.trans.fwd["conditional"], np.ascontiguousarray(cond_all[:, mm]), 0.0 if m == 0 else s.jump,
-                    liks, self._scheme, self.ess_threshold, seed, ids, m, n)
+                    lik_rows, row_of, self._scheme, self.ess_threshold, seed, ids, m, nodes)
         return BatchResult({"estimates": est, "max_probability": pmax, "reinitialised": reinit})
 

@@ -79,7 +79,7 @@ def test_numba_step_equals_the_numpy_formula_on_a_dense_map(dense_city):
     rng = np.random.default_rng(0)
     model = BSDModel(0.8)
     models = ([model, OdometryModel(0.15, 2.0), TurnModel("lr", 0.05, 60.0)], OdometryMotion(max_distance_m=30.0))
-    hf = HistogramFilter(dense_city, models[0][0], models[0][1:], models[1])
+    hf = HistogramFilter(dense_city, models[0][0], models[0][1:], models[1], active_threshold=0.0)  # exact
     ref = NumpyHistogramFilter(dense_city, models[0][0], models[0][1:], models[1])
     walk = dense_walks(dense_city, 1, 6, rng)[0]
     obs = model.simulate_many(walk["states"], dense_city, rng)
