@@ -44,6 +44,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+#: with a jump, an active state holding at most this multiple of the background's share at it (the mass a
+#: fresh jump gives it) is folded back into the background: the jump's floor does not keep the whole map active
+FOLD = 2.0
+
 
 @njit(cache=True)
 def _last_nonzero(tab):
@@ -158,6 +162,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         nb[:] = 0.0
     n_new = 0
     moved = 0.0
+    folded = 0.0  # mass of the states folded back into the background
+    written = 0.0  # Σ start · lik over the states the background was written to (sparse steps)
+    n_above = 0  # dense steps with a jump: states holding more than their floor
+    deferred_fold = False
     best, best_v = 0, 0.0
     kept = 0.0
     if first:
@@ -235,13 +243,32 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             d = moved + bg
             a = (1.0 - jump) / d if d > 0.0 else 0.0
             c = ((1.0 - jump) * bg / d if d > 0.0 else 0.0) + jump
-        for i in range(n_new):
-            j = nact[i]
-            v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
-            nb[j] = v
-            kept += v
-            if v > best_v:
-                best, best_v = j, v
+        if jump > 0.0:
+            # the background's share at the states reached is theirs now; a state holding no more than
+            # FOLD × that share (the floor a jump gives every state) goes back into the background
+            fold_c = (FOLD - 1.0) * c
+            for i in range(n_new):
+                j = nact[i]
+                lj = _lik(lik, loc, j, identity, log_lik, hi)
+                own = a * nb[j]
+                floor_j = c * start[j]
+                written += floor_j * lj
+                v = (own + floor_j) * lj
+                if own <= fold_c * start[j]:
+                    folded += v
+                    v = 0.0
+                nb[j] = v
+                kept += v
+                if v > best_v:
+                    best, best_v = j, v
+        else:
+            for i in range(n_new):
+                j = nact[i]
+                v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                nb[j] = v
+                kept += v
+                if v > best_v:
+                    best, best_v = j, v
     else:
         # ------------------------------------------------------------ dense: every state pulls
         src = b
@@ -290,13 +317,25 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 d = moved + bg
                 a = (1.0 - jump) / d if d > 0.0 else 0.0
                 c = ((1.0 - jump) * bg / d if d > 0.0 else 0.0) + jump
-            if materialise:
+            if materialise or jump > 0.0:
+                # the background at every state: the exact filter's jump. On the active set, states holding no
+                # more than FOLD × their floor are marked (negated); they fold back into the background below
+                # if that leaves few enough states to go on on the active set, else the step stays exact.
+                # Falling back (materialise), they all compete.
+                fold_c = (FOLD - 1.0) * c if (active and not materialise) else -1.0
                 for j in range(s_count):
-                    v = (a * nb[j] + c * start[j]) * _lik(lik, loc, j, identity, log_lik, hi)
-                    nb[j] = v
+                    lj = _lik(lik, loc, j, identity, log_lik, hi)
+                    own = a * nb[j]
+                    v = (own + c * start[j]) * lj
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
+                    if own <= fold_c * start[j] and v > 0.0:
+                        v = -v
+                    else:
+                        n_above += v > 0.0
+                    nb[j] = v
+                deferred_fold = fold_c > 0.0
                 c = 0.0
             else:
                 for j in range(s_count):
@@ -355,7 +394,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     best, best_v = j, v
     # the background, unless written out above, keeps its mass spread like the prior: weighed by the prior-mean
     # likelihood (also at the active states, whose own mass is tracked apart)
-    bg_mass = c * lik_mean
+    bg_mass = c * max(lik_mean - written, 0.0) + folded
     fallback = False
     b_dirty = not (n_act >= 0)
     if n_act >= 0 and not first:
@@ -390,6 +429,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             kept, best_v = bg_mass, best_v * scale_bg
         bg_mass = 0.0
         sparse = False
+        deferred_fold = False
         n_new = -1
         if active:
             n_new = 0
@@ -420,6 +460,25 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 nb[j] = v if keep else 0.0
                 nact[k] = j
                 k += keep
+        elif deferred_fold:
+            fold = 0 < n_above <= push_limit  # folding puts the next step on the active set: worth it
+            best2, best_v2 = 0, 0.0
+            for j in range(s_count):
+                v = nb[j]
+                marked = v < 0.0
+                av = -v if marked else v
+                fold_j = fold and marked
+                keep = (not fold_j) and av >= thr
+                folded += av if fold_j else 0.0
+                dropped += av if not (keep or fold_j) else 0.0
+                nb[j] = av if keep else 0.0
+                nact[k] = j
+                k += keep
+                if keep and av > best_v2:
+                    best2, best_v2 = j, av
+            best, best_v = best2, best_v2
+            if k > push_limit:
+                k = -1
         else:
             for j in range(s_count):
                 v = nb[j]
@@ -433,6 +492,9 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         n_new = k
     else:
         n_new = -1
+    if deferred_fold:
+        kept -= folded  # folded in the compaction (in the sparse update, folded mass never entered ``kept``)
+        bg_mass += folded
     kept -= dropped
     z = kept + dropped + bg_mass
     return z, kept, reinit, best, best_v, n_new, bg_mass + dropped, b_dirty, fallback
@@ -563,7 +625,7 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
             n_act, nb_dirty = n_new, b_dirty
             b_scale, b_max = 1.0 / z, best_v
             bg = bg_mass / z
-            materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share)
+            materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share * best_v / z)
             reinit[r, m] = flag
             est[r, m], pmax[r, m] = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
     return est, pmax, reinit
@@ -606,7 +668,7 @@ def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat,
         n_acts[r], dirty[r] = n_new, b_dirty
         b_scales[r], b_maxs[r] = 1.0 / z, best_v
         bgs[r] = bg_mass / z
-        mat[r] = threshold <= 0.0 or (jump > 0.0 and bgs[r] > fallback_share)
+        mat[r] = threshold <= 0.0 or (jump > 0.0 and bgs[r] > fallback_share * best_v / z)
         reinit[r] = flag
         node = np.zeros(0 if identity else n_graph)
         est[r], pmax[r] = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)

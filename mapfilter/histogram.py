@@ -55,9 +55,10 @@ from maps.location_graph import LocationGraph
 _BATCH_BYTES = 256 << 20  # memory for per-route tables and beliefs in one chunk of routes
 _WEIGHT_ROW_BYTES = 64 << 20  # distinct evidence tables precomputed as per-transition weights, up to this size
 #: default active-set threshold: states below this share of the most probable one are dropped
-ACTIVE_THRESHOLD = 1e-12
-#: the background (dropped mass and the jump's) beyond this share of the belief: the next step runs on the full map
-FALLBACK_SHARE = 0.1
+ACTIVE_THRESHOLD = 1e-30
+#: with a jump, a background (the dropped mass and the jump's, spread like the prior) beyond this multiple of the
+#: most probable active state's share could hold the mode: the next step runs on the full map
+FALLBACK_SHARE = 1.0
 #: active sets up to this share of the filter states push along their moves; larger ones pull, state by state
 PUSH_SHARE = 1 / 32
 
@@ -150,12 +151,13 @@ class HistogramFilter(FilterBase):
             s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
             s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
             log_lik, lik_hi, mean, self.active_threshold, self._push_limit)
+        self._materialise_was = self._materialise
         self._b, self._nb = self._nb, self._b
         self._act, self._nact = self._nact, self._act
         self._n_act, self._nb_dirty = n_new, b_dirty
         self._b_scale, self._b_max, self._bg = 1.0 / z, best_v, bg_mass / z
-        self._materialise = self._fallback_due(self._bg)
-        self.n_fallbacks += int(fallback)
+        self._materialise = self._fallback_due(self._bg, best_v / z)
+        self.n_fallbacks += int(fallback or (self._materialise_was and self.active_threshold > 0.0))
         inv = 1.0 / kept
         log_ev = -np.inf if flag else float(np.log(z) + log_hi + ev_hi)
         common = dict(step=self.t, reinitialised=bool(flag), log_evidence=log_ev, graph=self.graph,
@@ -170,15 +172,16 @@ class HistogramFilter(FilterBase):
         probs, g_best = K.marginal_dense(self._b, inv, s.chain.loc, self.graph.n_states)
         return Belief(probs, best=int(g_best), **common)
 
-    def _fallback_due(self, background: float) -> bool:
-        """Whether the next step runs on the full map: the exact filter, or a jump model whose background grew.
+    def _fallback_due(self, background: float, best: float) -> bool:
+        """Whether the next step runs on the full map: the exact filter, or a jump model whose background could
+        hold the most probable state (its share above :data:`FALLBACK_SHARE` × the best active state's).
 
         Without a jump the background is only the dropped tails: it is
         reported (:attr:`Belief.outside_mass`) but never written out (the
         exact filter would restart only when the evidence excludes every
         state: the active set's collapse, handled in the kernel).
         """
-        return self.active_threshold <= 0.0 or (self.setup.jump > 0.0 and background > FALLBACK_SHARE)
+        return self.active_threshold <= 0.0 or (self.setup.jump > 0.0 and background > FALLBACK_SHARE * best)
 
     def _pull_weights(self, ev: np.ndarray) -> tuple[np.ndarray, bool]:
         """Prior × evidence weight of every move in pull order for the evidence table ``ev``, when it recurs.
