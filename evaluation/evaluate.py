@@ -122,9 +122,14 @@ def simulated_task_on_graph(graph: LocationGraph, alpha: float, turn_mode: str, 
 
 
 def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observations: str,
-                  published: np.ndarray | None = None) -> EvaluationResult:
-    """Run ``method`` on ``task`` and score it."""
-    out = get_method(method)(task)
+                  published: np.ndarray | None = None, runner: Any = None) -> EvaluationResult:
+    """Run ``method`` on ``task`` and score it (with a distributed ``runner``: routes spread over its workers)."""
+    if runner is not None and runner.distributed:
+        from evaluation.fanout import run_method
+
+        out = run_method(task, method, runner)
+    else:
+        out = get_method(method)(task)
     n_routes, n_steps = task.routes.shape
     payload: dict[str, Any] = {
         "dataset": dataset_name,

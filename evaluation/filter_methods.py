@@ -172,7 +172,7 @@ def particle_method(task: EvaluationTask) -> MethodOutput:
     pf = ParticleFilter(task.graph, model, n_particles, trans, _motion(task), seed=int(task.options.get("seed", 0)),
                         prior=prior)
     t0 = time.perf_counter()
-    res = pf.run_batch(obs, between)
+    res = pf.run_batch(obs, between, first_route=int(task.options.get("first_route", 0)))
     seconds = time.perf_counter() - t0
     info.update(particles=n_particles, reinitialised_steps=int(res.reinitialised.sum()))
     return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)

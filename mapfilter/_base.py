@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable, Iterator
 from typing import Any
 
@@ -30,6 +31,17 @@ class FilterBase:
                                  extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__)
         self.graph = graph
         self.reset()
+
+    def copy(self) -> FilterBase:
+        """A filter sharing this one's models, chain and tables, with a belief of its own (for another thread)."""
+        other = copy.copy(self)
+        other._own_state()
+        other.reset()
+        return other
+
+    def _own_state(self) -> None:
+        """Detach the per-route state a shallow copy would share (subclasses)."""
+        self._tabulated = dict(self._tabulated)
 
     def _extra_bytes_per_state(self) -> float:
         return float(self.bytes_per_state)

@@ -28,7 +28,10 @@ Two ways to predict, one result:
 With ``threshold = 0`` the step is the exact filter (dense, jump written at
 every state). Transition weights come as integer codes per transition plus a
 small table per step (``e[t] = ev_tab[ev_code[t]]``), in forward and in pull
-order; a model without codes is a table of one weight per transition. Tables
+order; a model without codes is a table of one weight per transition. Every
+move's weight is rounded as ``((w · e) · c)`` whether ``w · e`` is formed here
+or precomputed for a recurring table: a filter's result never depends on
+what it computed before. Tables
 and likelihoods are linear (exponentiated, maximum 1), so inner loops have no
 exp, except for a likelihood given in log form (``log_lik``: any model's
 (N,) vector, exponentiated at the states a step touches).
@@ -208,9 +211,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     cc = cond_fwd[t]
                     if cc > cond_limit:
                         break
-                    v = f * w_fwd[t] * cond_tab[cc]
+                    w = w_fwd[t]
                     if has_ev:
-                        v *= ev_tab[ev_fwd[t]]
+                        w *= ev_tab[ev_fwd[t]]
+                    v = f * (w * cond_tab[cc])
                     if v > 0.0:
                         j = fwd_dst[t]
                         if nb[j] == 0.0:
@@ -220,7 +224,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                         moved += v
             elif has_ev:
                 for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
-                    v = f * w_fwd[t] * ev_tab[ev_fwd[t]]
+                    v = f * (w_fwd[t] * ev_tab[ev_fwd[t]])
                     if v > 0.0:
                         j = fwd_dst[t]
                         if nb[j] == 0.0:
@@ -300,13 +304,13 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                             break
                         sc = src[pred_src[t]]
                         if sc != 0.0:
-                            w = w_pull[t] * cond_tab[cc]
+                            w = w_pull[t]
                             if pull_has_ev:
                                 w *= ev_tab[ev_pull[t]]
-                            acc += sc * w
+                            acc += sc * (w * cond_tab[cc])
                 elif pull_has_ev:
                     for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t] * ev_tab[ev_pull[t]]
+                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
                 else:
                     for t in range(pred_indptr[j], pred_indptr[j + 1]):
                         acc += src[pred_src[t]] * w_pull[t]
@@ -377,13 +381,13 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                             break
                         sc = src[pred_src[t]]
                         if sc != 0.0:
-                            w = w_pull[t] * cond_tab[cc]
+                            w = w_pull[t]
                             if pull_has_ev:
                                 w *= ev_tab[ev_pull[t]]
-                            acc += sc * w
+                            acc += sc * (w * cond_tab[cc])
                 elif pull_has_ev:
                     for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t] * ev_tab[ev_pull[t]]
+                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
                 else:
                     for t in range(pred_indptr[j], pred_indptr[j + 1]):
                         acc += src[pred_src[t]] * w_pull[t]

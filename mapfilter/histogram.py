@@ -103,6 +103,11 @@ class HistogramFilter(FilterBase):
         self._pull_rows: dict[bytes, np.ndarray | None] = {}  # evidence table → weights (None: seen once)
         super().__init__(graph, observations, transitions, motion, prior)
 
+    def _own_state(self) -> None:
+        super()._own_state()
+        self._b = None  # reset allocates new buffers
+        self._pull_rows = dict(self._pull_rows)
+
     # ------------------------------------------------------------- one route
     def reset(self, prior: np.ndarray | None = None) -> None:
         """Restart from ``prior`` (N,) over graph states (the filter's prior if None)."""
@@ -160,8 +165,8 @@ class HistogramFilter(FilterBase):
         self.n_fallbacks += int(fallback or (self._materialise_was and self.active_threshold > 0.0))
         inv = 1.0 / kept
         log_ev = -np.inf if flag else float(np.log(z) + log_hi + ev_hi)
-        common = dict(step=self.t, reinitialised=bool(flag), log_evidence=log_ev, graph=self.graph,
-                      outside_mass=self._bg)
+        common = {"step": self.t, "reinitialised": bool(flag), "log_evidence": log_ev, "graph": self.graph,
+                  "outside_mass": self._bg}
         self.t += 1
         if n_new >= 0:
             idx, p, g_best, _ = K.normalised_support(self._b, self._act, n_new, inv, s.chain.loc, s.identity,

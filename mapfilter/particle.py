@@ -126,12 +126,14 @@ class ParticleFilter(FilterBase):
         return np.exp(ll - hi) if np.isfinite(hi) else np.zeros_like(ll)
 
     def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,
-                  chunk: int = 64) -> BatchResult:
+                  chunk: int = 64, first_route: int = 0) -> BatchResult:
         """Filter many routes in parallel with numba (same algorithm as :meth:`step`).
 
         Uniforms come from a counter-based generator seeded from the filter's
-        generator, so the result depends only on ``seed`` (not on the number
-        of threads or the chunking).
+        generator and keyed by each route's index, so the result depends only
+        on ``seed`` (not on the number of threads or the chunking).
+        ``first_route`` is the index of the first route: a slice of a larger
+        batch given its offset draws what the whole batch would for it.
         """
         s = self.setup
         obs, n_routes, n_steps = s.obs.check_batch(observations)
@@ -151,7 +153,7 @@ class ParticleFilter(FilterBase):
             ev_all, cond_all = self._batch_tables(trans, rows, k, n_steps)
             states = np.zeros((k, self.n_particles), dtype=np.int64)
             logws = np.zeros((k, self.n_particles))
-            ids = np.arange(lo, rows.stop, dtype=np.int64)
+            ids = np.arange(lo, rows.stop, dtype=np.int64) + int(first_route)
             if tabulated:  # the outcome's row of the linear table: no (R, N) likelihoods per step
                 m0 = s.obs.models[0]
                 codes = np.asarray(m0.encode(m0.select(obs[0], rows)), dtype=np.int64).reshape(k, n_steps)

@@ -113,7 +113,7 @@ def test_batch_equals_step_loop_on_the_active_set(city, model, motion):
 
 
 def test_untabulated_model_matches_the_tabulated_one(city):
-    routes, obs, turns = _users(city, 4, 25, seed=5)
+    _, obs, turns = _users(city, 4, 25, seed=5)
     tm = TurnModel("binary", 0.0, 30.0)
     a = HistogramFilter(city, BSDModel(0.8), tm).run_batch(obs, turns)
     b = HistogramFilter(city, LogBSD(0.8), tm).run_batch(obs, turns)

@@ -8,6 +8,7 @@ from pathlib import Path
 from evaluation.arguments import (classifier_accuracy, existing_dir, existing_file, float_in, int_in, output_figure,
                                   output_file, positive_int, seed, turn_threshold)
 from evaluation.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
+from evaluation.experiments.runner import Runner
 from evaluation.methods import available_methods, method_name
 from evaluation.plots import plot_accuracy_curves
 from maps.atomic import write_json
@@ -47,12 +48,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--calibration", type=existing_dir, default=None,
                    help="bayes/particle/viterbi: area folder to fit observation models on (default: the fit shipped "
                         "with mapfilter that saw none of the evaluated panoramas)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers, with the "
+                        "same results as here")
     p.add_argument("--json", type=output_file, help="write the scores here")
     p.add_argument("--plot", type=output_figure, help="write the accuracy plot here (PNG)")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the evaluation and write/print the results."""
+    """Run the evaluation and write/print the results (on ``--scheduler``'s workers when given)."""
+    with Runner(scheduler=args.scheduler) as runner:  # an unreachable scheduler is refused before any work
+        return _run(args, runner)
+
+
+def _run(args: argparse.Namespace, runner: Runner) -> int:
     options = {"seed": args.seed}
     if args.q is not None:
         if not 0.5 < args.q <= 1.0:
@@ -83,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
         task = simulated_task(args.map, args.alpha, args.turns, n_routes, args.length, args.seed,
                               args.turn_threshold, options, args.observations or ("bsd",), args.transitions)
         name, obs_name = Path(args.map).stem, task.tables[0].source
-    result = evaluate_task(task, args.method, name, obs_name, published)
+    result = evaluate_task(task, args.method, name, obs_name, published, runner=runner)
     payload = result.payload
     _print_summary(payload)
     if args.json:

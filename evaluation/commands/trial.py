@@ -20,7 +20,7 @@ from evaluation.arguments import (cache_dir, existing_dir, existing_file, existi
                                   output_figure, output_file, positive_float, positive_int, seed, turn_threshold)
 from evaluation.evaluate import default_turn_threshold
 from evaluation.model_specs import load_models
-from evaluation.trial import format_scores, localise_sequence, odometry_reach, score, score_estimates, smooth_run
+from evaluation.trial import format_scores, odometry_reach, score, score_estimates, smooth_run
 from evaluation.trial_data import default_cache_dir, dense_map, labelled_bits, streetlearn_sequences
 from evaluation.trial_plots import plot_trial
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
@@ -92,6 +92,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--html", type=output_file, help="offline viewer page of one route (slider, posterior, bits)")
     p.add_argument("--html-route", type=int_in(0), default=0, metavar="INDEX",
                    help="which route the viewer page and the GeoJSON posterior show (default the first)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -99,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the trial and write the JSON (and plot, GeoJSON, viewer page)."""
     from tqdm import tqdm
 
+    from evaluation.experiments.runner import Runner
+    from evaluation.fanout import localise_all
+
+    runner = Runner(scheduler=args.scheduler)  # an unreachable scheduler is refused before the map is built
     t_start = time.perf_counter()
     users_obs = load_models(args.sensor, ObservationModel)
     users_between = load_models(args.between_sensor, TransitionModel)
@@ -129,8 +135,9 @@ def run(args: argparse.Namespace) -> int:
         filt = ParticleFilter(dense.graph, models, args.particles, filt_between, motion, seed=args.seed)
     keep = 300 if (args.html or args.geojson) else 0
     t0 = time.perf_counter()
-    runs = [localise_sequence(filt, s, keep_top=keep if k == args.html_route else 0)
-            for k, s in enumerate(tqdm(sequences, desc=f"trial ({args.method})", unit="route", disable=args.quiet))]
+    with runner:
+        runs = localise_all(filt, sequences, runner, keep, args.html_route, progress=not args.quiet,
+                            desc=f"trial ({args.method})")
     filtering = time.perf_counter() - t0
     t1 = time.perf_counter()
     compass = (1, args.compass) if args.compass else None  # the compass is the first observation after the bits

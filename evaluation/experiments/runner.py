@@ -192,6 +192,24 @@ class Runner:
             else:
                 self._client = scheduler
 
+    @property
+    def distributed(self) -> bool:
+        """Whether jobs go to a Dask cluster."""
+        return self._client is not None
+
+    @property
+    def n_workers(self) -> int:
+        """How many jobs run at once: the cluster's worker threads, or the local processes."""
+        if self._client is not None:
+            return max(1, int(sum(self._client.nthreads().values())))
+        return self.workers
+
+    def share(self, obj: Any) -> Any:
+        """``obj`` for the jobs' arguments: sent once to every worker of a cluster (a future), else itself."""
+        if self._client is None:
+            return obj
+        return self._client.scatter(obj, broadcast=True, hash=False)
+
     def close(self) -> None:
         if self._client is not None and self._own_client:
             self._client.close()
