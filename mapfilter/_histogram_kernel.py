@@ -194,9 +194,12 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         a, c = 1.0, 0.0
     elif sparse:
         # ------------------------------------------------------------ active set: push from the states with mass
+        # in ascending order (``act`` is sorted) with the pull's roundings: each state sums the same products in
+        # the same order as a dense step would, so exact ties stay ties (and break the same way)
+        post = 1.0 if has_cond else b_scale
         for i in range(n_act):
             s = act[i]
-            f = b[s] * b_scale
+            f = b[s] * b_scale if has_cond else b[s]
             if has_cond:
                 z = 0.0
                 for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
@@ -242,6 +245,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                             n_new += 1
                         nb[j] += v
                         moved += v
+        moved *= post
         a, c = 1.0, bg
         if jump > 0.0:
             d = moved + bg
@@ -254,7 +258,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             for i in range(n_new):
                 j = nact[i]
                 lj = _lik(lik, loc, j, identity, log_lik, hi)
-                own = a * nb[j]
+                own = a * (nb[j] * post)
                 floor_j = c * start[j]
                 written += floor_j * lj
                 v = (own + floor_j) * lj
@@ -268,7 +272,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         else:
             for i in range(n_new):
                 j = nact[i]
-                v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                v = post * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
                 nb[j] = v
                 kept += v
                 if v > best_v:
@@ -464,6 +468,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 nb[j] = v if keep else 0.0
                 nact[k] = j
                 k += keep
+            nact[:k].sort()  # ascending, for the next push (the dense passes list in order already)
         elif deferred_fold:
             fold = 0 < n_above <= push_limit  # folding puts the next step on the active set: worth it
             best2, best_v2 = 0, 0.0

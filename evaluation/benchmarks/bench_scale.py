@@ -6,8 +6,10 @@ For each map, in one run and printed side by side:
   its peak RSS is its own; the filters then run in that same process);
 * ``HistogramFilter.step()`` and ``run_batch`` time per step for uniform and
   no-U-turn motion, and odometry motion on dense maps (spacing ≤ 2 m; on a
-  10 m map odometry is meaningless);
-* the particle filter's time per step;
+  10 m map odometry is meaningless): the exact filter (``active_threshold=0``)
+  and the default active set on the same routes, the L1 distance between
+  their posteriors, and the *localised* step (the last steps of longer routes);
+* the particle filter's time per step (uniform motion, and odometry on dense maps);
 * the ratio of each time to a **memory-bandwidth bound** measured in the same
   process: the time numpy takes to stream once through the arrays a step must
   read (the belief, the log-likelihood of every state, and the motion's CSR
@@ -32,6 +34,14 @@ Run from the repository root::
 ``--big-sizes`` maps are built and stepped with uniform motion only (the
 no-U-turn chain and the particle filter are left out to bound the run time).
 ``--from-json A.json B.json --out DIR`` prints and plots saved runs together.
+
+Before and after: ``--before OLD.json`` prints each figure as ``before → after``
+(rows matched by the map's definition). For a before measured in the same
+session, time another checkout's filters with this benchmark, then compare::
+
+    git archive BEFORE_COMMIT | tar -x -C /tmp/before
+    python -m evaluation.benchmarks.bench_scale --tree /tmp/before --out /tmp/bs_before
+    python -m evaluation.benchmarks.bench_scale --before /tmp/bs_before/bench_scale.json --out /tmp/bs_after
 Writes ``bench_scale.json``, ``bench_scale.md`` (the printed tables) and
 ``bench_scale.png`` (time per step against states, log-log) to ``--out``.
 """
@@ -61,116 +71,148 @@ QUICK_SIZES = (1e3, 2e4)
 QUICK_DENSE_SIZES = (1e4,)
 DENSE_SPACING_M = 2.0
 ROUTES, STEPS, ACCURACY, TURN_THRESHOLD_DEG = 4, 40, 0.8, 30.0
+LOCALISED_STEPS, LOCALISED_TAIL = 120, 10  # the localised step: the last 10 of 120-step routes
 N_PARTICLES = 10_000
 MOTIONS = ("uniform", "no-uturn")
+ODOMETRY_REACH_M = 30.0
+ODOMETRY_NOISE = 0.1  # the users' odometry: distance × (1 + 0.1 · N(0, 1))
 
 
 # ============================================================================ filter API
-# Everything that touches the filter classes is in this section: each timed method is a
-# function of (graph, motion name, case, ...) returning seconds per step, plus the arrays
-# the step must read for the bandwidth bound. Swap these when the filter API changes.
-def _histogram(graph: Any, motion: str, q: float) -> Any:
+# Everything that touches the filter classes is in this section: each timed method is a function of (graph,
+# motion, case, ...) returning seconds per step, plus the arrays the step must read for the bandwidth bound.
+# It runs on this tree's filters and, with ``--tree``, on another checkout's (the before of a comparison):
+# what that tree's filters lack (the active-set threshold) is left out there.
+def active_supported() -> bool:
+    """Whether these filters take an active-set threshold (``HistogramFilter(..., active_threshold=)``)."""
+    import inspect
+
     from mapfilter import HistogramFilter
+
+    return "active_threshold" in inspect.signature(HistogramFilter).parameters
+
+
+def _motion(name: str) -> Any:
     from mapfilter.motion import motion_by_name
-    from observation_models import BSDModel, TurnModel
+    from mapfilter.odometry import OdometryMotion
 
-    return HistogramFilter(graph, BSDModel(q), TurnModel("binary", 0.0, TURN_THRESHOLD_DEG), motion_by_name(motion))
+    return OdometryMotion(max_distance_m=ODOMETRY_REACH_M) if name == "odometry" else motion_by_name(name)
 
 
-def histogram_step(graph: Any, motion: str, case: dict[str, np.ndarray], q: float) -> dict[str, Any]:
-    """``HistogramFilter.step()`` seconds per step: the median over every step of every route (robust to other
-    processes taking the cores now and then; the mean is kept too), after two warm-up steps."""
-    t0 = time.perf_counter()
-    hf = _histogram(graph, motion, q)
-    setup = time.perf_counter() - t0
-    obs, turns = case["obs"], case["turns"]
-    hf.reset()
-    hf.step(obs[0, 0])
-    hf.step(obs[0, 1], int(turns[0, 0]))  # compiles the kernels
-    per_step = []
+def _transitions(name: str) -> list[Any]:
+    from observation_models import TurnModel
+    from observation_models.odometry import OdometryModel
+
+    turns = TurnModel("binary", 0.0, TURN_THRESHOLD_DEG)
+    return [OdometryModel(sigma_rel=0.15, sigma_min_m=2.0), turns] if name == "odometry" else [turns]
+
+
+def make_filter(graph: Any, motion: str, q: float, exact: bool) -> Any:
+    """The histogram filter of a row: BSD(q), hard binary turns (and odometry), ``exact``: active threshold 0."""
+    from mapfilter import HistogramFilter
+    from observation_models import BSDModel
+
+    extra = {"active_threshold": 0.0} if exact and active_supported() else {}
+    return HistogramFilter(graph, BSDModel(q), _transitions(motion), _motion(motion), **extra)
+
+
+def _between(case: dict[str, Any], r: int, m: int) -> Any:
+    """What was measured before observation ``m`` of route ``r`` (one value per transition model; one model: its)."""
+    values = [b[r, m - 1] for b in case["between"]]
+    return values[0] if len(values) == 1 else values
+
+
+def _batch_between(case: dict[str, Any], routes: slice = slice(None), steps: slice = slice(None)) -> Any:
+    values = [b[routes, steps] for b in case["between"]]
+    return values[0] if len(values) == 1 else values
+
+
+def timed_steps(filt: Any, case: dict[str, Any], reference: Any = None) -> dict[str, Any]:
+    """``step()`` seconds: every step of every route after two warm-up steps; with a ``reference`` filter (the
+    exact one) the L1 distance of the posteriors and the share of equal estimates, computed outside the timing."""
+    obs = case["obs"]
+    filt.reset()
+    filt.step(obs[0, 0])
+    filt.step(obs[0, 1], _between(case, 0, 1))  # compiles the kernels
+    times = np.empty(obs.shape[:2])
+    l1, agree, sparse = [], [], 0
     for r in range(obs.shape[0]):
-        hf.reset()
+        filt.reset()
+        if reference is not None:
+            reference.reset()
         for m in range(obs.shape[1]):
+            between = None if m == 0 else _between(case, r, m)
             t = time.perf_counter()
-            hf.step(obs[r, m], None if m == 0 else int(turns[r, m - 1]))
-            per_step.append(time.perf_counter() - t)
-    c, s = hf.setup.chain, hf.setup
-    arrays = [hf._belief, _likelihood_like(graph), c.indptr, c.indices, s.trans_w[0]]
+            b = filt.step(obs[r, m], between)
+            times[r, m] = time.perf_counter() - t
+            sparse += bool(getattr(b, "is_sparse", False))
+            if reference is not None:
+                e = reference.step(obs[r, m], between)
+                l1.append(float(np.abs(e.probabilities - b.probabilities).sum()))
+                agree.append(e.argmax == b.argmax)
+    out = {"seconds_per_step": float(np.median(times)), "mean_seconds_per_step": float(times.mean()),
+           "last_seconds_per_step": float(np.median(times[:, -LOCALISED_TAIL:])), "sparse_steps": sparse / times.size}
+    if reference is not None:
+        out.update(l1_max=max(l1), l1_median=float(np.median(l1)), estimates_agree=float(np.mean(agree)))
+    return out
+
+
+def timed_batch(filt: Any, case: dict[str, Any]) -> float:
+    """``run_batch`` seconds per step (all routes at once; best of 3 after a warm-up)."""
+    obs, between = case["obs"], _batch_between(case)
+    filt.run_batch(obs[:1, :2], _batch_between(case, slice(0, 1), slice(0, 1)))
+    best = min(_wall(lambda: filt.run_batch(obs, between)) for _ in range(3))
+    return best / (obs.shape[0] * obs.shape[1])
+
+
+def streamed_arrays(filt: Any, graph: Any) -> list[np.ndarray]:
+    """What one dense step must read: the belief, a likelihood per state, the chain's CSR and weights."""
+    c = filt.setup.chain
+    arrays = [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), c.indptr, c.indices, c.weight]
     if c.n_states != graph.n_states:
         arrays.append(c.loc)
-    return {"seconds_per_step": float(np.median(per_step)), "mean_seconds_per_step": float(np.mean(per_step)),
-            "setup_s": setup, "streamed": arrays, "filter": hf}
+    return arrays
 
 
-def histogram_run_batch(graph: Any, motion: str, case: dict[str, np.ndarray], q: float,
-                        hf: Any = None) -> dict[str, Any]:
-    """``HistogramFilter.run_batch`` seconds per step (all routes at once; best of 3 after a warm-up)."""
-    hf = hf if hf is not None else _histogram(graph, motion, q)
-    obs, turns = case["obs"], case["turns"]
-    hf.run_batch(obs[:1, :2], turns[:1, :1])
-    best = min(_wall(lambda: hf.run_batch(obs, turns)) for _ in range(3))
-    return {"seconds_per_step": best / (obs.shape[0] * obs.shape[1])}
-
-
-def particle_step(graph: Any, case: dict[str, np.ndarray], q: float, n_particles: int) -> dict[str, Any]:
-    """Discrete ``ParticleFilter.step()`` median seconds per step (no-U-turn particles, binary turns), and
-    ``run_batch`` seconds per step (best of 2)."""
-    from mapfilter import ParticleFilter
-    from observation_models import BSDModel, TurnModel
-
-    pf = ParticleFilter(graph, BSDModel(q), n_particles, TurnModel("binary", 0.0, TURN_THRESHOLD_DEG), seed=0)
-    obs, turns = case["obs"], case["turns"]
-    pf.step(obs[0, 0])
-    pf.step(obs[0, 1], int(turns[0, 0]))
-    per_step = []
-    for r in range(obs.shape[0]):
-        pf.reset()
-        for m in range(obs.shape[1]):
-            t = time.perf_counter()
-            pf.step(obs[r, m], None if m == 0 else int(turns[r, m - 1]))
-            per_step.append(time.perf_counter() - t)
-    best = np.inf
-    pf.run_batch(obs[:1, :2], turns[:1, :1])
-    for _ in range(2):
-        best = min(best, _wall(lambda: pf.run_batch(obs, turns)))
-    return {"seconds_per_step": float(np.median(per_step)), "mean_seconds_per_step": float(np.mean(per_step)),
-            "batch_seconds_per_step": best / (obs.shape[0] * obs.shape[1])}
-
-
-def odometry_step(graph: Any, case: dict[str, Any], q: float) -> dict[str, Any]:
-    """``DenseHistogramFilter`` with ``OdometryMotion`` (binary turns), seconds per step of ``run``."""
-    from mapfilter.dense import DenseHistogramFilter
-    from mapfilter.odometry import OdometryMotion
-    from observation_models import BSDModel
-
+def histogram_rows(graph: Any, motion: str, case: dict[str, Any], long_case: dict[str, Any], q: float
+                   ) -> dict[str, Any]:
+    """Exact and active-set ``step()`` and ``run_batch`` of one motion model, the error between them, the bound."""
     t0 = time.perf_counter()
-    motion = OdometryMotion(graph)
-    setup = time.perf_counter() - t0
-    f = DenseHistogramFilter(graph, motion, BSDModel(q), turn_mode="binary", turn_threshold=TURN_THRESHOLD_DEG)
-    seqs = case["sequences"]
-    f.run(seqs[0].bits[:2], seqs[0].odometry_m[:1], seqs[0].turns[:1])
-    total, steps = 0.0, 0
-    for s in seqs:
-        total += f.run(s.bits, s.odometry_m, s.turns).seconds
-        steps += len(s.bits)
-    # a pull step reads the belief, the likelihood and every (state, reachable state) pair once
-    arrays = [_likelihood_like(graph), _likelihood_like(graph), motion.rptr, motion.rsrc, motion.rlen]
-    return {"seconds_per_step": total / steps, "setup_s": setup, "n_pairs": motion.n_pairs, "streamed": arrays}
+    exact = make_filter(graph, motion, q, exact=True)
+    row: dict[str, Any] = {"setup_s": time.perf_counter() - t0, "n_filter_states": exact.setup.chain.n_states,
+                           "n_transitions": exact.setup.chain.n_transitions}
+    e = timed_steps(exact, case)
+    row.update({f"exact_{k}": v for k, v in e.items()})
+    row["exact_batch_seconds_per_step"] = timed_batch(exact, case)
+    if active_supported():
+        active = make_filter(graph, motion, q, exact=False)
+        row.update(timed_steps(active, case, reference=exact))
+        row["batch_seconds_per_step"] = timed_batch(active, case)
+        loc = timed_steps(active, long_case)
+        row["localised_seconds_per_step"] = loc["last_seconds_per_step"]
+        row["localised_steps"] = int(long_case["obs"].shape[1])
+        row["localised_sparse_steps"] = loc["sparse_steps"]
+        row["active_threshold"] = active.active_threshold
+        del active
+    else:  # the filters of the before tree: their step() is the exact one
+        row["seconds_per_step"], row["batch_seconds_per_step"] = e["seconds_per_step"], row["exact_batch_seconds_per_step"]
+    row["streamed"] = streamed_arrays(exact, graph)
+    return row
 
 
-def odometry_particle_step(graph: Any, case: dict[str, Any], q: float, n_particles: int) -> dict[str, Any]:
-    """``DenseParticleFilter`` with ``OdometryMotion`` (binary turns), seconds per step of ``run``."""
-    from mapfilter.dense import DenseParticleFilter
-    from mapfilter.odometry import OdometryMotion
+def particle_rows(graph: Any, motion: str, case: dict[str, Any], q: float, n_particles: int) -> dict[str, Any]:
+    """``ParticleFilter.step()`` median seconds per step and ``run_batch`` seconds per step (best of 2)."""
+    from mapfilter import ParticleFilter
     from observation_models import BSDModel
 
-    f = DenseParticleFilter(graph, OdometryMotion(graph), BSDModel(q), n_particles=n_particles, turn_mode="binary",
-                            turn_threshold=TURN_THRESHOLD_DEG)
-    seqs = case["sequences"]
-    f.run(seqs[0].bits[:2], seqs[0].odometry_m[:1], seqs[0].turns[:1], rng=np.random.default_rng(0))
-    total = sum(f.run(s.bits, s.odometry_m, s.turns, rng=np.random.default_rng(i)).seconds
-                for i, s in enumerate(seqs))
-    return {"seconds_per_step": total / sum(len(s.bits) for s in seqs)}
+    kwargs = {} if motion == "uniform" else {"motion": _motion(motion)}
+    pf = ParticleFilter(graph, BSDModel(q), n_particles, _transitions(motion), seed=0, **kwargs)
+    out = timed_steps(pf, case)
+    obs, between = case["obs"], _batch_between(case)
+    pf.run_batch(obs[:1, :2], _batch_between(case, slice(0, 1), slice(0, 1)))
+    best = min(_wall(lambda: pf.run_batch(obs, between)) for _ in range(2))
+    return {"seconds_per_step": out["seconds_per_step"], "mean_seconds_per_step": out["mean_seconds_per_step"],
+            "batch_seconds_per_step": best / (obs.shape[0] * obs.shape[1])}
 # ======================================================================== end filter API
 
 
@@ -256,21 +298,45 @@ def spec_label(spec: dict[str, Any]) -> str:
     return f"{base} {spec['spacing']:g} m"
 
 
-def make_cases(graph: Any, dense: bool, seed: int = 0) -> dict[str, Any]:
-    """Virtual users: ROUTES × STEPS observed bits and binary turns; on dense maps also odometry sequences."""
-    from evaluation.simulate import corrupt_bits, dense_sequences, random_routes
-    from maps.turns import route_turns
+def make_cases(graph: Any, motion: str, n_steps: int, seed: int = 0) -> dict[str, Any]:
+    """Virtual users, simulated through the models: ROUTES × ``n_steps`` BSD bits at q = ACCURACY and exact binary
+    turns; for odometry, walks on the dense map observed every 8–16 m with the distance measured."""
+    from evaluation.simulate import dense_walks, random_routes
+    from observation_models import BSDModel, TurnModel
+    from observation_models.base import Moves
+    from observation_models.odometry import OdometryModel
 
     rng = np.random.default_rng(seed)
-    routes = random_routes(graph, ROUTES, STEPS, rng)
-    case: dict[str, Any] = {
-        "obs": corrupt_bits(graph.bsd[routes], ACCURACY, rng),
-        "turns": np.stack([route_turns(graph.heading, r, "binary", TURN_THRESHOLD_DEG) for r in routes]).astype(np.int64),
-    }
-    if dense:
-        case["sequences"] = dense_sequences(graph, ROUTES, STEPS, rng, accuracy=ACCURACY, turn_mode="binary",
-                                            turn_threshold=TURN_THRESHOLD_DEG)
-    return case
+    turns = TurnModel("binary", 0.0, TURN_THRESHOLD_DEG)
+    if motion != "odometry":
+        routes = random_routes(graph, ROUTES, n_steps, rng)
+        src, dst = routes[:, :-1].reshape(-1), routes[:, 1:].reshape(-1)
+        moves = Moves(graph, src, dst, np.linalg.norm(graph.xy[dst] - graph.xy[src], axis=1))
+        obs = BSDModel(ACCURACY).simulate_many(routes, graph, rng)
+        return {"obs": obs, "between": [turns.simulate(moves, rng).reshape(ROUTES, n_steps - 1)]}
+    walks = dense_walks(graph, ROUTES, n_steps, rng)
+    states = np.stack([w["states"] for w in walks])
+    moves = Moves(graph, states[:, :-1].reshape(-1), states[:, 1:].reshape(-1),
+                  np.concatenate([w["steps_m"] for w in walks]))
+    obs = BSDModel(ACCURACY).simulate_many(states, graph, rng)
+    odometry = OdometryModel(sigma_rel=ODOMETRY_NOISE, sigma_min_m=0.0).simulate(moves, rng)
+    shape = (ROUTES, n_steps - 1)
+    return {"obs": obs, "between": [np.minimum(odometry, 0.75 * ODOMETRY_REACH_M).reshape(shape),
+                                    turns.simulate(moves, rng).reshape(shape)]}
+
+
+def _long_case(graph: Any, motion: str) -> dict[str, Any]:
+    """Routes of LOCALISED_STEPS steps, or of fewer where the map has no walk that long (a small dense city)."""
+    from maps.errors import DataError
+
+    n = LOCALISED_STEPS
+    while True:
+        try:
+            return make_cases(graph, motion, n, seed=1)
+        except DataError:
+            if n <= STEPS:
+                raise
+            n = max(STEPS, n // 2)
 
 
 def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
@@ -280,7 +346,7 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     import mapfilter  # noqa: F401
 
     out: dict[str, Any] = {"spec": spec, "import_s": time.perf_counter() - t0, "peak_reset": reset_peak(),
-                           "load_average_start": os.getloadavg()[0]}
+                           "load_average_start": os.getloadavg()[0], "active_set": active_supported()}
     base = current_mib()
     t, cpu = time.perf_counter(), time.process_time()
     graph = build_map(spec)
@@ -291,40 +357,29 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     out["map_rss_mib"] = current_mib()
     _log(f"{out['name']}: {graph.n_states:,} states built in {out['build_s']:.1f} s, peak {out['build_peak_mib']:.0f} MiB")
     dense = spec["spacing"] <= DENSE_SPACING_M
-    case = make_cases(graph, dense)
     q = ACCURACY
     rows: dict[str, Any] = {}
-    motions = ("uniform",) if methods == "uniform" else MOTIONS
+    motions = ("uniform",) if methods == "uniform" else MOTIONS + (("odometry",) if dense else ())
     for motion in motions:
+        case, long_case = make_cases(graph, motion, STEPS), _long_case(graph, motion)
+        gc.collect()
         reset_peak()
-        r = histogram_step(graph, motion, case, q)
-        hf = r.pop("filter")
-        r["peak_mib"] = peak_mib()  # map + this filter (+ the observation table)
-        r["batch_seconds_per_step"] = histogram_run_batch(graph, motion, case, q, hf)["seconds_per_step"]
+        r = histogram_rows(graph, motion, case, long_case, q)
+        r["peak_mib"] = peak_mib()  # map + this filter (+ the observation table) + the exact one beside it
         r["bound_s"], r["bound_bytes"] = stream_seconds(r.pop("streamed"))
+        if methods == "all" and motion in ("uniform", "odometry"):
+            reset_peak()
+            r["particle"] = particle_rows(graph, motion, case, q, N_PARTICLES)
+            r["particle"]["peak_mib"] = peak_mib()
         rows[motion] = r
-        del hf
         gc.collect()
-        _log(f"  {motion}: step {r['seconds_per_step'] * 1e3:.2f} ms, run_batch {r['batch_seconds_per_step'] * 1e3:.3f} ms,"
-             f" bound {r['bound_s'] * 1e3:.2f} ms")
-    if dense and methods == "all":
-        reset_peak()
-        r = odometry_step(graph, case, q)
-        r["peak_mib"] = peak_mib()
-        r["bound_s"], r["bound_bytes"] = stream_seconds(r.pop("streamed"))
-        r["particle_seconds_per_step"] = odometry_particle_step(graph, case, q, N_PARTICLES)["seconds_per_step"]
-        rows["odometry"] = r
-        gc.collect()
-        _log(f"  odometry: step {r['seconds_per_step'] * 1e3:.2f} ms, bound {r['bound_s'] * 1e3:.2f} ms")
-    if methods == "all":
-        reset_peak()
-        r = particle_step(graph, case, q, N_PARTICLES)
-        r["peak_mib"] = peak_mib()
-        rows["particle"] = r
-        _log(f"  particle: step {r['seconds_per_step'] * 1e3:.2f} ms")
+        _log(f"  {motion}: step {r['seconds_per_step'] * 1e3:.2f} ms (exact {r['exact_seconds_per_step'] * 1e3:.2f}), "
+             f"run_batch {r['batch_seconds_per_step'] * 1e3:.3f} ms, bound {r['bound_s'] * 1e3:.2f} ms")
     out["methods"] = rows
     # the peak of the whole process: each stage's (reset_peak also resets ru_maxrss on Linux)
-    out["process_peak_mib"] = max([out["build_peak_mib"], peak_mib()] + [r["peak_mib"] for r in rows.values()])
+    stage_peaks = [r["peak_mib"] for r in rows.values()] + [r["particle"]["peak_mib"] for r in rows.values()
+                                                             if "particle" in r]
+    out["process_peak_mib"] = max([out["build_peak_mib"], peak_mib()] + stage_peaks)
     out["total_s"] = time.perf_counter() - t0
     out["load_average_end"] = os.getloadavg()[0]  # other processes on the machine inflate wall times
     return out
@@ -334,12 +389,14 @@ def _log(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def _subprocess(spec: dict[str, Any], methods: str) -> dict[str, Any]:
-    """Run :func:`run_map` in a fresh interpreter (own peak RSS) from the repository root."""
-    cmd = [sys.executable, "-m", "evaluation.benchmarks.bench_scale", "--worker", json.dumps(spec), "--methods", methods]
+def _subprocess(spec: dict[str, Any], methods: str, tree: Path | None = None) -> dict[str, Any]:
+    """Run :func:`run_map` in a fresh interpreter (own peak RSS): with this tree's filters, or ``tree``'s."""
+    root = REPO if tree is None else tree
+    script = ["-m", "evaluation.benchmarks.bench_scale"] if tree is None else [str(Path(__file__).resolve())]
+    cmd = [sys.executable, *script, "--worker", json.dumps(spec), "--methods", methods]
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    proc = subprocess.run(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
+    env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    proc = subprocess.run(cmd, cwd=root, env=env, stdout=subprocess.PIPE, text=True)
     lines = proc.stdout.strip().splitlines()
     if proc.returncode != 0 or not lines:
         return {"spec": spec, "error": f"worker exit code {proc.returncode}"}
@@ -360,47 +417,101 @@ def _cell(seconds: float | None, bound: float | None) -> str:
     return f"{_ms(seconds)} ({seconds / bound:.0f}×)" if bound else _ms(seconds)
 
 
-def tables(results: list[dict[str, Any]]) -> str:
-    """The two markdown tables: maps (build, memory) and time per step (ms, × bound)."""
+def _key(result: dict[str, Any]) -> tuple[Any, ...]:
+    """Rows of two runs match on the map's definition (not its exact size, which the builder may change)."""
+    spec = result["spec"]
+    size = spec.get("states") if spec["kind"] == "synthetic" else Path(spec["path"]).name
+    return spec["kind"], size, float(spec["spacing"])
+
+
+def _ok(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     kinds = list(dict.fromkeys(r["name"] for r in results if "error" not in r))
-    ok = sorted((r for r in results if "error" not in r), key=lambda r: (kinds.index(r["name"]), r["n_states"]))
+    return sorted((r for r in results if "error" not in r), key=lambda r: (kinds.index(r["name"]), r["n_states"]))
+
+
+def _times(result: dict[str, Any] | None) -> dict[str, float | None]:
+    """The issue's eight figures of one map, from a run of this benchmark or of its first version (the before)."""
+    if result is None:
+        return {}
+    m = result["methods"]
+    u, n, o = m.get("uniform", {}), m.get("no-uturn", {}), m.get("odometry", {})
+    particle = u.get("particle") or m.get("particle") or {}  # the first version kept the particle rows apart
+    return {"step uniform": u.get("seconds_per_step"), "batch uniform": u.get("batch_seconds_per_step"),
+            "step no-uturn": n.get("seconds_per_step"), "batch no-uturn": n.get("batch_seconds_per_step"),
+            "step odometry": o.get("seconds_per_step"), "particle step": particle.get("seconds_per_step"),
+            "particle batch": particle.get("batch_seconds_per_step"),
+            "particle odometry": (o.get("particle") or {}).get("seconds_per_step", o.get("particle_seconds_per_step"))}
+
+
+def _pair(before: float | None, after: float | None) -> str:
+    if before is None:
+        return _ms(after)
+    if after is None:
+        return f"{_ms(before)} → –"
+    return f"{_ms(before)} → {_ms(after)}"
+
+
+def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = None,
+           before_label: str = "before") -> str:
+    """The markdown tables: maps (build, memory); time per step before → after; the new filters in detail."""
+    ok = _ok(results)
     lines = ["| map | states | transitions | build s (CPU s) | RSS before build MiB | build peak MiB | map RSS MiB |"
-             " + histogram (uniform) peak MiB | + odometry peak MiB | load avg |", "|---|---|---|---|---|---|---|---|---|---|"]
+             " + histogram (uniform) peak MiB | + odometry peak MiB | process peak MiB | load avg |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in ok:
         m = r["methods"]
         odo = m.get("odometry", {}).get("peak_mib")
         cpu = f"{r['build_cpu_s']:.1f}" if "build_cpu_s" in r else "–"  # not recorded by the first runs
+        peak = r.get("process_peak_mib")
         lines.append(f"| {r['name']} | {r['n_states']:,} | {r['n_edges']:,} | {r['build_s']:.1f} ({cpu}) |"
                      f" {r['rss_before_build_mib']:,.0f} | {r['build_peak_mib']:,.0f} |"
                      f" {r['map_rss_mib']:,.0f} | {m['uniform']['peak_mib']:,.0f} | {'–' if odo is None else f'{odo:,.0f}'} |"
-                     f" {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
+                     f" {'–' if peak is None else f'{peak:,.0f}'} | {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
     for r in results:
         if "error" in r:
             lines.append(f"| {r['spec']} | error: {r['error']} |")
-    lines += ["", "Time per step in ms (ratio to the memory-bandwidth bound of that motion); `step()`: median over"
-              f" {ROUTES} routes × {STEPS} steps, `run_batch`: all routes at once, best run / (routes × steps):", "",
+    old = {_key(r): r for r in (before or []) if "error" not in r}
+    arrow = f" ({before_label} → after)" if before else ""
+    cols = ["step uniform", "batch uniform", "step no-uturn", "batch no-uturn", "step odometry", "particle step",
+            "particle batch", "particle odometry"]
+    lines += ["", f"Time per step in ms{arrow}; `step()`: median over {ROUTES} routes × {STEPS} steps, `run_batch`: "
+              "all routes at once, best run / (routes × steps); the histogram filter at its default active-set "
+              "threshold:", "",
               "| states | `step()` uniform | `run_batch` uniform | `step()` no-U-turn | `run_batch` no-U-turn |"
               " `step()` odometry | particle `step()` | particle `run_batch` | particle odometry |"
               " bound uniform / no-U-turn / odometry |",
               "|---|---|---|---|---|---|---|---|---|---|"]
     for r in ok:
         m = r["methods"]
-        u, n, o, p = m["uniform"], m.get("no-uturn"), m.get("odometry"), m.get("particle")
-        bounds = " / ".join(_ms(x["bound_s"]) if x else "–" for x in (u, n, o))
-        lines.append(
-            f"| {r['n_states']:,} ({r['name']}) | {_cell(u['seconds_per_step'], u['bound_s'])} |"
-            f" {_cell(u['batch_seconds_per_step'], u['bound_s'])} |"
-            f" {_cell(n['seconds_per_step'], n['bound_s']) if n else '–'} |"
-            f" {_cell(n['batch_seconds_per_step'], n['bound_s']) if n else '–'} |"
-            f" {_cell(o['seconds_per_step'], o['bound_s']) if o else '–'} |"
-            f" {_ms(p['seconds_per_step']) if p else '–'} | {_ms(p['batch_seconds_per_step']) if p else '–'} |"
-            f" {_ms(o['particle_seconds_per_step']) if o else '–'} | {bounds} |")
+        after, prev = _times(r), _times(old.get(_key(r)))
+        bounds = " / ".join(_ms(m[k]["bound_s"]) if k in m else "–" for k in ("uniform", "no-uturn", "odometry"))
+        cells = " | ".join(_pair(prev.get(c), after.get(c)) if before else _ms(after.get(c)) for c in cols)
+        lines.append(f"| {r['n_states']:,} ({r['name']}) | {cells} | {bounds} |")
+    if not any(r.get("active_set") for r in ok):
+        return "\n".join(lines)
+    lines += ["", "The histogram filter in detail (ms; × the bound of that motion): the exact filter "
+              "(`active_threshold=0`) and the default active set on the same routes; `localised`: the last "
+              f"{LOCALISED_TAIL} steps of {ROUTES} routes × {LOCALISED_STEPS}; L1: the largest distance between the "
+              "two posteriors over every step; `on the active set`: the share of steps run on it:", "",
+              "| states | motion | exact `step()` | `step()` | localised `step()` | exact `run_batch` | `run_batch` |"
+              " L1 max | estimates equal | on the active set | bound |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in ok:
+        for motion, x in r["methods"].items():
+            if "exact_seconds_per_step" not in x or "l1_max" not in x:
+                continue
+            lines.append(f"| {r['n_states']:,} ({r['name']}) | {motion} | {_cell(x['exact_seconds_per_step'], x['bound_s'])} |"
+                         f" {_cell(x['seconds_per_step'], x['bound_s'])} | {_ms(x['localised_seconds_per_step'])} |"
+                         f" {_cell(x['exact_batch_seconds_per_step'], x['bound_s'])} |"
+                         f" {_cell(x['batch_seconds_per_step'], x['bound_s'])} | {x['l1_max']:.1e} |"
+                         f" {100 * x['estimates_agree']:.1f} % | {100 * x['sparse_steps']:.0f} % |"
+                         f" {_ms(x['bound_s'])} |")
     return "\n".join(lines)
 
 
-def plot(results: list[dict[str, Any]], target: Path) -> None:
+def plot(results: list[dict[str, Any]], target: Path, before: list[dict[str, Any]] | None = None) -> None:
     """Time per step against the number of states, log-log: a colour per method, a marker per kind of map
-    (synthetic 10 m, dense synthetic, OSM), the bandwidth bounds dotted."""
+    (synthetic 10 m, dense synthetic, OSM), the bandwidth bounds dotted, the before run (if any) faded."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -409,27 +520,41 @@ def plot(results: list[dict[str, Any]], target: Path) -> None:
 
     from maps.atomic import save_figure
 
-    ok = sorted((r for r in results if "error" not in r), key=lambda r: r["n_states"])
-    series = {"step() uniform": ("uniform", "seconds_per_step", "C0", "-"),
-              "run_batch uniform": ("uniform", "batch_seconds_per_step", "C0", "--"),
-              "step() no-U-turn": ("no-uturn", "seconds_per_step", "C1", "-"),
-              "run_batch no-U-turn": ("no-uturn", "batch_seconds_per_step", "C1", "--"),
-              "step() odometry": ("odometry", "seconds_per_step", "C2", "-"),
-              "particle step()": ("particle", "seconds_per_step", "C3", "-"),
-              "bound uniform": ("uniform", "bound_s", "C0", ":"), "bound odometry": ("odometry", "bound_s", "C2", ":")}
-    kinds = list(dict.fromkeys(r["name"] for r in ok))
+    def localised(r: dict[str, Any], motion: str) -> float | None:
+        return r["methods"].get(motion, {}).get("localised_seconds_per_step")
+
+    def bound(r: dict[str, Any], motion: str) -> float | None:
+        return r["methods"].get(motion, {}).get("bound_s")
+
+    series = {"step() uniform": (lambda r: _times(r)["step uniform"], "C0", "-"),
+              "step() uniform, localised": (lambda r: localised(r, "uniform"), "C0", "-."),
+              "run_batch uniform": (lambda r: _times(r)["batch uniform"], "C0", "--"),
+              "step() no-U-turn": (lambda r: _times(r)["step no-uturn"], "C1", "-"),
+              "run_batch no-U-turn": (lambda r: _times(r)["batch no-uturn"], "C1", "--"),
+              "step() odometry": (lambda r: _times(r)["step odometry"], "C2", "-"),
+              "step() odometry, localised": (lambda r: localised(r, "odometry"), "C2", "-."),
+              "particle step()": (lambda r: _times(r)["particle step"], "C3", "-"),
+              "bound uniform": (lambda r: bound(r, "uniform"), "C0", ":"),
+              "bound odometry": (lambda r: bound(r, "odometry"), "C2", ":")}
+    runs = [(_ok(results), 1.0)] + ([(_ok(before), 0.3)] if before else [])
+    kinds = list(dict.fromkeys(r["name"] for run, _ in runs for r in run))
     markers = dict(zip(kinds, "osD^v<>"))
-    fig, ax = plt.subplots(figsize=(8, 5.5))
-    for label, (method, key, color, style) in series.items():
-        for kind in kinds:
-            pts = [(r["n_states"], r["methods"][method][key]) for r in ok
-                   if r["name"] == kind and method in r["methods"]]
-            if pts:
-                x, y = zip(*pts)
-                ax.loglog(x, np.array(y) * 1e3, color=color, ls=style, marker=markers[kind], ms=4, lw=1.2)
+    fig, ax = plt.subplots(figsize=(8.5, 6))
+    for run, alpha in runs:
+        for _, (value, color, style) in series.items():
+            for kind in kinds:
+                pts = [(r["n_states"], value(r)) for r in sorted(run, key=lambda r: r["n_states"]) if r["name"] == kind]
+                pts = [(x, y) for x, y in pts if y is not None]
+                if pts:
+                    x, y = zip(*pts)
+                    ax.loglog(x, np.array(y) * 1e3, color=color, ls=style, marker=markers[kind], ms=4, lw=1.2,
+                              alpha=alpha)
     ax.axhline(5.0, color="grey", lw=0.8, ls="-", alpha=0.5)
-    handles = [Line2D([], [], color=c, ls=st, label=lab) for lab, (_, _, c, st) in series.items()]
+    ax.axhline(0.5, color="grey", lw=0.8, ls="-.", alpha=0.5)
+    handles = [Line2D([], [], color=c, ls=st, label=lab) for lab, (_, c, st) in series.items()]
     handles += [Line2D([], [], color="k", ls="none", marker=markers[k], label=k) for k in kinds]
+    if before:
+        handles.append(Line2D([], [], color="k", alpha=0.3, label="before (faded)"))
     ax.legend(handles=handles, fontsize=7, ncol=2)
     ax.set_xlabel("states")
     ax.set_ylabel("time per step (ms)")
@@ -440,24 +565,25 @@ def plot(results: list[dict[str, Any]], target: Path) -> None:
     plt.close(fig)
 
 
-def _replot(paths: list[str], out_dir: Path | None) -> int:
-    """Tables and plot of the results of several saved runs, as one run would have printed them."""
-    results = []
+def _load(paths: list[str], what: str) -> list[dict[str, Any]]:
+    from maps.errors import DataError
+
+    results: list[dict[str, Any]] = []
     for p in paths:
         try:
             results += json.loads(Path(p).read_text())["results"]
         except (OSError, ValueError, KeyError) as exc:
-            print(f"bench_scale: --from-json {p}: not a bench_scale.json ({exc})", file=sys.stderr)
-            return 2
-    text = tables(results)
-    print(text)
-    if out_dir is not None:
-        from maps.atomic import atomic_open
+            raise DataError(f"{what} {p}: not a bench_scale.json ({exc})") from None
+    return results
 
-        with atomic_open(out_dir / "bench_scale.md") as fh:
-            fh.write(text + "\n")
-        plot(results, out_dir / "bench_scale.png")
-    return 0
+
+def _write_report(out_dir: Path, results: list[dict[str, Any]], before: list[dict[str, Any]] | None, text: str
+                  ) -> None:
+    from maps.atomic import atomic_open
+
+    with atomic_open(out_dir / "bench_scale.md") as fh:
+        fh.write(text + "\n")
+    plot(results, out_dir / "bench_scale.png", before)
 
 
 def _sizes(values: list[str]) -> list[int]:
@@ -490,6 +616,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--quick", action="store_true", help=f"small maps only ({QUICK_SIZES}, dense {QUICK_DENSE_SIZES}, no OSM)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", required=False, help="folder for bench_scale.json / .md / .png")
+    p.add_argument("--tree", default=None, metavar="CHECKOUT",
+                   help="time another checkout's filters (e.g. an unpacked 'git archive' of the commit before), with "
+                        "this benchmark: the before of a comparison run in the same session")
+    p.add_argument("--before", nargs="+", default=None, metavar="JSON",
+                   help="earlier runs' bench_scale.json: printed beside this run's, before → after")
+    p.add_argument("--before-label", default="before", help="what the before is, in the table's caption")
     p.add_argument("--from-json", nargs="+", metavar="JSON",
                    help="print the tables and draw the plot of earlier runs' bench_scale.json files (together)")
     p.add_argument("--worker", help=argparse.SUPPRESS)
@@ -498,15 +630,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         print(json.dumps(run_map(json.loads(args.worker), args.methods)))
         return 0
-    if args.from_json:
-        return _replot(args.from_json, Path(args.out) if args.out else None)
     try:
+        before = _load(args.before, "--before") if args.before else None
+        if args.from_json:
+            results = _load(args.from_json, "--from-json")
+            text = tables(results, before, args.before_label)
+            print(text)
+            if args.out:
+                _write_report(Path(args.out), results, before, text)
+            return 0
         sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
         dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
                        [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)])
         big = _sizes(args.big_sizes)
         if args.osm_spacing <= 0:
             raise DataError(f"--osm-spacing: expected a positive number of metres, got {args.osm_spacing}")
+        tree = Path(args.tree).resolve() if args.tree else None
+        if tree is not None and not (tree / "mapfilter" / "__init__.py").is_file():
+            raise DataError(f"--tree {args.tree}: expected a checkout of the project (no mapfilter/__init__.py there)")
     except DataError as exc:
         print(f"bench_scale: {exc}", file=sys.stderr)
         return 2
@@ -531,21 +672,21 @@ def main(argv: list[str] | None = None) -> int:
 
     synthetic_city(seed=0)  # fills numba's on-disk cache: build times exclude the one-off compilation
     t0 = time.perf_counter()
-    results = [_subprocess(spec, methods) for spec, methods in tqdm(specs, desc="maps", unit="map")]
-    text = tables(results)
+    results = [_subprocess(spec, methods, tree) for spec, methods in tqdm(specs, desc="maps", unit="map")]
+    text = tables(results, before, args.before_label)
     print(text)
-    payload = {"setting": {"routes": ROUTES, "steps": STEPS, "bsd_accuracy": ACCURACY, "turns": "binary",
-                           "turn_threshold_deg": TURN_THRESHOLD_DEG, "particles": N_PARTICLES,
-                           "dense_spacing_m": DENSE_SPACING_M},
+    payload = {"setting": {"routes": ROUTES, "steps": STEPS, "localised_steps": LOCALISED_STEPS,
+                           "bsd_accuracy": ACCURACY, "turns": "binary", "turn_threshold_deg": TURN_THRESHOLD_DEG,
+                           "particles": N_PARTICLES, "dense_spacing_m": DENSE_SPACING_M,
+                           "odometry_reach_m": ODOMETRY_REACH_M, "odometry_noise": ODOMETRY_NOISE},
+               "filters": str(tree) if tree else "this tree",
                "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
                "osm_note": osm_note, "total_s": time.perf_counter() - t0, "results": results}
     if out_dir is not None:
-        from maps.atomic import atomic_open, write_json
+        from maps.atomic import write_json
 
         write_json(out_dir / "bench_scale.json", payload)
-        with atomic_open(out_dir / "bench_scale.md") as fh:
-            fh.write(text + "\n")
-        plot(results, out_dir / "bench_scale.png")
+        _write_report(out_dir, results, before, text)
         print(f"wrote {out_dir}/bench_scale.json, .md and .png")
     return 0 if all("error" not in r for r in results) else 1
 
