@@ -310,9 +310,11 @@ class TransitionSetup:
 
 #: bytes of a filter's chain and setup per filter state (loc, start flags and weights, both row pointers) and
 #: per transition at the build's peak (targets, weights, moves, pull order and codes, the sort's temporaries);
-#: measured with tracemalloc on synthetic cities (tests/test_maps_memory.py checks the estimate stays above)
+#: measured with tracemalloc on synthetic cities of 10⁵ states (est / peak 1.1-1.3;
+#: tests/test_filters_active.py checks the estimate stays above)
 SETUP_BYTES_PER_STATE = 48
 SETUP_BYTES_PER_TRANSITION = 110
+SETUP_FIXED_BYTES = 1 << 20  # Python objects and small arrays, whatever the map
 #: per graph state and outcome of a tabulated observation model: its log table and the filter's linear copy
 TABLE_BYTES_PER_OUTCOME = 16
 
@@ -331,7 +333,7 @@ def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float
     n_states, n_transitions = estimate(graph) if callable(estimate) else (graph.n_states, graph.n_edges)
     return check_filter_memory(int(n_states), int(n_transitions), SETUP_BYTES_PER_STATE + extra_per_state,
                                SETUP_BYTES_PER_TRANSITION, f"{what} with {motion!r}",
-                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states)
+                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states + SETUP_FIXED_BYTES)
 
 
 class FilterSetup:

@@ -257,3 +257,30 @@ def test_filters_refuse_a_chain_larger_than_the_memory(city, monkeypatch):
     with pytest.raises(DataError, match=r"^HistogramFilter with NoUTurn\(\) on 1,792 states and 1,992 transitions: "
                                         r"needs about 0\.00 GiB, only 0\.00 GiB available \(a test's 4 KiB\)"):
         HistogramFilter(city, BSDModel(0.8), motion=NoUTurn())
+
+
+@pytest.mark.parametrize("motion", ["uniform", "no-uturn", "odometry"])
+def test_memory_estimate_covers_what_the_filter_allocates(city, dense_city, motion):
+    """The estimate the filters check before allocating is at least what they then allocate (tracemalloc)."""
+    import tracemalloc
+
+    from mapfilter._setup import SETUP_FIXED_BYTES, check_setup_memory
+    from mapfilter.histogram import BYTES_PER_STATE
+    from mapfilter.motion import motion_by_name
+
+    graph = dense_city if motion == "odometry" else city
+    make = (lambda: OdometryMotion(max_distance_m=30.0)) if motion == "odometry" else (lambda: motion_by_name(motion))
+    trans = [OdometryModel(0.15, 2.0), TurnModel("binary", 0.0, 30.0)] if motion == "odometry" else \
+        TurnModel("binary", 0.0, 30.0)
+    between = (8.0, 0) if motion == "odometry" else 0
+    warm = HistogramFilter(graph, BSDModel(0.8), trans, make())  # numba's loading of the kernels allocates too
+    warm.step(graph.bsd[0]), warm.step(graph.bsd[1], between)
+    estimate = check_setup_memory(graph, make(), BYTES_PER_STATE, "test")
+    tracemalloc.start()
+    try:
+        hf = HistogramFilter(graph, BSDModel(0.8), trans, make())
+        hf.step(graph.bsd[0]), hf.step(graph.bsd[1], between)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak <= estimate < 2.5 * peak + SETUP_FIXED_BYTES
