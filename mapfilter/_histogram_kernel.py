@@ -169,6 +169,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
     written = 0.0  # Σ start · lik over the states the background was written to (sparse steps)
     n_above = 0  # dense steps with a jump: states holding more than their floor
     deferred_fold = False
+    # dense steps count the states above the threshold of the largest value so far (at least as many as above
+    # the final one): when they cannot fit the active set, the step skips listing them (it stays exact)
+    n_big = 0
+    thr_run = threshold
     best, best_v = 0, 0.0
     kept = 0.0
     if first:
@@ -191,6 +195,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 kept += v
                 if v > best_v:
                     best, best_v = j, v
+                n_big += v > thr_run * best_v
         a, c = 1.0, 0.0
     elif sparse:
         # ------------------------------------------------------------ active set: push from the states with mass
@@ -352,6 +357,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
+                    n_big += v > thr_run * best_v
         elif not (has_cond or pull_has_ev or log_lik):
             # the common case written plainly (a sparse map, turn codes folded into the weights): one pass
             if identity:
@@ -364,6 +370,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
+                    n_big += v > thr_run * best_v
             else:
                 for j in range(s_count):
                     acc = 0.0
@@ -374,6 +381,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
+                    n_big += v > thr_run * best_v
         else:
             # no jump, no background to write: predict and update in one pass
             for j in range(s_count):
@@ -400,6 +408,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 kept += v
                 if v > best_v:
                     best, best_v = j, v
+                n_big += v > thr_run * best_v
     # the background, unless written out above, keeps its mass spread like the prior: weighed by the prior-mean
     # likelihood (also at the active states, whose own mass is tracked apart)
     bg_mass = c * max(lik_mean - written, 0.0) + folded
@@ -488,7 +497,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             best, best_v = best2, best_v2
             if k > push_limit:
                 k = -1
-        else:
+        elif n_big <= 2 * push_limit:  # (the running count over-counts; the listing counts exactly)
             for j in range(s_count):
                 v = nb[j]
                 keep = v >= thr
@@ -498,6 +507,8 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 k += keep
             if k > push_limit:
                 k = -1
+        else:
+            k = -1  # too many states hold mass for the active set: nothing dropped, the next step dense too
         n_new = k
     else:
         n_new = -1

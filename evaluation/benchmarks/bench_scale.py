@@ -474,9 +474,10 @@ def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = 
     arrow = f" ({before_label} → after)" if before else ""
     cols = ["step uniform", "batch uniform", "step no-uturn", "batch no-uturn", "step odometry", "particle step",
             "particle batch", "particle odometry"]
+    which = (" the histogram filter at its default active-set threshold" if any(r.get("active_set") for r in ok)
+             else " the exact histogram filter (these filters have no active set)")
     lines += ["", f"Time per step in ms{arrow}; `step()`: median over {ROUTES} routes × {STEPS} steps, `run_batch`: "
-              "all routes at once, best run / (routes × steps); the histogram filter at its default active-set "
-              "threshold:", "",
+              f"all routes at once, best run / (routes × steps);{which}:", "",
               "| states | `step()` uniform | `run_batch` uniform | `step()` no-U-turn | `run_batch` no-U-turn |"
               " `step()` odometry | particle `step()` | particle `run_batch` | particle odometry |"
               " bound uniform / no-U-turn / odometry |",
