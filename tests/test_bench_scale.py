@@ -16,16 +16,19 @@ def test_bench_scale_end_to_end(tmp_path, capsys):
     payload = json.loads((out / "bench_scale.json").read_text())
     sparse, dense = payload["results"]
     assert sparse["spec"]["spacing"] == 10.0 and dense["spec"]["spacing"] == bench_scale.DENSE_SPACING_M
-    assert set(sparse["methods"]) == {"uniform", "no-uturn", "particle"}
-    assert set(dense["methods"]) == {"uniform", "no-uturn", "odometry", "particle"}
+    assert set(sparse["methods"]) == {"uniform", "no-uturn"}
+    assert set(dense["methods"]) == {"uniform", "no-uturn", "odometry"}
+    # the particle filter is timed beside the uniform motion (and odometry on the dense map)
+    assert "particle" in sparse["methods"]["uniform"] and "particle" in dense["methods"]["odometry"]
+    assert dense["methods"]["odometry"]["particle"]["seconds_per_step"] > 0
     for r in (sparse, dense):
         assert r["n_states"] > 300 and r["build_s"] > 0 and r["build_peak_mib"] >= r["rss_before_build_mib"] > 0
         for name, m in r["methods"].items():
-            assert m["seconds_per_step"] > 0, name
+            assert m["seconds_per_step"] > 0 and m["exact_seconds_per_step"] > 0, name
             if "bound_s" in m:
                 assert 0 < m["bound_s"] and m["bound_bytes"] >= 8 * r["n_states"]
     printed = capsys.readouterr().out
-    assert printed.count("synthetic 10 m") == 2 and "synthetic 2 m" in printed  # both tables, one row per map
+    assert printed.count("synthetic 10 m") >= 2 and printed.count("synthetic 2 m") >= 2  # rows of both maps in every table
     assert (out / "bench_scale.md").read_text().strip() in printed
     assert (out / "bench_scale.png").stat().st_size > 10_000
 
