@@ -39,7 +39,7 @@ from maps.errors import DataError
 
 SUCCESS_M = 5.0
 HOLD_STEPS = 5
-WITHIN_M = (5.0, 10.0, 25.0)
+WITHIN_M = (5.0, 10.0, 25.0, 50.0)
 REPORT_AT = 40
 NEAR_M = 25.0  # along/across errors are also summarised over the routes this close: the metric precision
 

@@ -138,7 +138,7 @@ class TrialRoutes:
 
 def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, simulated: Sequence[Any],
                           transitions: Sequence[Any], rng: np.random.Generator,
-                          n_routes: int | None = None) -> TrialRoutes:
+                          n_routes: int | None = None, bits: np.ndarray | None = None) -> TrialRoutes:
     """The published test routes as trial sequences: the real CNN bits, plus sensors simulated at the truth.
 
     Each sequence's first observation batch is the CNN bits of ``source``; then
@@ -150,7 +150,8 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
 
     Routes with a panorama outside the extract are skipped and counted;
     panoramas farther than 15 m from every road of the dense map are counted
-    (and kept: the filter must cope).
+    (and kept: the filter must cope). ``bits`` (one row per panorama of the
+    area) replaces the CNN bits of ``source``, e.g. :func:`oracle_bits`.
     """
     from scipy.spatial import cKDTree
 
@@ -159,6 +160,9 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
     table = area.observations(source)
     if table.kind != "bsd":
         raise DataError(f"--observations {source!r}: the trial takes BSD bits (bsd:<net>)")
+    observed = table.query if bits is None else np.asarray(bits)
+    if observed.shape != table.query.shape:
+        raise DataError(f"bits: expected one row of 4 bits per panorama {table.query.shape}, got {observed.shape}")
     routes = area.test_routes if n_routes is None else area.test_routes[:n_routes]
     latlon = area.latlon
     graph = dense.graph
@@ -183,7 +187,7 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
         steps = haversine_m(ll[:-1], ll[1:])
         truth = truth_graph(ll, area.graph.heading[route], graph, None if match is None else match[route])
         obs, between = simulate_sequence(truth, steps, simulated, transitions, rng)
-        sequences.append(TrialSequence(truth_latlon=ll, observations=[table.query[route], *obs], between=between,
+        sequences.append(TrialSequence(truth_latlon=ll, observations=[observed[route], *obs], between=between,
                                        travelled_m=np.concatenate([[0.0], np.cumsum(steps)]), name=str(r),
                                        truth_heading_deg=truth.heading))
         ids.append(r)
@@ -209,6 +213,21 @@ def matched_states(area: StreetLearnArea, dense: DenseMap, max_distance_m: float
     ok = valid & (dh < max_heading_deg) & (dist <= max_distance_m)
     first = np.argmax(ok, axis=1)
     return np.where(ok.any(axis=1), idx[np.arange(len(idx)), first], -1)
+
+
+def oracle_bits(area: StreetLearnArea, dense: DenseMap, source: str) -> tuple[np.ndarray, int]:
+    """An ORACLE: our map's bits at each panorama's matched dense state instead of the CNN bits of ``source``.
+
+    Localising with these bounds what the filter and the map can do with
+    perfect bits (an upper bound, not a result). Panoramas without a matched
+    state (farther than 15 m from a road heading their way) keep their CNN
+    bits; their number is returned beside the (N, 4) bits.
+    """
+    match = matched_states(area, dense)
+    bits = np.array(area.observations(source).query, dtype=np.uint8, copy=True)
+    ok = match >= 0
+    bits[ok] = dense.graph.bsd[match[ok]]
+    return bits, int((~ok).sum())
 
 
 def labelled_bits(area: StreetLearnArea, dense: DenseMap, source: str) -> tuple[np.ndarray, np.ndarray]:

@@ -11,12 +11,25 @@ the filter then moves a belief by the travelled distance:
 
 normalised over the states reachable from ``s``; the turn and heading-change
 models weigh the same moves by the heading at ``s`` and ``t``.
+
+A road map draws a junction as one node where the centrelines cross, but a
+junction is an area: a car turning from a street into a wide avenue takes
+the near lanes and never passes the node, a walker cuts the corner, and a
+panorama taken mid-turn lies nearer the other road's centreline before the
+node than after it. With ``junction_area_m`` > 0 every state within that
+distance of a junction connects directly to every state within it that
+heads another way (a turn of 30°–150°), the move as long as the straight
+line between them; without it such turns are impossible moves and kill the
+true track at about every second turn of the StreetLearn routes.
 """
 
 from __future__ import annotations
 
 import numpy as np
+import scipy.sparse
 from numba import njit
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from mapfilter.motion import Chain, MotionModel
 from maps.errors import DataError
@@ -85,6 +98,64 @@ def _reachable(indptr: np.ndarray, indices: np.ndarray, xy: np.ndarray, max_dist
     return out_ptr, out_dst[:k].copy(), out_len[:k].copy()
 
 
+TURN_AREA_DEG = (30.0, 150.0)  # a move inside a junction area turns by this much: not straight on, not a U-turn
+
+
+def junction_centres(graph: LocationGraph, merge_m: float | None = None) -> np.ndarray:
+    """(J, 2) metric positions of the junctions of a location graph: where its roads branch or merge.
+
+    A junction is where a state has several successors or several
+    predecessors; such states lie within one spacing of the road node, so
+    branching states closer than ``merge_m`` (default: twice the median edge
+    length, at least 1 m) are one junction, at their mean position.
+    """
+    n = graph.n_states
+    out_deg = graph.out_degree()
+    in_deg = np.bincount(graph.succ_indices, minlength=n)
+    marks = np.flatnonzero((out_deg >= 2) | (in_deg >= 2))
+    if marks.size == 0:
+        return np.zeros((0, 2))
+    if merge_m is None:
+        src = graph.edge_sources()
+        step = np.linalg.norm(graph.xy[graph.succ_indices] - graph.xy[src], axis=1)
+        merge_m = max(2.0 * float(np.median(step)) if step.size else 1.0, 1.0)
+    xy = graph.xy[marks]
+    pairs = cKDTree(xy).query_pairs(merge_m, output_type="ndarray")
+    adj = scipy.sparse.coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(marks),) * 2)
+    n_comp, label = connected_components(adj, directed=False)
+    counts = np.bincount(label, minlength=n_comp)
+    return np.stack([np.bincount(label, weights=xy[:, k], minlength=n_comp) / counts for k in (0, 1)], axis=1)
+
+
+def junction_area_successors(graph: LocationGraph, area_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """The successor CSR of ``graph`` plus a direct edge between every two states of a junction area that turn.
+
+    States within ``area_m`` of a junction centre (:func:`junction_centres`)
+    form its area; a state connects to every other state of the area whose
+    heading differs by 30°–150° (:data:`TURN_AREA_DEG`). Edges keep
+    their straight-line length (the filters measure moves from positions).
+    """
+    n = graph.n_states
+    src = graph.edge_sources().astype(np.int64)
+    dst = graph.succ_indices.astype(np.int64)
+    centres = junction_centres(graph)
+    extra_src, extra_dst = [src], [dst]
+    if area_m > 0 and len(centres):
+        lo, hi = TURN_AREA_DEG
+        for members in cKDTree(graph.xy).query_ball_point(centres, area_m):
+            members = np.asarray(members, dtype=np.int64)
+            if members.size < 2:
+                continue
+            h = graph.heading[members]
+            turn = np.abs((h[None, :] - h[:, None] + 180.0) % 360.0 - 180.0)
+            i, j = np.nonzero((turn >= lo) & (turn <= hi))
+            extra_src.append(members[i])
+            extra_dst.append(members[j])
+    pairs = np.unique(np.stack([np.concatenate(extra_src), np.concatenate(extra_dst)], axis=1), axis=0)
+    indptr = np.concatenate([[0], np.cumsum(np.bincount(pairs[:, 0], minlength=n))]).astype(np.int64)
+    return indptr, pairs[:, 1].astype(np.int32)
+
+
 class OdometryMotion(MotionModel):
     """Moves to any state within ``max_distance_m`` along the roads, uniform a priori.
 
@@ -98,6 +169,9 @@ class OdometryMotion(MotionModel):
         Longest move considered in one step (covers the largest odometry plus its noise).
     jump_probability
         See :class:`~mapfilter.motion.MotionModel`.
+    junction_area_m
+        Radius of a junction's area (metres; 0: turns only at the road node): inside it the walker may turn
+        from any state to any state of another road (:func:`junction_area_successors`).
 
     Examples
     --------
@@ -107,16 +181,24 @@ class OdometryMotion(MotionModel):
     True
     """
 
-    def __init__(self, max_distance_m: float = 30.0, jump_probability: float = 0.0) -> None:
+    def __init__(self, max_distance_m: float = 30.0, jump_probability: float = 0.0,
+                 junction_area_m: float = 0.0) -> None:
         super().__init__(jump_probability)
         if not (np.isfinite(max_distance_m) and max_distance_m > 0):
             raise DataError(f"OdometryMotion: max_distance_m must be a distance > 0, got {max_distance_m}")
+        if not (np.isfinite(junction_area_m) and junction_area_m >= 0):
+            raise DataError(f"OdometryMotion: junction_area_m must be a distance >= 0, got {junction_area_m}")
         self.max_distance_m = float(max_distance_m)
+        self.junction_area_m = float(junction_area_m)
 
     def build_chain(self, graph: LocationGraph) -> Chain:
         if not graph.positions_known:
             raise DataError(f"{graph.name}: odometry motion needs metric positions for every state")
-        ptr, dst, length = _reachable(graph.succ_indptr, graph.succ_indices, graph.xy, self.max_distance_m)
+        if self.junction_area_m > 0:
+            indptr, indices = junction_area_successors(graph, self.junction_area_m)
+        else:
+            indptr, indices = graph.succ_indptr, graph.succ_indices
+        ptr, dst, length = _reachable(indptr, indices, graph.xy, self.max_distance_m)
         n = graph.n_states
         counts = np.diff(ptr)
         src = np.repeat(np.arange(n, dtype=np.int32), counts)
@@ -126,4 +208,5 @@ class OdometryMotion(MotionModel):
 
     def __repr__(self) -> str:
         jump = f", jump_probability={self.jump_probability:g}" if self.jump_probability else ""
-        return f"OdometryMotion(max_distance_m={self.max_distance_m:g}{jump})"
+        area = f", junction_area_m={self.junction_area_m:g}" if self.junction_area_m else ""
+        return f"OdometryMotion(max_distance_m={self.max_distance_m:g}{jump}{area})"

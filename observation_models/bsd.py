@@ -5,11 +5,17 @@
 * :class:`RawConfusionBSDModel` — the confusion conditioned also on the *raw*
   map measurement behind each bit (distance to the junction, ray-cast gap run):
   a CNN rarely misses a junction 5 m ahead but often one 28 m ahead.
+* :class:`JointBSDModel` — a 16 × 16 confusion of the whole pattern, so the
+  errors of the four bits of one panorama may be correlated (a CNN that
+  misses the junction ahead often misses the one behind too).
 
-The last two are fitted from a labelled table (observed CNN bits against the
+The last three are fitted from a labelled table (observed CNN bits against the
 map bits of the same locations). **Fit them on another area than the one you
 test on**: fitting on the test area itself uses the test ground truth
-(leakage) and inflates accuracy.
+(leakage) and inflates accuracy. A CNN is not equally accurate everywhere, so
+each fitted model can keep its *shape* and have its *level* set to a given
+mean accuracy (``scaled_to_accuracy``; the thesis' q = 0.75): the accuracy
+of the CNN on an unseen area is unknown, the calibration area's is not it.
 """
 
 from __future__ import annotations
@@ -139,6 +145,17 @@ class ConfusionBSDModel(_BitTableModel):
     def p_one(self, graph: LocationGraph) -> np.ndarray:
         return np.where(graph.bsd == 1, self.tpr, 1.0 - self.tnr)
 
+    def scaled_to_accuracy(self, q: float, map_bits: np.ndarray) -> ConfusionBSDModel:
+        """The same confusion with each bit's mean accuracy on ``map_bits`` (the training table) set to ``q``.
+
+        ``P(obs 1) = 0.5 + s_k (p - 0.5)`` with the factor ``s_k`` of
+        :func:`accuracy_scale`: which bit value is more reliable is kept.
+        """
+        m = check_bsd(map_bits, "map bits")
+        p = np.where(m == 1, self.tpr, 1.0 - self.tnr)
+        s = accuracy_scale(p, m, q)
+        return ConfusionBSDModel(0.5 + s * (self.tpr - 0.5), 0.5 + s * (self.tnr - 0.5))
+
     def __repr__(self) -> str:
         return f"ConfusionBSDModel(tpr={np.round(self.tpr, 3).tolist()}, tnr={np.round(self.tnr, 3).tolist()})"
 
@@ -206,17 +223,38 @@ class RawConfusionBSDModel(_BitTableModel):
     def fit_pooled(cls, pairs: list[tuple[LocationGraph, np.ndarray]], prior_strength: float = 10.0,
                    smoothing: float = 1.0) -> RawConfusionBSDModel:
         """:meth:`fit` on several training areas at once: (graph, observed bits at every state) pairs."""
+        for graph, observed_bits in pairs:
+            if np.shape(observed_bits) != (graph.n_states, N_BSD_BITS):
+                raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, "
+                                f"got {np.shape(observed_bits)}")
+        return cls.fit_states_pooled([(g, np.arange(g.n_states), o) for g, o in pairs], prior_strength, smoothing)
+
+    @classmethod
+    def fit_states(cls, graph: LocationGraph, states: np.ndarray, observed_bits: np.ndarray,
+                   prior_strength: float = 10.0, smoothing: float = 1.0) -> RawConfusionBSDModel:
+        """:meth:`fit` from bits observed at some states of ``graph`` (e.g. panoramas matched to a dense map).
+
+        ``observed_bits[i]`` was seen at state ``states[i]`` of a *training* area's graph.
+        """
+        return cls.fit_states_pooled([(graph, states, observed_bits)], prior_strength, smoothing)
+
+    @classmethod
+    def fit_states_pooled(cls, triples: list[tuple[LocationGraph, np.ndarray, np.ndarray]],
+                          prior_strength: float = 10.0, smoothing: float = 1.0) -> RawConfusionBSDModel:
+        """:meth:`fit_states` on several training areas: (graph, states, observed bits) triples."""
         cats_all, obs_all, bits_all = [], [], []
         n_cat = 0
-        for graph, observed_bits in pairs:
+        for graph, states, observed_bits in triples:
             obs = check_bsd(observed_bits, "observed bits")
-            if obs.shape != (graph.n_states, N_BSD_BITS):
-                raise DataError(f"fit: expected observed bits of shape {(graph.n_states, N_BSD_BITS)}, "
-                                f"got {obs.shape}")
+            states = np.asarray(states, dtype=np.int64)
+            if obs.shape != (len(states), N_BSD_BITS):
+                raise DataError(f"fit: expected observed bits of shape {(len(states), N_BSD_BITS)}, got {obs.shape}")
+            if states.size and (states.min() < 0 or states.max() >= graph.n_states):
+                raise DataError(f"fit: states must index the {graph.n_states} states of {graph.name}")
             cats, n_cat = raw_categories(graph)
-            cats_all.append(cats)
+            cats_all.append(cats[states])
             obs_all.append(obs)
-            bits_all.append(graph.bsd)
+            bits_all.append(graph.bsd[states])
         if not cats_all:
             raise DataError("fit: expected at least one training area")
         cats, obs = np.concatenate(cats_all), np.concatenate(obs_all)
@@ -237,5 +275,142 @@ class RawConfusionBSDModel(_BitTableModel):
             raise DataError(f"RawConfusionBSDModel: fitted with {self.p1.shape[1]} categories, graph gives {n_cat}")
         return self.p1[np.arange(N_BSD_BITS), cats]  # p1[k, cats[s, k]] for every state s, bit k
 
+    def scaled_to_accuracy(self, q: float, graph: LocationGraph, states: np.ndarray) -> RawConfusionBSDModel:
+        """The same model with each bit's mean accuracy at ``states`` of ``graph`` (its training table) set to ``q``."""
+        states = np.asarray(states, dtype=np.int64)
+        s = accuracy_scale(self.p_one(graph)[states], graph.bsd[states], q)
+        return RawConfusionBSDModel(np.clip(0.5 + s[:, None] * (self.p1 - 0.5), 0.0, 1.0))
+
     def __repr__(self) -> str:
         return f"RawConfusionBSDModel({self.p1.shape[1]} categories per bit)"
+
+
+def accuracy_scale(p_one: np.ndarray, map_bits: np.ndarray, q: float) -> np.ndarray:
+    """(4,) factor ``s`` such that ``0.5 + s (p_one - 0.5)`` has mean accuracy ``q`` per bit on these map bits.
+
+    A model's accuracy at an observation is its probability of the map bit;
+    ``p_one`` (n, 4) is ``P(obs 1)`` at the n rows of ``map_bits`` (n, 4).
+
+    Raises
+    ------
+    DataError
+        If ``q`` is not in (0.5, 1) or the model is no better than chance on some bit.
+    """
+    p, m = np.asarray(p_one, dtype=np.float64), np.asarray(map_bits)
+    if p.shape != m.shape or p.ndim != 2 or len(p) == 0:
+        raise DataError(f"accuracy_scale: expected P(obs 1) and map bits of one shape (n, 4), got {p.shape}, {m.shape}")
+    acc = np.where(m == 1, p, 1.0 - p).mean(axis=0)
+    if not (np.isfinite(q) and 0.5 < q < 1.0) or np.any(acc <= 0.5):
+        raise DataError(f"accuracy_scale: expected 0.5 < q < 1 and a model better than chance, got q={q}, "
+                        f"accuracy {np.round(acc, 3).tolist()}")
+    # a factor above 1 may push a probability past 0 or 1: cap it where it would
+    room = np.where(p > 0.5, (1.0 - 1e-6 - 0.5) / np.maximum(p - 0.5, 1e-12),
+                    np.where(p < 0.5, (0.5 - 1e-6) / np.maximum(0.5 - p, 1e-12), np.inf)).min(axis=0)
+    return np.minimum((q - 0.5) / (acc - 0.5), room)
+
+
+class JointBSDModel(ObservationModel):
+    """``P(observed pattern | map pattern)``: a 16 × 16 confusion of the four bits together.
+
+    Where :class:`ConfusionBSDModel` treats the bits of one panorama as
+    independent, this keeps their correlations: CNN errors come together
+    (both junction bits of a wide avenue, both gaps of a plaza).
+
+    Parameters
+    ----------
+    confusion
+        (16, 16) ``confusion[m, o] = P(observed code o | map code m)``; rows sum to 1
+        (codes as :func:`maps.descriptors.bsd_codes`).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> m = JointBSDModel.fit(np.array([[1, 0, 0, 0]] * 3), np.array([[1, 0, 0, 0]] * 3))
+    >>> round(float(m.confusion[1, 1]), 3)  # 3 of 3 seen right, plus one pseudo-count in each of 16 cells
+    0.211
+    """
+
+    consumes = _BitTableModel.consumes
+
+    def __init__(self, confusion: np.ndarray, label: str = "") -> None:
+        c = np.asarray(confusion, dtype=np.float64)
+        if c.shape != (16, 16) or not np.all(np.isfinite(c)) or np.any(c < 0) or \
+                not np.allclose(c.sum(axis=1), 1.0, atol=1e-9):
+            raise DataError(f"JointBSDModel: expected a (16, 16) matrix of probabilities whose rows sum to 1, "
+                            f"got shape {c.shape}")
+        self.confusion = c
+        self.label = label
+        self._cache: tuple[LocationGraph, np.ndarray] | None = None
+
+    @classmethod
+    def fit(cls, map_bits: np.ndarray, observed_bits: np.ndarray, smoothing: float = 1.0) -> JointBSDModel:
+        """Fit from a labelled table (``observed_bits[i]`` seen where the map says ``map_bits[i]``).
+
+        ``smoothing`` pseudo-counts per cell (a map pattern never seen in
+        training gets the uniform row). Fit on another area than the test area.
+        """
+        m, o = bsd_codes(map_bits, "map bits"), bsd_codes(observed_bits, "observed bits")
+        if m.shape != o.shape:
+            raise DataError(f"fit: map bits {np.shape(map_bits)} and observed bits {np.shape(observed_bits)} differ")
+        if not (np.isfinite(smoothing) and smoothing > 0):
+            raise DataError(f"fit: smoothing must be > 0 (every cell possible), got {smoothing}")
+        counts = np.full((16, 16), float(smoothing))
+        np.add.at(counts, (m, o), 1.0)
+        return cls(counts / counts.sum(axis=1, keepdims=True))
+
+    def bit_accuracy(self, map_bits: np.ndarray) -> np.ndarray:
+        """(4,) mean probability of observing each map bit right, over the rows of ``map_bits`` (n, 4)."""
+        m = bsd_codes(map_bits, "map bits")
+        right = (PATTERN_BITS[:, None, :] == PATTERN_BITS[None, :, :])  # [map code, observed code, bit]
+        per_code = np.einsum("mo,mok->mk", self.confusion, right)
+        return per_code[m].mean(axis=0)
+
+    def scaled_to_accuracy(self, q: float, map_bits: np.ndarray) -> JointBSDModel:
+        """Shrunk towards the uniform pattern so that its mean bit accuracy on ``map_bits`` is ``q``.
+
+        ``(1 - w) confusion + w / 16``: the weight is set by the accuracy; a
+        model already below ``q`` is kept as fitted (never sharpened).
+        """
+        if not (np.isfinite(q) and 0.5 < q < 1.0):
+            raise DataError(f"scaled_to_accuracy: expected 0.5 < q < 1, got {q}")
+        acc = float(self.bit_accuracy(map_bits).mean())
+        keep = min(1.0, (q - 0.5) / (acc - 0.5)) if acc > 0.5 else 1.0
+        return JointBSDModel(keep * self.confusion + (1.0 - keep) / 16.0,
+                             label=f"shrunk to mean accuracy {q:g} (weight {keep:.3f} on the fit)")
+
+    def table(self, graph: LocationGraph) -> np.ndarray:
+        """(N, 16) log-likelihood of each outcome at each state."""
+        if self._cache is not None and self._cache[0] is graph:
+            return self._cache[1]
+        with np.errstate(divide="ignore"):
+            t = np.log(self.confusion)[bsd_codes(graph.bsd, "map bits")]
+        t.flags.writeable = False
+        self._cache = (graph, t)
+        return t
+
+    def encode(self, observations: np.ndarray) -> np.ndarray:
+        return bsd_codes(observations)
+
+    def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
+        obs = check_bsd(observation)
+        if obs.ndim != 1:
+            raise DataError(f"BSD observation: expected shape (4,), got {obs.shape}")
+        return self.table(graph)[:, int(self.encode(obs))]
+
+    def log_likelihood_many(self, observations: np.ndarray, graph: LocationGraph) -> np.ndarray:
+        return self.table(graph)[:, self.encode(observations)].T
+
+    def simulate(self, state: int, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
+        return self.simulate_many(np.array([state]), graph, rng)[0]
+
+    def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
+        """Observed bits at ``states`` (any shape), each pattern drawn from its map pattern's row."""
+        states = np.asarray(states, dtype=np.int64)
+        cdf = np.cumsum(self.confusion, axis=1)[bsd_codes(graph.bsd[states], "map bits")]
+        u = rng.random(states.shape)[..., None]
+        code = np.minimum((u > cdf).sum(axis=-1), 15)
+        return PATTERN_BITS[code].copy()
+
+    def __repr__(self) -> str:
+        extra = f", {self.label}" if self.label else ""
+        return f"JointBSDModel(16x16 confusion{extra})"

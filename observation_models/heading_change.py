@@ -5,6 +5,11 @@ heading against the map's change of heading along each possible move. The
 von Mises density is the wrapped-angle analogue of the Gaussian; for σ of a
 few degrees it is the Gaussian ``N(Δ_move, σ²)`` on the circle. It carries
 far more than the coarse turn code: a 20° bend and a straight road differ.
+
+A map is not the world: a road drawn straight that bends, a lane change, a
+turn taken across a wide junction. With ``outlier_weight`` w the density is
+``(1 - w) VonMises + w / 2π``, so one such step costs at most ``-log w``
+instead of killing the true track.
 """
 
 from __future__ import annotations
@@ -32,6 +37,8 @@ class HeadingChangeModel(TransitionModel):
     ----------
     sigma_deg
         Standard deviation of the measurement error in degrees (> 0).
+    outlier_weight
+        Weight of a uniform component (a change the map does not explain), in [0, 1).
 
     Examples
     --------
@@ -44,10 +51,13 @@ class HeadingChangeModel(TransitionModel):
 
     consumes = "heading change (float, degrees, positive = right) since the previous observation"
 
-    def __init__(self, sigma_deg: float = 10.0) -> None:
+    def __init__(self, sigma_deg: float = 10.0, outlier_weight: float = 0.0) -> None:
         if not (np.isfinite(sigma_deg) and sigma_deg > 0):
             raise DataError(f"heading-change sigma: expected degrees > 0, got {sigma_deg}")
+        if not (np.isfinite(outlier_weight) and 0.0 <= outlier_weight < 1.0):
+            raise DataError(f"heading-change outlier_weight: expected a weight in [0, 1), got {outlier_weight}")
         self.sigma_deg = float(sigma_deg)
+        self.outlier_weight = float(outlier_weight)
         self.kappa = 1.0 / np.radians(self.sigma_deg) ** 2
         # log of the normaliser 2π I0(κ), with I0(κ) = i0e(κ) e^κ (no overflow for small σ)
         self._log_norm = float(np.log(2 * np.pi * i0e(self.kappa)) + self.kappa)
@@ -69,7 +79,11 @@ class HeadingChangeModel(TransitionModel):
         return arr
 
     def _log_density(self, measured: Any, change_deg: np.ndarray) -> np.ndarray:
-        return self.kappa * np.cos(np.radians(measured - np.asarray(change_deg, dtype=np.float64))) - self._log_norm
+        vm = self.kappa * np.cos(np.radians(measured - np.asarray(change_deg, dtype=np.float64))) - self._log_norm
+        w = self.outlier_weight
+        if w == 0.0:
+            return vm
+        return np.logaddexp(np.log1p(-w) + vm, np.log(w / (2 * np.pi)))
 
     def log_likelihood(self, measurement: Any, moves: Moves) -> np.ndarray:
         return self._log_density(self.check(measurement), moves.heading_change_deg)
@@ -85,8 +99,14 @@ class HeadingChangeModel(TransitionModel):
         return self._log_density(np.asarray(measurements, dtype=np.float64)[:, None], grid[None, :])
 
     def simulate(self, moves: Moves, rng: np.random.Generator) -> np.ndarray:
+        """Measured changes along the true moves: von Mises noise, an outlier (uniform) with ``outlier_weight``."""
         noise = np.degrees(rng.vonmises(0.0, self.kappa, len(moves)))
-        return _wrap_deg(moves.heading_change_deg + noise)
+        out = _wrap_deg(moves.heading_change_deg + noise)
+        if self.outlier_weight > 0:
+            wild = rng.random(len(moves)) < self.outlier_weight
+            out = np.where(wild, rng.uniform(-180.0, 180.0, len(moves)), out)
+        return out
 
     def __repr__(self) -> str:
-        return f"HeadingChangeModel(sigma_deg={self.sigma_deg:g})"
+        extra = f", outlier_weight={self.outlier_weight:g}" if self.outlier_weight else ""
+        return f"HeadingChangeModel(sigma_deg={self.sigma_deg:g}{extra})"

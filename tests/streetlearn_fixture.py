@@ -8,8 +8,9 @@ import numpy as np
 import scipy.io
 
 
-def routes_struct(yaw: np.ndarray, neighbors: list[list[int]], extra: dict[str, np.ndarray] | None = None) -> np.ndarray:
-    """A 1×N MATLAB struct array like the benchmark's ``routes`` (neighbours 1-based)."""
+def routes_struct(yaw: np.ndarray, neighbors: list[list[int]], extra: dict[str, np.ndarray] | None = None,
+                  oidx_offset: int = 0) -> np.ndarray:
+    """A 1×N MATLAB struct array like the benchmark's ``routes`` (neighbours 1-based; panorama ids from the offset)."""
     extra = extra or {}
     names = ["gsv_yaw", "neighbor", "bearing", "oidx", *extra]
     n = len(yaw)
@@ -19,7 +20,7 @@ def routes_struct(yaw: np.ndarray, neighbors: list[list[int]], extra: dict[str, 
         arr[0, i]["gsv_yaw"] = np.array([[float(yaw[i])]])
         arr[0, i]["neighbor"] = nb
         arr[0, i]["bearing"] = np.zeros_like(nb)
-        arr[0, i]["oidx"] = np.array([[float(i)]])
+        arr[0, i]["oidx"] = np.array([[float(i + oidx_offset)]])
         for k, v in extra.items():
             arr[0, i][k] = np.atleast_2d(np.asarray(v[i], dtype=np.float64))
     return arr
@@ -27,12 +28,12 @@ def routes_struct(yaw: np.ndarray, neighbors: list[list[int]], extra: dict[str, 
 
 def write_area(folder: Path, yaw: np.ndarray, neighbors: list[list[int]], bsd: np.ndarray, cnn: np.ndarray,
                routes: np.ndarray, latlon: np.ndarray | None = None, net: str = "resnet18",
-               threshold: int = 30) -> Path:
+               threshold: int = 30, oidx_offset: int = 0) -> Path:
     """Write graph.mat, bsd_<net>.mat, test_routes_500.mat, test_turns_500_<t>.mat (and coords.csv)."""
     folder.mkdir(parents=True, exist_ok=True)
-    scipy.io.savemat(folder / "graph.mat", {"routes": routes_struct(yaw, neighbors)})
+    scipy.io.savemat(folder / "graph.mat", {"routes": routes_struct(yaw, neighbors, oidx_offset=oidx_offset)})
     extra = {"BSDs": bsd, "CNNs": cnn, "dist_f": np.full(len(yaw), 12.5), "dist_b": np.full(len(yaw), 40.0)}
-    scipy.io.savemat(folder / f"bsd_{net}.mat", {"routes": routes_struct(yaw, neighbors, extra)})
+    scipy.io.savemat(folder / f"bsd_{net}.mat", {"routes": routes_struct(yaw, neighbors, extra, oidx_offset)})
     scipy.io.savemat(folder / "test_routes_500.mat", {"test_route": (np.asarray(routes) + 1).astype(np.float64)})
     h = np.asarray(yaw, dtype=float)[np.asarray(routes)]
     d = h[:, 1:] - h[:, :-1]
