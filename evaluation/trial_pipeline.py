@@ -96,12 +96,12 @@ class TrialDesign:
     q: float = 0.75
     temperature: float = 1.0
     uninformative: float = 0.0
-    junction_area_m: float = 6.0
+    junction_area_m: float = 3.0
     jump_probability: float = 1e-3
     odometry_sigma_rel: float = 0.15
     odometry_sigma_min_m: float = 2.0
     turn_eps: float = 0.15
-    heading_change_outlier: float = 0.0
+    heading_change_outlier: float = 0.05
     mode_radius_m: float = 10.0
 
     def check(self) -> None:
@@ -139,7 +139,7 @@ class TrialDesign:
 
 #: the design chosen on the development area (unionsquare5k inside the midtown extract, bits calibrated on
 #: wallstreet5k) by evaluation.studies.trial_design; see docs/trials.md
-CHOSEN = TrialDesign(junction_area_m=3.0)
+CHOSEN = TrialDesign()
 CHOSEN_ON = ("unionsquare5k routes inside manhattan_midtown_chelsea, bits calibrated on wallstreet5k "
              "(python -m evaluation.studies.trial_design; docs/trials.md)")
 #: the trial as it ran before the design study (q = 0.75, turns only at road nodes, eps 0.05)
