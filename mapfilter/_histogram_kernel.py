@@ -106,6 +106,33 @@ def _lik(lik, loc, j, identity, log_lik, hi):
     return lik[i]
 
 
+@njit(cache=True, inline="always")
+def _pull(j, src, pred_indptr, pred_src, w_pull, has_cond, cond_pull, cond_tab, cond_limit, pull_has_ev, ev_tab,
+          ev_pull):
+    """The mass pulled into filter state ``j`` from its predecessors: prior weight × transition evidence ×
+    conditional weight (the pull rows sorted by conditional code, so the loop stops at the first beyond the
+    limit)."""
+    acc = 0.0
+    if has_cond:
+        for t in range(pred_indptr[j], pred_indptr[j + 1]):
+            cc = cond_pull[t]
+            if cc > cond_limit:
+                break
+            sc = src[pred_src[t]]
+            if sc != 0.0:
+                w = w_pull[t]
+                if pull_has_ev:
+                    w *= ev_tab[ev_pull[t]]
+                acc += sc * (w * cond_tab[cc])
+    elif pull_has_ev:
+        for t in range(pred_indptr[j], pred_indptr[j + 1]):
+            acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
+    else:
+        for t in range(pred_indptr[j], pred_indptr[j + 1]):
+            acc += src[pred_src[t]] * w_pull[t]
+    return acc
+
+
 @njit(cache=True)
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
@@ -305,24 +332,8 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         if jump > 0.0 or (materialise and bg > 0.0):
             # the jump needs the moved mass first: predict, then update in a second pass
             for j in range(s_count):
-                acc = 0.0
-                if has_cond:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        cc = cond_pull[t]
-                        if cc > cond_limit:
-                            break
-                        sc = src[pred_src[t]]
-                        if sc != 0.0:
-                            w = w_pull[t]
-                            if pull_has_ev:
-                                w *= ev_tab[ev_pull[t]]
-                            acc += sc * (w * cond_tab[cc])
-                elif pull_has_ev:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
-                else:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
+                acc = _pull(j, src, pred_indptr, pred_src, w_pull, has_cond, cond_pull, cond_tab, cond_limit,
+                            pull_has_ev, ev_tab, ev_pull)
                 acc *= f
                 nb[j] = acc
                 moved += acc
@@ -385,24 +396,8 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         else:
             # no jump, no background to write: predict and update in one pass
             for j in range(s_count):
-                acc = 0.0
-                if has_cond:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        cc = cond_pull[t]
-                        if cc > cond_limit:
-                            break
-                        sc = src[pred_src[t]]
-                        if sc != 0.0:
-                            w = w_pull[t]
-                            if pull_has_ev:
-                                w *= ev_tab[ev_pull[t]]
-                            acc += sc * (w * cond_tab[cc])
-                elif pull_has_ev:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
-                else:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
+                acc = _pull(j, src, pred_indptr, pred_src, w_pull, has_cond, cond_pull, cond_tab, cond_limit,
+                            pull_has_ev, ev_tab, ev_pull)
                 v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
                 nb[j] = v
                 kept += v

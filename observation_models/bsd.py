@@ -30,21 +30,26 @@ from observation_models.base import ObservationModel
 
 
 class _BitTableModel(ObservationModel):
-    """Shared machinery: a per-state, per-bit probability ``p1[s, k] = P(observed bit k = 1 | state s)``."""
+    """Shared machinery: a tabulated model of the 16 bit patterns, by default from a per-state, per-bit
+    probability ``p1[s, k] = P(observed bit k = 1 | state s)`` (bits independent given the state)."""
 
     consumes = "bsd bits (4,) 0/1, order [front junction, right gap, back junction, left gap]"
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def _log_table(self, graph: LocationGraph) -> np.ndarray:
+        """(N, 16) log-likelihood table, computed (``table`` caches it)."""
+        p1 = np.clip(self.p_one(graph), 1e-12, 1 - 1e-12)
+        lp1, lp0 = np.log(p1), np.log1p(-p1)
+        return lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
+
     def table(self, graph: LocationGraph) -> np.ndarray:
         """(N, 16) log-likelihood of each of the 16 outcomes (code = Σ bit_k 2^k) at each state."""
         cached = getattr(self, "_cache", None)
         if cached is not None and cached[0] is graph:  # graphs are immutable: one table per graph
             return cached[1]
-        p1 = np.clip(self.p_one(graph), 1e-12, 1 - 1e-12)
-        lp1, lp0 = np.log(p1), np.log1p(-p1)
-        table = lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
+        table = self._log_table(graph)
         table.flags.writeable = False
         self._cache = (graph, table)
         return table
@@ -309,7 +314,7 @@ def accuracy_scale(p_one: np.ndarray, map_bits: np.ndarray, q: float) -> np.ndar
     return np.minimum((q - 0.5) / (acc - 0.5), room)
 
 
-class JointBSDModel(ObservationModel):
+class JointBSDModel(_BitTableModel):
     """``P(observed pattern | map pattern)``: a 16 × 16 confusion of the four bits together.
 
     Where :class:`ConfusionBSDModel` treats the bits of one panorama as
@@ -329,8 +334,6 @@ class JointBSDModel(ObservationModel):
     >>> round(float(m.confusion[1, 1]), 3)  # 3 of 3 seen right, plus one pseudo-count in each of 16 cells
     0.211
     """
-
-    consumes = _BitTableModel.consumes
 
     def __init__(self, confusion: np.ndarray, label: str = "") -> None:
         c = np.asarray(confusion, dtype=np.float64)
@@ -378,30 +381,9 @@ class JointBSDModel(ObservationModel):
         return JointBSDModel(keep * self.confusion + (1.0 - keep) / 16.0,
                              label=f"shrunk to mean accuracy {q:g} (weight {keep:.3f} on the fit)")
 
-    def table(self, graph: LocationGraph) -> np.ndarray:
-        """(N, 16) log-likelihood of each outcome at each state."""
-        if self._cache is not None and self._cache[0] is graph:
-            return self._cache[1]
+    def _log_table(self, graph: LocationGraph) -> np.ndarray:
         with np.errstate(divide="ignore"):
-            t = np.log(self.confusion)[bsd_codes(graph.bsd, "map bits")]
-        t.flags.writeable = False
-        self._cache = (graph, t)
-        return t
-
-    def encode(self, observations: np.ndarray) -> np.ndarray:
-        return bsd_codes(observations)
-
-    def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
-        obs = check_bsd(observation)
-        if obs.ndim != 1:
-            raise DataError(f"BSD observation: expected shape (4,), got {obs.shape}")
-        return self.table(graph)[:, int(self.encode(obs))]
-
-    def log_likelihood_many(self, observations: np.ndarray, graph: LocationGraph) -> np.ndarray:
-        return self.table(graph)[:, self.encode(observations)].T
-
-    def simulate(self, state: int, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
-        return self.simulate_many(np.array([state]), graph, rng)[0]
+            return np.log(self.confusion)[bsd_codes(graph.bsd, "map bits")]
 
     def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
         """Observed bits at ``states`` (any shape), each pattern drawn from its map pattern's row."""

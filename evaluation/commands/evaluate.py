@@ -112,7 +112,8 @@ def _run(args: argparse.Namespace, runner: Runner) -> int:
 def _print_summary(payload: dict) -> None:
     steps = [s for s in (5, 10, 20, 30, 40) if s <= len(payload["route_length"])]
     print(f"{payload['dataset']} · {payload['observations']} · {payload['method']} · turns {payload['turns']} · "
-          f"{payload['n_routes']} routes · {payload['seconds']:.2f} s ({payload['seconds_per_route'] * 1e3:.1f} ms/route)")
+          f"{payload['n_routes']} routes · {payload['seconds']:.2f} s "
+          f"({payload['seconds_per_route'] * 1e3:.1f} ms/route)")
     print("route length       " + " ".join(f"{s:>6d}" for s in steps))
     for key, label in (("top1", "top-1 current (%) "), ("top1_last5", "top-1 last-5 (%)  "),
                        ("published_top1_last5", "published (%)     ")):

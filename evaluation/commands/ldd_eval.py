@@ -70,7 +70,8 @@ def run(args: argparse.Namespace) -> int:
                              args.weights, args.device, args.edge_model, args.ldd_rule)
         report["filter"] = res
         print(f"histogram filter + LDDModel ({res['method']}, T={res['temperature']:.3g}): top-1 "
-              + ", ".join(f"{L} fr {100 * v:.1f} %" for L, v in zip(res["frames"], res["top1"]) if L in (1, 2, 5, 10, 20))
+              + ", ".join(f"{L} fr {100 * v:.1f} %" for L, v in zip(res["frames"], res["top1"])
+                          if L in (1, 2, 5, 10, 20))
               + f"; single image {100 * res['single_image']:.1f} %")
         plot_filter(res, f"{report['dataset']}: {res['method']} in the histogram filter", args.filter_plot)
     for path in write_outputs(report, sims, args.json, args.plot):

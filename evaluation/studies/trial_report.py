@@ -91,6 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--dev", nargs=2, required=True, metavar=("DATASET", "OSM"), help="the development area")
     p.add_argument("--test", nargs=2, required=True, metavar=("DATASET", "OSM"), help="the test area")
     p.add_argument("--particles", type=int, default=20_000)
+    p.add_argument("--only", choices=("dev", "test"), default=None,
+                   help="run one area's rows only (two processes can then share the cores)")
     p.add_argument("--skip-all-routes", action="store_true", help="leave out the all-routes run of the test area")
     p.add_argument("--cache-dir", default=None)
     p.add_argument("--json", required=True)
@@ -99,10 +101,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     cache = args.cache_dir or default_cache_dir()
     try:
         dev, test = tuple(args.dev), tuple(args.test)
-        rows = run_area("development", dev[0], dev[1], test, None, ROWS,
-                        args.particles, cache, True)
-        rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
-        if not args.skip_all_routes:
+        rows = []
+        if args.only != "test":
+            rows += run_area("development", dev[0], dev[1], test, None, ROWS, args.particles, cache, True)
+        if args.only != "dev":
+            rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
+        if args.only != "dev" and not args.skip_all_routes:
             rows += run_area("test, all", test[0], test[1], dev, None, ROWS[:1], args.particles, cache, True)
     except DataError as exc:
         import sys
