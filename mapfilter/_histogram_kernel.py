@@ -107,6 +107,16 @@ def _lik(lik, loc, j, identity, log_lik, hi):
 
 
 @njit(cache=True, inline="always")
+def _push(nb, nact, n_new, j, v):
+    """Add ``v`` to state ``j`` of the new belief, listing ``j`` on the new active set at its first mass."""
+    if nb[j] == 0.0:
+        nact[n_new] = j
+        n_new += 1
+    nb[j] += v
+    return n_new
+
+
+@njit(cache=True, inline="always")
 def _pull(j, src, pred_indptr, pred_src, w_pull, has_cond, cond_pull, cond_tab, cond_limit, pull_has_ev, ev_tab,
           ev_pull):
     """The mass pulled into filter state ``j`` from its predecessors: prior weight × transition evidence ×
@@ -251,31 +261,19 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                         w *= ev_tab[ev_fwd[t]]
                     v = f * (w * cond_tab[cc])
                     if v > 0.0:
-                        j = fwd_dst[t]
-                        if nb[j] == 0.0:
-                            nact[n_new] = j
-                            n_new += 1
-                        nb[j] += v
+                        n_new = _push(nb, nact, n_new, fwd_dst[t], v)
                         moved += v
             elif has_ev:
                 for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
                     v = f * (w_fwd[t] * ev_tab[ev_fwd[t]])
                     if v > 0.0:
-                        j = fwd_dst[t]
-                        if nb[j] == 0.0:
-                            nact[n_new] = j
-                            n_new += 1
-                        nb[j] += v
+                        n_new = _push(nb, nact, n_new, fwd_dst[t], v)
                         moved += v
             else:
                 for t in range(fwd_indptr[s], fwd_indptr[s + 1]):
                     v = f * w_fwd[t]
                     if v > 0.0:
-                        j = fwd_dst[t]
-                        if nb[j] == 0.0:
-                            nact[n_new] = j
-                            n_new += 1
-                        nb[j] += v
+                        n_new = _push(nb, nact, n_new, fwd_dst[t], v)
                         moved += v
         moved *= post
         a, c = 1.0, bg
@@ -370,7 +368,8 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                         best, best_v = j, v
                     n_big += v > thr_run * best_v
         elif not (has_cond or pull_has_ev or log_lik):
-            # the common case written plainly (a sparse map, turn codes folded into the weights): one pass
+            # the common case written plainly (a sparse map, turn codes folded into the weights): one pass, the
+            # identity chain apart (a select per state costs ~10 % of the benchmark's uniform step)
             if identity:
                 for j in range(s_count):
                     acc = 0.0

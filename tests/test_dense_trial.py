@@ -6,15 +6,15 @@ import json
 
 import numpy as np
 import pytest
+from _trial_sequences import virtual_sequences
 
 from evaluation.simulate import dense_walks
-from evaluation.trial import TrialSequence, haversine_m, localise_sequence, score
+from evaluation.trial import haversine_m, localise_sequence, score
 from mapfilter import HistogramFilter, NumpyHistogramFilter, ParticleFilter
 from mapfilter.odometry import OdometryMotion
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
 from maps.synthetic import synthetic_city
-from observation_models.base import Moves
 from observation_models.bsd import BSDModel
 from observation_models.odometry import OdometryModel
 from observation_models.turns import TurnModel
@@ -143,23 +143,11 @@ def test_haversine():
     assert haversine_m(np.array([51.5, 0.0]), np.array([51.5, 0.0])) == 0.0
 
 
-def _virtual_sequences(graph: LocationGraph, n: int, length: int, rng: np.random.Generator) -> list[TrialSequence]:
-    """Dense virtual users observed through the models (bits at 0.9, 5 % odometry, exact lr turns)."""
-    bits, odo, turns = BSDModel(0.9), OdometryModel(0.05, 0.0), TurnModel("lr", 0.0, 60.0)
-    out = []
-    for walk in dense_walks(graph, n, length, rng):
-        moves = Moves(graph, walk["states"][:-1], walk["states"][1:], walk["steps_m"])
-        out.append(TrialSequence(truth_latlon=walk["latlon"], observations=[bits.simulate_many(walk["states"], graph, rng)],
-                                 between=[odo.simulate(moves, rng), turns.simulate(moves, rng)],
-                                 travelled_m=np.concatenate([[0.0], np.cumsum(walk["steps_m"])])))
-    return out
-
-
 @pytest.mark.parametrize("method", ["bayes", "particle"])
 def test_dense_filters_localise_simulated_panoramas_within_5m(dense_city, method):
     """The whole pipeline on the synthetic city with positions between map locations."""
     rng = np.random.default_rng(1)
-    seqs = _virtual_sequences(dense_city, 12, 30, rng)
+    seqs = virtual_sequences(dense_city, 12, 30, rng)
     # observations fall between map locations
     d_truth = [np.min(haversine_m(s.truth_latlon[5], dense_city.latlon)) for s in seqs]
     assert np.median(d_truth) > 0.05
@@ -190,8 +178,9 @@ def test_dense_filter_rejects_bad_measurements(dense_city):
 
 
 def test_trial_cli_bad_input(tmp_path, capsys):
-    from evaluation.cli import main
     from streetlearn_fixture import write_area
+
+    from evaluation.cli import main
 
     n = 10
     folder = write_area(tmp_path / "nocoords", np.zeros(n), [[(i + 1) % n] for i in range(n)],

@@ -9,17 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _trial_sequences import virtual_sequences
 
 from evaluation.cli import main
 from evaluation.evaluate import simulated_task_on_graph
 from evaluation.experiments.runner import Runner
 from evaluation.fanout import chunk_slices, localise_all, run_method, task_chunk
 from evaluation.methods import get_method
-from evaluation.simulate import dense_walks
-from evaluation.trial import TrialSequence, localise_sequence
+from evaluation.trial import localise_sequence
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from maps.synthetic import synthetic_city
-from observation_models.base import Moves
 from observation_models.bsd import BSDModel
 from observation_models.odometry import OdometryModel
 from observation_models.turns import TurnModel
@@ -67,21 +66,10 @@ def test_evaluate_with_a_scheduler_matches_the_local_run(tmp_path: Path, cluster
     assert dask["reinitialised_steps"] == local["reinitialised_steps"]
 
 
-def _sequences(graph, n, length, rng):
-    bits, odo, turns = BSDModel(0.9), OdometryModel(0.05, 0.0), TurnModel("lr", 0.0, 60.0)
-    out = []
-    for walk in dense_walks(graph, n, length, rng):
-        moves = Moves(graph, walk["states"][:-1], walk["states"][1:], walk["steps_m"])
-        out.append(TrialSequence(truth_latlon=walk["latlon"], observations=[bits.simulate_many(walk["states"], graph, rng)],
-                                 between=[odo.simulate(moves, rng), turns.simulate(moves, rng)],
-                                 travelled_m=np.concatenate([[0.0], np.cumsum(walk["steps_m"])])))
-    return out
-
-
 @pytest.mark.parametrize("method", ["bayes", "particle"])
 def test_trial_routes_on_a_cluster_equal_the_local_runs(method, cluster):
     g = synthetic_city(seed=2, spacing=2.0)
-    seqs = _sequences(g, 6, 12, np.random.default_rng(0))
+    seqs = virtual_sequences(g, 6, 12, np.random.default_rng(0))
     motion = OdometryMotion(max_distance_m=30.0, jump_probability=1e-3)
     trans = [OdometryModel(0.15, 2.0), TurnModel("lr", 0.05, 60.0)]
     filt = (HistogramFilter(g, BSDModel(0.9), trans, motion) if method == "bayes"

@@ -296,7 +296,8 @@ def test_trial_fallback_leakage_and_bad_design_flags(trial_city, tmp_path, capsy
                        "--json", str(bad))) == 2
     assert "leaks" in capsys.readouterr().err
     for flag, value in (("--junction-area", "-1"), ("--temperature", "0"), ("--uninformative", "1"),
-                        ("--turn-eps", "nan"), ("--q", "1.2")):
+                        ("--turn-eps", "nan"), ("--q", "1.2"), ("--compass", "0"), ("--compass", "nan"),
+                        ("--heading-change", "-1"), ("--jump", "1")):
         assert main(_trial(trial_city, flag, value, "--json", str(bad))) == 2
         assert flag in capsys.readouterr().err
     assert not bad.exists()
