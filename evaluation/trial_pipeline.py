@@ -49,6 +49,7 @@ from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea, shares_panoramas
 from observation_models.base import ObservationModel, Tempered
+from observation_models.bit_errors import BitErrorRunModel, pair_codes
 from observation_models.bsd import BSDModel, ConfusionBSDModel, JointBSDModel, RawConfusionBSDModel
 from observation_models.example_compass import Compass
 from observation_models.fused import MixtureModel
@@ -97,6 +98,9 @@ class TrialDesign:
         Weight of the uniform component of the filter's heading-change model (a change the map does not explain).
     mode_radius_m
         The estimate: the posterior mean of the states within this radius of the most probable one.
+    error_runs
+        Add :class:`observation_models.bit_errors.BitErrorRunModel` (fitted on the calibration area): the
+        bits' errors as a per-bit Markov chain, a correction per move to the independent bits' model.
     """
 
     bits: str = "joint-scaled"
@@ -110,6 +114,7 @@ class TrialDesign:
     turn_eps: float = 0.15
     heading_change_outlier: float = 0.05
     mode_radius_m: float = 10.0
+    error_runs: bool = False
 
     def check(self) -> None:
         """Raise :class:`DataError` (naming the flag) on a value the filter cannot use."""
@@ -214,6 +219,8 @@ class Calibration:
     graph: LocationGraph
     states: np.ndarray
     observed: np.ndarray
+    pair_states: np.ndarray | None = None
+    pair_observed: np.ndarray | None = None
 
     @property
     def map_bits(self) -> np.ndarray:
@@ -309,8 +316,14 @@ def calibration_area(dataset: str | Path, osm: str | Path, setup: TrialSetup, ca
     other_dense = map_around(other.latlon, osm, calib_setup, cache_dir, progress)
     match = matched_states(other, other_dense)
     ok = match >= 0
+    observed = other.observations(setup.observations).query
+    # consecutive panoramas of the published routes, both matched: the bits' error runs
+    routes = other.test_routes
+    a, b = routes[:, :-1].ravel(), routes[:, 1:].ravel()
+    both = ok[a] & ok[b]
     return Calibration(area=other.name, osm=str(osm), graph=other_dense.graph, states=match[ok],
-                       observed=other.observations(setup.observations).query[ok])
+                       observed=observed[ok], pair_states=np.stack([match[a[both]], match[b[both]]], axis=1),
+                       pair_observed=np.stack([observed[a[both]], observed[b[both]]], axis=1))
 
 
 def bits_model(design: TrialDesign, calibration: Calibration | None) -> tuple[ObservationModel, dict[str, Any]]:
@@ -382,6 +395,14 @@ def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup
     if setup.heading_change_deg:
         between.append(HeadingChangeModel(setup.heading_change_deg, design.heading_change_outlier))
     between += list(setup.user_transition_models)
+    if design.error_runs:
+        if calibration is None or calibration.pair_states is None:
+            record["error_runs"] = "FALLBACK: no calibration area to fit the error runs on; not modelled"
+        else:
+            runs = BitErrorRunModel.fit(calibration.graph.bsd[calibration.pair_states], calibration.pair_observed)
+            between.append(runs)
+            record["error_runs"] = {"model": repr(runs), "fitted_on": calibration.area,
+                                    "pairs": int(len(calibration.pair_states))}
     # the reach from the filter's own odometry model (not the simulated sensor's noise, which it cannot know)
     motion = OdometryMotion(max_distance_m=odometry_reach(sequences, between[0], setup.spacing),
                             jump_probability=design.jump_probability, junction_area_m=design.junction_area_m)
@@ -425,6 +446,14 @@ def recovery(errors_m: np.ndarray, lost_m: float = 25.0, found_m: float = 5.0, h
     return {"lost": lost, "recovered": recovered}
 
 
+def with_error_runs(sequences: Sequence[TrialSequence], models: Mapping[str, Any]) -> list[TrialSequence]:
+    """The sequences, with the pair of consecutive observed bit patterns appended to their measurements when the
+    filter models the bits' error runs (``models`` from :func:`build_filter`)."""
+    if not isinstance(models["bits"].get("error_runs"), dict):
+        return list(sequences)
+    return [dataclasses.replace(s, between=[*s.between, pair_codes(s.observations[0])]) for s in sequences]
+
+
 def localise_routes(filt: Any, sequences: Sequence[TrialSequence], graph: LocationGraph, setup: TrialSetup,
                     design: TrialDesign, n_transitions: int, smooth: bool = True, runner: Any = None,
                     keep_top: int = 0, keep_index: int = 0, progress: bool = True,
@@ -466,7 +495,7 @@ def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "
     t_start = time.perf_counter()
     setup = inputs.setup
     filt, models = make_filter(inputs, design, method, particles, seed)
-    seqs = inputs.routes.sequences
+    seqs = with_error_runs(inputs.routes.sequences, models)
     n_trans = len(inputs.simulated_transitions) - len(setup.user_transition_models)
     runs, filtering, smoothing = localise_routes(filt, seqs, inputs.dense.graph, setup, design, n_trans, smooth,
                                                  runner, keep_top, keep_index, progress, f"trial ({method})")

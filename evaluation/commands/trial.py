@@ -51,6 +51,7 @@ from evaluation.trial_pipeline import (
     prepare,
     recovery,
     run_trial,
+    with_error_runs,
 )
 from evaluation.trial_plots import plot_trial
 from maps.atomic import write_json
@@ -117,6 +118,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--heading-change-outlier", type=_unit, default=d.heading_change_outlier, metavar="W",
                    help="weight of the uniform component of the filter's heading-change model "
                         f"(default {d.heading_change_outlier:g})")
+    p.add_argument("--error-runs", action=argparse.BooleanOptionalAction, default=d.error_runs,
+                   help="model the bits' errors as a per-bit Markov chain fitted on --calibrate-on "
+                        f"(default {'on' if d.error_runs else 'off'})")
     p.add_argument("--mode-radius", type=non_negative_float, default=d.mode_radius_m, metavar="M",
                    help=f"the estimate: mean of the best mode within this radius (default {d.mode_radius_m:g} m)")
     p.add_argument("--two-way", action="store_true", help="let every road be travelled both ways")
@@ -153,7 +157,7 @@ def design_from_args(args: argparse.Namespace) -> TrialDesign:
                          junction_area_m=args.junction_area, jump_probability=args.jump,
                          odometry_sigma_rel=args.filter_odometry[0], odometry_sigma_min_m=args.filter_odometry[1],
                          turn_eps=args.turn_eps, heading_change_outlier=args.heading_change_outlier,
-                         mode_radius_m=args.mode_radius)
+                         mode_radius_m=args.mode_radius, error_runs=args.error_runs)
     design.check()
     return design
 
@@ -252,6 +256,7 @@ def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDe
     filt, models = build_filter(dense.graph, sequences, setup, design, calibration, other, args.method,
                                 args.particles, setup.seed)
     n_trans = len(sequences[0].between) if sequences else 0
+    sequences = with_error_runs(sequences, models)
     runs, filtering, smoothing = localise_routes(filt, sequences, dense.graph, setup, design, n_trans,
                                                  not args.no_smoothing, runner, keep, args.html_route,
                                                  not args.quiet, f"trial ({args.method})")
@@ -320,6 +325,8 @@ def _print(p: dict) -> None:
     bits = p["bits_model"]
     if bits["fallback"]:
         print(f"FALLBACK: {bits['fallback']}")
+    if isinstance(bits.get("error_runs"), str):
+        print(bits["error_runs"])
     where = f" fitted on {bits['fitted_on']['area']}" if bits["fitted_on"] else ""
     print(f"bits model: {bits['repr']}{where}; map: {p['map_definition']['options']}"
           f"{' two-way' if p['map_definition']['two_way'] else ''}; motion: {p['filter']['motion']}")

@@ -8,7 +8,8 @@ what that choice is worth there:
 
 1. the bits' observation model (q = 0.75, per-bit / raw-conditioned / joint
    confusion, each as fitted or scaled to the thesis' mean accuracy 0.75,
-   tempered, with an uninformative off-map component);
+   tempered, with an uninformative off-map component, with the errors' runs
+   modelled as a per-bit Markov chain);
 2. motion: junction areas (turns anywhere inside a junction), two-way travel,
    the jump probability, the filter's odometry and turn errors, the lr threshold;
 3. re-localisation: the jump component, counted as routes that lost a held
@@ -85,6 +86,7 @@ def variants(size: str = "full") -> list[Variant]:
           for b in ("q", "confusion", "confusion-scaled", "raw", "raw-scaled", "joint")],
         Variant("bits tempered 0.7", "bits", {"temperature": 0.7}),
         Variant("bits + uninformative 0.05 (off-map)", "bits", {"uninformative": 0.05}),
+        Variant("bits + error runs (per-bit Markov chain of the errors)", "bits", {"error_runs": True}),
         # 2. motion
         *[Variant(f"junction area {r:g} m", "motion", {"junction_area_m": r})
           for r in (0.0, 2.0, 3.0, 4.0, 6.0, 10.0) if r != CHOSEN.junction_area_m],
