@@ -48,8 +48,17 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from evaluation.trial_data import default_cache_dir
-from evaluation.trial_pipeline import (BEFORE, CHOSEN, TrialDesign, TrialInputs, TrialSetup, headline, prepare,
-                                       run_trial, standard_error_pct)
+from evaluation.trial_pipeline import (
+    BEFORE,
+    CHOSEN,
+    TrialDesign,
+    TrialInputs,
+    TrialSetup,
+    headline,
+    prepare,
+    run_trial,
+    standard_error_pct,
+)
 from maps.atomic import write_json
 from maps.errors import DataError
 
