@@ -483,6 +483,42 @@ def localise_routes(filt: Any, sequences: Sequence[TrialSequence], graph: Locati
     return runs, filtering, smoothing
 
 
+def score_runs(runs: Sequence[TrialRun], sequences: Sequence[TrialSequence], smoothed: bool
+               ) -> tuple[dict[str, Any], np.ndarray, np.ndarray, np.ndarray | None]:
+    """(the payload's scores with ``recovery``, errors (R, L) m, distance travelled, the smoothed estimate's errors
+    or None) of runs against their sequences' truth."""
+    scores = score(runs, sequences)
+    errors, travelled = scores.pop("errors_m"), scores.pop("travelled_m")
+    scores.pop("localised_at_m")
+    scores["recovery"] = recovery(errors)
+    smoothed_errors = (score_estimates([r.smoothed_latlon for r in runs], sequences).errors_m if smoothed else None)
+    return scores, errors, travelled, smoothed_errors
+
+
+def filter_record(setup: TrialSetup, design: TrialDesign, models: Mapping[str, Any], dense: DenseMap,
+                  runs: Sequence[TrialRun], filtering_s: float, smoothing_s: float, smoothed: bool) -> dict[str, Any]:
+    """The payload's record of what ran: turns, the bits' calibration, the design, the map, the filter, times."""
+    bits = models["bits"]
+    return {
+        "turns": setup.turns, "turn_threshold_deg": setup.threshold,
+        "calibration": bits["fallback"] or (f"{design.bits} fitted on {bits['fitted_on']['area']}"
+                                            if bits["fitted_on"] else f"q={design.q:g} for every bit"),
+        "design": design.as_dict(),
+        "design_chosen_on": CHOSEN_ON if design == CHOSEN else
+        f"user-modified: differs from the chosen design in {design.changes_from(CHOSEN)}",
+        "bits_model": bits, "map_definition": setup.map_definition(),
+        "filter": {k: models[k] for k in ("observation_models", "transition_models", "motion")},
+        "map": {"n_states": dense.graph.n_states, "n_edges": dense.graph.n_edges,
+                "cache": None if dense.cache_file is None else str(dense.cache_file),
+                "seconds_to_build": round(dense.seconds_to_build, 2)},
+        "reinitialised": int(sum(r.reinitialised for r in runs)),
+        "seconds_filtering": round(filtering_s, 2), "seconds_per_route": round(filtering_s / max(len(runs), 1), 4),
+        "seconds_smoothing": round(smoothing_s, 2),
+        "smoother": ("fixed-lag metric smoother (gtsam), causal estimate; on while the best mode holds >= 50 %"
+                     if smoothed else None),
+    }
+
+
 def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "bayes", particles: int = 20_000,
               seed: int = 0, smooth: bool = True, progress: bool = True, runner: Any = None, keep_top: int = 0,
               keep_index: int = 0) -> TrialResult:
@@ -499,26 +535,14 @@ def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "
     n_trans = len(inputs.simulated_transitions) - len(setup.user_transition_models)
     runs, filtering, smoothing = localise_routes(filt, seqs, inputs.dense.graph, setup, design, n_trans, smooth,
                                                  runner, keep_top, keep_index, progress, f"trial ({method})")
-    scores = score(runs, seqs)
-    errors, travelled = scores.pop("errors_m"), scores.pop("travelled_m")
-    scores.pop("localised_at_m")
-    smoothed_errors = (score_estimates([r.smoothed_latlon for r in runs], seqs).errors_m if smooth else None)
+    scores, errors, travelled, smoothed_errors = score_runs(runs, seqs, smooth)
     routes = inputs.routes
     bits = models["bits"]
     payload: dict[str, Any] = {
         "dataset": inputs.area.name, "osm": str(inputs.osm), "method": method, "spacing_m": setup.spacing,
-        "n_routes": len(seqs), **scores,
-        "recovery": recovery(errors),
-        "turns": setup.turns, "turn_threshold_deg": setup.threshold, "observations": setup.observations,
-        "odometry_noise": setup.odometry_noise,
-        "calibration": bits["fallback"] or (f"{design.bits} fitted on {bits['fitted_on']['area']}"
-                                            if bits["fitted_on"] else f"q={design.q:g} for every bit"),
-        "tpr": bits.get("tpr"), "tnr": bits.get("tnr"),
-        "design": design.as_dict(),
-        "design_chosen_on": CHOSEN_ON if design == CHOSEN else
-        f"user-modified: differs from the chosen design in {design.changes_from(CHOSEN)}",
-        "bits_model": bits,
-        "map_definition": setup.map_definition(),
+        "n_routes": len(seqs), **scores, "observations": setup.observations,
+        "odometry_noise": setup.odometry_noise, "tpr": bits.get("tpr"), "tnr": bits.get("tnr"),
+        **filter_record(setup, design, models, inputs.dense, runs, filtering, smoothing, smooth),
         "oracle_bits": ({"on": True, "note": "ORACLE: the CNN bits are replaced by our map's bits at each panorama's "
                                              "matched dense state; an upper bound, not a result",
                          "panoramas_without_match_kept_cnn_bits": inputs.oracle_unmatched}
@@ -527,18 +551,9 @@ def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "
                               setup.heading_change_deg, "note": "simulated from the panoramas' headings, not measured",
                               "observation_models": [repr(m) for m in inputs.simulated_observations],
                               "transition_models": [repr(m) for m in inputs.simulated_transitions]},
-        "filter": {k: models[k] for k in ("observation_models", "transition_models", "motion")},
         "routes_skipped_outside_extract": routes.skipped_outside,
         "panoramas_far_from_road": {"threshold_m": 15.0, "count": routes.off_road_panoramas,
                                     "of": routes.n_panoramas, "max_m": round(routes.max_off_road_m, 1)},
-        "map": {"n_states": inputs.dense.graph.n_states, "n_edges": inputs.dense.graph.n_edges,
-                "cache": None if inputs.dense.cache_file is None else str(inputs.dense.cache_file),
-                "seconds_to_build": round(inputs.dense.seconds_to_build, 2)},
-        "reinitialised": int(sum(r.reinitialised for r in runs)),
-        "seconds_filtering": round(filtering, 2), "seconds_per_route": round(filtering / len(runs), 4),
-        "seconds_smoothing": round(smoothing, 2),
-        "smoother": ("fixed-lag metric smoother (gtsam), causal estimate; on while the best mode holds >= 50 %"
-                     if smooth else None),
         "seconds_run": round(time.perf_counter() - t_start, 2),
     }
     return TrialResult(payload=payload, runs=runs, errors_m=errors, travelled_m=travelled,
@@ -575,6 +590,7 @@ __all__: Sequence[str] = (
     "build_filter",
     "calibration_area",
     "check_calibration_area",
+    "filter_record",
     "headline",
     "localise_routes",
     "make_filter",
@@ -582,5 +598,6 @@ __all__: Sequence[str] = (
     "prepare",
     "recovery",
     "run_trial",
+    "score_runs",
     "standard_error_pct",
 )

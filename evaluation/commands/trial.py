@@ -35,22 +35,22 @@ from evaluation.arguments import (
 )
 from evaluation.commands.map_options import add_map_definition_arguments, map_definition
 from evaluation.model_specs import load_models
-from evaluation.trial import format_scores, score, score_estimates
+from evaluation.trial import format_scores
 from evaluation.trial_data import CALIBRATED_MAP_OPTIONS, default_cache_dir
 from evaluation.trial_pipeline import (
     BITS_MODELS,
     CHOSEN,
-    CHOSEN_ON,
     METHODS,
     TrialDesign,
     TrialSetup,
     build_filter,
     calibration_area,
+    filter_record,
     localise_routes,
     map_around,
     prepare,
-    recovery,
     run_trial,
+    score_runs,
     with_error_runs,
 )
 from evaluation.trial_plots import plot_trial
@@ -190,6 +190,7 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     design = design_from_args(args)
     setup = setup_from_args(args)
+    _check_source_flags(args, setup)
     runner = Runner(scheduler=args.scheduler)  # an unreachable scheduler is refused before the map is built
     cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
     calibrate_on = tuple(args.calibrate_on) if args.calibrate_on else None  # checked for leakage even when unused
@@ -198,9 +199,6 @@ def run(args: argparse.Namespace) -> int:
     keep = 300 if (args.html or args.geojson) else 0
     with runner:
         if args.dataset:
-            if args.bsd_model or args.distance_from_gps is not None:
-                flag = "--bsd-model" if args.bsd_model else "--distance-from-gps"
-                raise DataError(f"{flag}: only with --sequence (a dataset has its bits and distances)")
             inputs = prepare(setup, args.dataset, args.osm, calibrate_on, cache, progress=not args.quiet)
             if args.html_route >= len(inputs.routes.sequences):
                 n = len(inputs.routes.sequences)
@@ -222,12 +220,13 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDesign, calibrate_on: Any,
-                    cache: Path, runner: Any, keep: int) -> tuple[dict[str, Any], list, Any, list, tuple]:
-    """The user's recorded routes: bits (or views through --bsd-model), heading and distance columns."""
-    from evaluation.recorded import RecordedSensors, recorded_extent, recorded_to_trial
-    from evaluation.sequence_files import read_sequences
-
+def _check_source_flags(args: argparse.Namespace, setup: TrialSetup) -> None:
+    """Refuse the flags that only one input kind (--dataset or --sequence) can use."""
+    if args.dataset:
+        if args.bsd_model or args.distance_from_gps is not None:
+            flag = "--bsd-model" if args.bsd_model else "--distance-from-gps"
+            raise DataError(f"{flag}: only with --sequence (a dataset has its bits and distances)")
+        return
     if setup.user_observation_models or setup.user_transition_models:
         raise DataError("--sensor / --between-sensor: simulated sensors need a --dataset (a recording has only "
                         "what was recorded)")
@@ -237,6 +236,14 @@ def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDe
         raise DataError("--oracle-bits: only with --dataset (the oracle needs the panoramas' true positions)")
     if args.routes is not None:
         raise DataError("--routes: only with --dataset (give the --sequence files to run)")
+
+
+def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDesign, calibrate_on: Any,
+                    cache: Path, runner: Any, keep: int) -> tuple[dict[str, Any], list, Any, list, tuple]:
+    """The user's recorded routes: bits (or views through --bsd-model), heading and distance columns."""
+    from evaluation.recorded import RecordedSensors, recorded_extent, recorded_to_trial
+    from evaluation.sequence_files import read_sequences
+
     recs = read_sequences(args.sequence)
     sensors = RecordedSensors(setup.turns, setup.threshold, compass=bool(setup.compass_deg),
                               heading_change=bool(setup.heading_change_deg),
@@ -260,44 +267,25 @@ def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDe
     runs, filtering, smoothing = localise_routes(filt, sequences, dense.graph, setup, design, n_trans,
                                                  not args.no_smoothing, runner, keep, args.html_route,
                                                  not args.quiet, f"trial ({args.method})")
-    bits = models["bits"]
     payload: dict[str, Any] = {"dataset": f"{len(recs)} recorded route(s)", "osm": str(args.osm),
                                "method": args.method, "spacing_m": setup.spacing, "n_routes": len(sequences)}
     arrays: tuple = (None, None, None)
     if bool(np.isfinite(np.concatenate([s.truth_latlon for s in sequences])).all()):
-        scores = score(runs, sequences)
-        errors, travelled = scores.pop("errors_m"), scores.pop("travelled_m")
-        scores.pop("localised_at_m")
-        smoothed = (score_estimates([r.smoothed_latlon for r in runs], sequences).errors_m
-                    if not args.no_smoothing else None)
+        scores, errors, travelled, smoothed = score_runs(runs, sequences, not args.no_smoothing)
         payload.update(scores)
-        payload["recovery"] = recovery(errors)
         arrays = (errors, travelled, smoothed)
     else:
         payload["scored"] = "no: some sequence has no ground truth (lat/lon)"
         payload["estimates_latlon"] = [np.round(r.estimate_latlon, 7).tolist() for r in runs]
     payload.update({
-        "turns": setup.turns, "turn_threshold_deg": setup.threshold, "observations": "recorded bits",
-        "calibration": bits["fallback"] or (f"{design.bits} fitted on {bits['fitted_on']['area']}"
-                                            if bits["fitted_on"] else f"q={design.q:g} for every bit"),
-        "design": design.as_dict(),
-        "design_chosen_on": CHOSEN_ON if design == CHOSEN else
-        f"user-modified: differs from the chosen design in {design.changes_from(CHOSEN)}",
-        "bits_model": bits, "map_definition": setup.map_definition(), "oracle_bits": {"on": False},
+        "observations": "recorded bits",
+        **filter_record(setup, design, models, dense, runs, filtering, smoothing, not args.no_smoothing),
+        "oracle_bits": {"on": False},
         "sensors": {"compass": "the recorded heading column" if setup.compass_deg else None,
                     "heading_change": "the change of the recorded heading between rows" if setup.heading_change_deg
                     else None, "odometry": "the recorded distance column" if args.distance_from_gps is None
                     else "distance column, or GPS fixes where it is missing", "derived": notes},
         "sequence_files": [str(p) for p in args.sequence],
-        "filter": {k: models[k] for k in ("observation_models", "transition_models", "motion")},
-        "map": {"n_states": dense.graph.n_states, "n_edges": dense.graph.n_edges,
-                "cache": None if dense.cache_file is None else str(dense.cache_file),
-                "seconds_to_build": round(dense.seconds_to_build, 2)},
-        "reinitialised": int(sum(r.reinitialised for r in runs)),
-        "seconds_filtering": round(filtering, 2), "seconds_per_route": round(filtering / max(len(runs), 1), 4),
-        "seconds_smoothing": round(smoothing, 2),
-        "smoother": None if args.no_smoothing else
-        "fixed-lag metric smoother (gtsam), causal estimate; on while the best mode holds >= 50 %",
     })
     return payload, runs, dense, sequences, arrays
 
