@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from maps.descriptors import bsd_codes
+from maps.descriptors import PATTERN_BITS, bsd_codes
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
 
-_BITS = ((np.arange(16)[:, None] >> np.arange(4)) & 1).astype(np.int64)  # (16, 4) bits of each code
+_BITS = PATTERN_BITS.astype(np.int64)  # (16, 4) bits of each code
 
 
 def pair_codes(observed_bits: np.ndarray) -> np.ndarray:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from maps.descriptors import bsd_codes
+from maps.descriptors import PATTERN_BITS, bsd_codes
 from maps.errors import DataError
 from maps.synthetic import synthetic_city
 from observation_models.base import Moves
@@ -24,7 +24,7 @@ def test_fit_recovers_the_chain_from_its_own_simulation():
     moves = _moves(g, 4000)
     rng = np.random.default_rng(0)
     codes = np.concatenate([truth.simulate(moves, rng) for _ in range(15)])
-    observed = np.stack([(codes[:, None] // 16 >> np.arange(4)) & 1, (codes[:, None] % 16 >> np.arange(4)) & 1], axis=1)
+    observed = np.stack([PATTERN_BITS[codes // 16], PATTERN_BITS[codes % 16]], axis=1)
     maps = np.tile(np.stack([g.bsd[moves.src], g.bsd[moves.dst]], axis=1), (15, 1, 1))
     fitted = BitErrorRunModel.fit(maps, observed)
     assert np.allclose(fitted.p_after_error, truth.p_after_error, atol=0.03)
