@@ -281,7 +281,7 @@ def prepare(setup: TrialSetup, dataset: str | Path, osm: str | Path,
     routes = streetlearn_sequences(area, setup.observations, dense, sim_obs, sim_between,
                                    np.random.default_rng(setup.seed), setup.n_routes, bits=bits)
     calibration = (None if calibrate_on is None
-                   else calibration_area(calibrate_on[0], calibrate_on[1], setup, cache_dir, progress, test=area))
+                   else calibration_area(calibrate_on[0], calibrate_on[1], setup, cache_dir, progress))  # checked above
     return TrialInputs(setup=setup, area=area, osm=Path(osm), dense=dense, routes=routes,
                        simulated_observations=sim_obs, simulated_transitions=sim_between, calibration=calibration,
                        oracle_unmatched=unmatched)
