@@ -5,7 +5,7 @@ Each type is a callable ``text -> value`` that raises
 ``type=`` of an argparse option, argparse prints
 ``mapfilter <command>: error: argument --alpha: expected a number in [0.5, 1], got '2'``
 and exits with code 2 before the command starts. The same callables parse the
-``--option KEY=VALUE`` values of methods (:func:`evaluation.methods.parse_method_options`).
+``--option KEY=VALUE`` values of methods (:func:`evaluation.routes.methods.parse_method_options`).
 
 Path types mark their value for the output plan (:mod:`evaluation.outputs`):
 ``existing_file`` / ``existing_dir`` are inputs (outputs may not overwrite them),

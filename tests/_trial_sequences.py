@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from evaluation.dense.trial import TrialSequence
 from evaluation.simulate import dense_walks
-from evaluation.trial import TrialSequence
 from maps.location_graph import LocationGraph
 from observation_models.base import Moves
 from observation_models.bsd import BSDModel

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluation.viewer import TrialView, top_k_points
+from evaluation.dense.viewer import TrialView, top_k_points
 from maps.location_graph import LocationGraph
 
 

@@ -7,10 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _osm_city import write_city
+from conftest import shared_path
+from streetlearn_fixture import write_area
 
 from evaluation.studies import bit_scores as bs
-from evaluation.studies.bit_agreement import (OLD, MapCandidate, candidate_grid, choose, load_area, main,
-                                              run_study)
+from evaluation.studies.bit_agreement import OLD, MapCandidate, candidate_grid, choose, load_area, main, run_study
 from evaluation.studies.junction_gaps import main as gaps_main
 from maps.bsd import compute_bsd
 from maps.errors import DataError
@@ -18,10 +20,6 @@ from maps.location_graph import LocationGraph, csr_from_lists
 from maps.osm import read_osm
 from maps.sampling import sample_locations
 from observation_models.bsd import RawConfusionBSDModel
-
-from _osm_city import write_city
-from conftest import shared_path
-from streetlearn_fixture import write_area
 
 
 # ------------------------------------------------------------------------- scores

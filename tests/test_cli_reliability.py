@@ -21,12 +21,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from streetlearn_fixture import write_area
+from test_maps_osm import _extract
 
 from evaluation.cli import failure_line, main
 from maps.location_graph import LocationGraph
 from maps.synthetic import synthetic_city
-from streetlearn_fixture import write_area
-from test_maps_osm import _extract
 
 REPO = Path(__file__).resolve().parents[1]
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0

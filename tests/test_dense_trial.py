@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from _trial_sequences import virtual_sequences
 
+from evaluation.dense.trial import haversine_m, localise_sequence, score
 from evaluation.simulate import dense_walks
-from evaluation.trial import haversine_m, localise_sequence, score
 from mapfilter import HistogramFilter, NumpyHistogramFilter, ParticleFilter
 from mapfilter.odometry import OdometryMotion
 from maps.errors import DataError
@@ -216,7 +216,7 @@ def test_dense_experiment_end_to_end(tmp_path):
 def test_recorded_sequences_score_as_the_dataset(streetlearn_dir, osm_dir, tmp_path):
     """Issue 12: the StreetLearn routes converted to sequence files give identical scores through trial --sequence."""
     from evaluation.cli import main
-    from evaluation.sequence_files import streetlearn_to_sequences
+    from evaluation.dense.sequence_files import streetlearn_to_sequences
     from maps.streetlearn import StreetLearnArea
 
     area = StreetLearnArea(streetlearn_dir / "wallstreet5k")

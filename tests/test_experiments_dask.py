@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from evaluation.cli import main
-from evaluation.experiments.runner import Runner
+from evaluation.parallel import Runner
 from maps.errors import DataError
 from maps.synthetic import synthetic_city
 

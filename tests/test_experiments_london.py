@@ -6,9 +6,9 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import shared_path
 
 from evaluation.cli import main
-from conftest import shared_path
 
 pytestmark = pytest.mark.slow
 

@@ -12,11 +12,11 @@ import pytest
 from _trial_sequences import virtual_sequences
 
 from evaluation.cli import main
-from evaluation.evaluate import simulated_task_on_graph
-from evaluation.experiments.runner import Runner
-from evaluation.fanout import chunk_slices, localise_all, run_method, task_chunk
-from evaluation.methods import get_method
-from evaluation.trial import localise_sequence
+from evaluation.dense.trial import localise_all, localise_sequence
+from evaluation.parallel import Runner, chunk_slices
+from evaluation.routes.evaluate import simulated_task_on_graph
+from evaluation.routes.fanout import run_method, task_chunk
+from evaluation.routes.methods import get_method
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from maps.synthetic import synthetic_city
 from observation_models.bsd import BSDModel

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _filter_graphs import Flat, random_graph, random_walk
+
 from mapfilter import HistogramFilter, NoUTurn, NumpyHistogramFilter
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists

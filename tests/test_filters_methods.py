@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.evaluate import evaluate_task, simulated_task_on_graph
-from evaluation.methods import available_methods, get_method
+from evaluation.routes.evaluate import evaluate_task, simulated_task_on_graph
+from evaluation.routes.methods import available_methods, get_method
 from maps.errors import DataError
 from observation_models import BSDModel, MixtureModel
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _filter_graphs import random_graph, random_walk
+
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from mapfilter.motion import edge_moves
 from mapfilter.resampling import SCHEMES, resample_indices

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.evaluate import dataset_task, evaluate_task
-from evaluation.filter_methods import task_calibration, task_model
+from evaluation.routes.evaluate import dataset_task, evaluate_task
+from evaluation.routes.filter_methods import task_calibration, task_model
 from mapfilter import HammingRouteMatcher, NoUTurn, ViterbiMatcher
 from maps.errors import DataError
 from observation_models import TurnModel

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _filter_graphs import random_graph, random_walk
+
 from mapfilter import HammingRouteMatcher, NoUTurn, ViterbiMatcher
 from maps.errors import DataError
 from maps.turns import route_turns

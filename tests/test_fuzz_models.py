@@ -20,12 +20,12 @@ import pytest
 hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+from test_fuzz_readers import PROFILES, expect_data_error_or, run_profile  # noqa: E402
 
 from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter, ViterbiMatcher  # noqa: E402
 from maps.errors import DataError  # noqa: E402
 from maps.location_graph import LocationGraph, csr_from_lists  # noqa: E402
 from observation_models.base import ObservationModel, TransitionModel  # noqa: E402
-from test_fuzz_readers import PROFILES, expect_data_error_or, run_profile  # noqa: E402
 
 N = 12
 
@@ -130,6 +130,7 @@ def test_transition_outputs_through_the_filters(profile: str) -> None:
 @pytest.mark.parametrize("profile", PROFILES)
 def test_odometry_measurements_through_a_dense_filter(profile: str) -> None:
     from _filter_graphs import Flat
+
     from observation_models.odometry import OdometryModel
 
     @given(st.lists(st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=3), st.none()),
@@ -148,7 +149,7 @@ ROW = {"time": 0.0, "front": 1, "right": 0, "back": 1, "left": 0, "heading_deg":
 
 @pytest.mark.parametrize("profile", PROFILES)
 def test_sequence_files(profile: str, tmp_path_factory: Any) -> None:
-    from evaluation.sequence_files import read_sequence
+    from evaluation.dense.sequence_files import read_sequence
 
     folder: Path = tmp_path_factory.mktemp("seqfuzz")
 

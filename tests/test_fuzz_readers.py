@@ -31,12 +31,12 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import given, reject, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from hypothesis.extra import numpy as hnp  # noqa: E402
+from streetlearn_fixture import write_area  # noqa: E402
+from test_maps_osm import _extract  # noqa: E402
 
 from maps.errors import DataError  # noqa: E402
 from maps.location_graph import LocationGraph  # noqa: E402
 from maps.streetlearn import StreetLearnArea  # noqa: E402
-from streetlearn_fixture import write_area  # noqa: E402
-from test_maps_osm import _extract  # noqa: E402
 
 PROFILES = [pytest.param("fast", id="fast"), pytest.param("long", id="long", marks=pytest.mark.slow)]
 
@@ -442,7 +442,7 @@ def test_osm_xml_with_odd_values(osm_files: dict[str, bytes], profile: str, engi
 # ----------------------------------------------------------------------------- --option
 @pytest.mark.parametrize("profile", PROFILES)
 def test_option_parsing(profile: str) -> None:
-    from evaluation.methods import METHOD_OPTIONS, available_methods, parse_method_options
+    from evaluation.routes.methods import METHOD_OPTIONS, available_methods, parse_method_options
 
     names = available_methods()
     keys = sorted({k for spec in METHOD_OPTIONS.values() if spec for k in spec}) + ["frob", "", " particles"]
@@ -471,7 +471,7 @@ def test_option_parsing(profile: str) -> None:
 
 
 def test_option_errors_name_the_option_and_the_known_keys() -> None:
-    from evaluation.methods import parse_method_options
+    from evaluation.routes.methods import parse_method_options
 
     with pytest.raises(DataError, match=r"--option db_length=abc: expected an integer in \[1, 16\], got 'abc'"):
         parse_method_options(["db_length=abc"], ["thesis"])
@@ -488,7 +488,7 @@ def test_option_errors_name_the_option_and_the_known_keys() -> None:
 
 def test_every_method_declares_its_options() -> None:
     """Undeclared methods accept any --option key (a typo passes silently): every method must declare its keys."""
-    from evaluation.methods import METHOD_OPTIONS, available_methods
+    from evaluation.routes.methods import METHOD_OPTIONS, available_methods
 
     undeclared = [m for m in available_methods() if METHOD_OPTIONS.get(m) is None]
     assert undeclared == []

@@ -10,8 +10,7 @@ import pytest
 
 from maps.basemap import Basemap, graph_polylines
 from maps.errors import DataError
-from maps.geojson import (bsd_pattern, map_collection, polygon, state_features, track_collection,
-                          write_geojson)
+from maps.geojson import bsd_pattern, map_collection, polygon, state_features, track_collection, write_geojson
 from maps.synthetic import CityParams, synthetic_buildings, synthetic_city, synthetic_roads
 
 

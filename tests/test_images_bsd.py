@@ -12,8 +12,14 @@ import torch
 
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
-from observation_models.images.bsd_cnn import (augment, classification_metrics, fit_temperature, load_bsd_dataset,
-                                               load_bsd_model, train_bsd)
+from observation_models.images.bsd_cnn import (
+    augment,
+    classification_metrics,
+    fit_temperature,
+    load_bsd_dataset,
+    load_bsd_model,
+    train_bsd,
+)
 from observation_models.soft_bsd import SoftBSDModel
 
 

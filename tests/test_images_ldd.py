@@ -10,17 +10,29 @@ import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import shared_path
 
 from maps.errors import DataError
-from observation_models.images.backbones import AlexNetConv3, EfficientNetLite0, OnnxBackbone, TinyConvNet, load_backbone
+from observation_models.images.backbones import (
+    AlexNetConv3,
+    EfficientNetLite0,
+    OnnxBackbone,
+    TinyConvNet,
+    load_backbone,
+)
 from observation_models.images.baselines import CLM, CWI, GIST, DenseSIFT, clm_similarity
 from observation_models.images.ldd import LDD_25, LDDConfig, LDDExtractor, achlioptas_matrix
+from observation_models.images.proposals import (
+    EdgeBoxProposer,
+    boxes_in_sections,
+    check_image,
+    gradient_edges,
+    read_image,
+    section_bounds,
+    vanishing_point_x,
+)
 from observation_models.ldd_matching import LDDescriptor, PackedDescriptors, ldd_similarity, similarity_matrix
 from observation_models.ldd_model import LDDModel, fit_temperature
-from observation_models.images.proposals import (EdgeBoxProposer, boxes_in_sections, check_image, gradient_edges,
-                                          read_image, section_bounds, vanishing_point_x)
-
-from conftest import shared_path
 
 
 def scene(seed: int, w: int = 160, h: int = 120) -> np.ndarray:
@@ -314,7 +326,7 @@ def _write_pairs(root: Path, n: int = 4) -> None:
 
 
 def test_metrics_precision_and_pr_curve():
-    from evaluation.ldd_eval import pr_curve, precision_at_full_recall
+    from evaluation.ldd.place_recognition import pr_curve, precision_at_full_recall
 
     sim = np.array([[0.9, 0.1, 0.0], [0.5, 0.45, 0.0], [0.0, 0.2, 0.8]])
     gt = [frozenset([0]), frozenset([1]), frozenset([2])]
@@ -325,7 +337,8 @@ def test_metrics_precision_and_pr_curve():
 
 
 def test_ldd_eval_cli_end_to_end(tmp_path, monkeypatch):
-    from evaluation import cli, ldd_eval
+    from evaluation import cli
+    from evaluation.ldd import place_recognition as ldd_eval
 
     real_build = ldd_eval.build_methods
     monkeypatch.setattr(ldd_eval, "build_methods",  # a tiny backbone keeps the run fast
@@ -366,7 +379,7 @@ def test_ldd_eval_bad_input(tmp_path, capsys):
 # ------------------------------------------------------------------ real data
 @pytest.mark.slow
 def test_corridor_subset_ldd_beats_chance():
-    from evaluation.ldd_eval import load_pair_dataset
+    from evaluation.ldd.place_recognition import load_pair_dataset
 
     data = load_pair_dataset(shared_path("vpr", "vprbench_corridor"))
     assert len(data.queries) == 111 and data.ground_truth[0] == frozenset({0, 1, 2})

@@ -7,17 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _osm_city import write_city
 
 from evaluation.cli import main as cli_main
-from evaluation.trial_data import dense_map
+from evaluation.dense.inputs import dense_map
 from maps.bsd import compute_bsd
 from maps.build import build_location_graph
 from maps.errors import DataError
 from maps.location_graph import BACK_JUNCTION, FRONT_JUNCTION, RIGHT_GAP
 from maps.osm import read_osm
 from maps.roads import Buildings, RoadNetwork
-
-from _osm_city import write_city
 
 
 @pytest.fixture(scope="module")

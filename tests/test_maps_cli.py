@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import shared_path
+from test_maps_osm import _extract
+
 from evaluation.cli import main
 from maps.location_graph import LocationGraph
-from test_maps_osm import _extract
 
 
 @pytest.fixture()

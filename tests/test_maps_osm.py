@@ -7,11 +7,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import shared_path
 
 from maps.errors import DataError
 from maps.osm import parse_bbox, read_osm
-
-from conftest import shared_path
 
 LAT0, LON0 = 51.5, -0.1
 DLAT = 100.0 / 111_195.0  # ~100 m

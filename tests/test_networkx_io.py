@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _osm_extracts import DLAT, DLON, LAT0, LON0, crossing_xml
+from conftest import shared_path
 
 import maps
 from maps.build import build_location_graph
@@ -15,9 +17,6 @@ from maps.networkx_io import osm_map_from_osmnx, osm_to_xml
 from maps.osm import read_osm
 from maps.plot import pattern_histogram
 from maps.synthetic import synthetic_city
-
-from _osm_extracts import DLAT, DLON, LAT0, LON0, crossing_xml
-from conftest import shared_path
 
 ox = pytest.importorskip("osmnx")
 

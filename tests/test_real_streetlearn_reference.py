@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from evaluation.cli import main
-from evaluation.evaluate import dataset_task
-from evaluation.methods import get_method
-from evaluation.metrics import last_k_hits
+from evaluation.routes.evaluate import dataset_task
+from evaluation.routes.methods import get_method
+from evaluation.routes.metrics import last_k_hits
 from maps.streetlearn import StreetLearnArea
 
 pytestmark = pytest.mark.slow

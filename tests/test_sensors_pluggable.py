@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from evaluation.cli import main
-from evaluation.model_specs import load_model
+from evaluation.sensors import load_model
 from evaluation.simulate import virtual_users
 from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter
 from maps.errors import DataError

@@ -7,12 +7,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from evaluation.sequence_files import (RecordedSequence, read_sequence, read_sequences, streetlearn_to_sequences,
-                                       write_sequence)
-from maps.errors import DataError
-
 from conftest import shared_path
+
+from evaluation.dense.sequence_files import (
+    RecordedSequence,
+    read_sequence,
+    read_sequences,
+    streetlearn_to_sequences,
+    write_sequence,
+)
+from maps.errors import DataError
 
 GOOD_CSV = """time,front,right,back,left,heading_deg,distance_m,lat,lon
 0,1,0,0,1,90,,51.5,-0.1
@@ -194,7 +198,7 @@ def test_writer_refuses_misshaped(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_streetlearn_routes_convert(tmp_path: Path) -> None:
-    from evaluation.trial import haversine_m
+    from evaluation.dense.trial import haversine_m
     from maps.streetlearn import StreetLearnArea
 
     area = StreetLearnArea(shared_path("streetlearn", "unionsquare5k"))

@@ -7,8 +7,14 @@ import pytest
 from scipy.optimize import least_squares
 
 from evaluation.studies.smoother_lag import along_across, road_walk
-from mapfilter.smoothing import (FixedLagSmoother, LocalFrame, StepInput, compass_to_theta, smooth_track,
-                                 theta_to_compass)
+from mapfilter.smoothing import (
+    FixedLagSmoother,
+    LocalFrame,
+    StepInput,
+    compass_to_theta,
+    smooth_track,
+    theta_to_compass,
+)
 from maps.errors import DataError
 
 
@@ -240,7 +246,7 @@ def test_marginalising_smoother_keeps_the_current_pose_of_the_full_batch():
 
 # --------------------------------------------------------------- frame, bad input
 def test_local_frame_round_trip_and_accuracy():
-    from evaluation.trial import haversine_m
+    from evaluation.dense.trial import haversine_m
 
     frame = LocalFrame((40.71, -74.01))
     xy = np.array([[0.0, 0.0], [1500.0, -800.0], [-2000.0, 2000.0]])

@@ -7,11 +7,11 @@ import json
 import numpy as np
 import pytest
 import scipy.io
+from streetlearn_fixture import routes_struct, write_area
 
 from evaluation.cli import main
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
-from streetlearn_fixture import routes_struct, write_area
 
 
 def ring_area(tmp_path, n: int = 40, with_coords: bool = True):

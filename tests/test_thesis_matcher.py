@@ -5,11 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from evaluation.evaluate import simulated_task_on_graph
+from evaluation.routes.evaluate import simulated_task_on_graph
 from mapfilter.route_search import HammingRouteMatcher
+from mapfilter.thesis_matcher import ThesisMatcher, build_route_database, first_bootstrapped, route_overlap
 from maps.descriptors import pack_route
-from mapfilter.thesis_matcher import (ThesisMatcher, build_route_database, first_bootstrapped,
-                                      route_overlap)
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.synthetic import synthetic_city

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _filter_graphs import Flat
 
 from mapfilter import HistogramFilter
 from mapfilter.odometry import OdometryMotion, _reachable, junction_area_successors, junction_centres
@@ -15,12 +16,9 @@ from maps.descriptors import PATTERN_BITS, bsd_codes
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
 from maps.synthetic import synthetic_city
-from observation_models.bsd import (BSDModel, ConfusionBSDModel, JointBSDModel, RawConfusionBSDModel,
-                                    accuracy_scale)
+from observation_models.bsd import BSDModel, ConfusionBSDModel, JointBSDModel, RawConfusionBSDModel, accuracy_scale
 from observation_models.odometry import OdometryModel
 from observation_models.turns import TurnModel
-
-from _filter_graphs import Flat
 
 
 def pattern_graph() -> LocationGraph:
@@ -258,7 +256,7 @@ def _trial(city, *extra: str) -> list[str]:
 
 def test_trial_records_the_design_the_calibration_and_the_oracle(trial_city, tmp_path, capsys):
     from evaluation.cli import main
-    from evaluation.trial_pipeline import CHOSEN, CHOSEN_ON
+    from evaluation.dense.pipeline import CHOSEN, CHOSEN_ON
 
     out = tmp_path / "t.json"
     assert main(_trial(trial_city, "--calibrate-on", str(trial_city["calib"]), str(trial_city["osm"]),

@@ -1,4 +1,4 @@
-"""Trial scores (evaluation.trial): within 5/10/25 m, along/across-road error, localisation distance, smoothed."""
+"""Trial scores (evaluation.dense.trial): within 5/10/25 m, along/across-road error, localisation distance, smoothed."""
 
 from __future__ import annotations
 
@@ -8,8 +8,15 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from evaluation.trial import (TrialSequence, along_across_m, format_scores, haversine_m, score, score_estimates,
-                              travel_heading_deg)
+from evaluation.dense.trial import (
+    TrialSequence,
+    along_across_m,
+    format_scores,
+    haversine_m,
+    score,
+    score_estimates,
+    travel_heading_deg,
+)
 from maps.errors import DataError
 
 M_PER_DEG = 6_371_008.8 * np.pi / 180.0  # at the equator
@@ -151,7 +158,7 @@ def test_bad_estimates(two_routes):
 
 
 def test_plot_trial(tmp_path, two_routes):
-    from evaluation.trial_plots import plot_trial
+    from evaluation.dense.plots import plot_trial
 
     seqs, est = two_routes
     runs = [SimpleNamespace(estimate_latlon=e, smoothed_latlon=e) for e in est]

@@ -9,13 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _trial_views import localised_route
 
-from evaluation.viewer import TrialView, page_data, render_trial_html, top_k_points, write_trial_html
+from evaluation.dense.viewer import TrialView, page_data, render_trial_html, top_k_points, write_trial_html
 from maps.basemap import Basemap
 from maps.errors import DataError
 from maps.synthetic import CityParams, synthetic_buildings, synthetic_city, synthetic_roads
-
-from _trial_views import localised_route
 
 
 @pytest.fixture(scope="module")
@@ -203,7 +202,8 @@ def test_minimal_page_without_truth_or_posterior(tmp_path: Path, browser, city) 
 def test_real_map_page_is_small_and_loads(tmp_path: Path, browser) -> None:
     """A wallstreet5k test route (as a sequence file) over the lower-Manhattan OSM map, with 1,000-point posteriors."""
     from conftest import shared_path
-    from evaluation.sequence_files import read_sequence, streetlearn_to_sequences
+
+    from evaluation.dense.sequence_files import read_sequence, streetlearn_to_sequences
     from maps.osm import read_osm
     from maps.streetlearn import StreetLearnArea
 

@@ -38,7 +38,7 @@ def _filter(task: Any, threshold: float) -> tuple[Any, Any, Any]:
     import contextlib
     import io
 
-    from evaluation.filter_methods import _filter_inputs, _motion
+    from evaluation.routes.filter_methods import _filter_inputs, _motion
     from mapfilter import HistogramFilter
 
     with contextlib.redirect_stdout(io.StringIO()):  # the calibration line, once per filter
@@ -48,7 +48,7 @@ def _filter(task: Any, threshold: float) -> tuple[Any, Any, Any]:
 
 def area_rows(folder: str, thresholds: list[float], routes: int | None) -> list[dict[str, Any]]:
     """One row per threshold (the first: the exact filter) on one area."""
-    from evaluation.evaluate import dataset_task
+    from evaluation.routes.evaluate import dataset_task
 
     task, area = dataset_task(folder, "bsd:resnet18", "binary", routes, None, {})
     truth = task.routes

@@ -20,12 +20,12 @@ import time
 import numpy as np
 import torch
 
-from evaluation.ldd_eval import load_pair_dataset
+from evaluation.ldd.place_recognition import load_pair_dataset
 from maps.atomic import write_json
 from observation_models.images.backbones import load_backbone
 from observation_models.images.ldd import LDDConfig, LDDExtractor
-from observation_models.ldd_matching import PackedDescriptors, similarity_matrix
 from observation_models.images.proposals import read_image
+from observation_models.ldd_matching import PackedDescriptors, similarity_matrix
 
 TARGET_SPEEDUP = 2.0
 

@@ -2,7 +2,7 @@
 
 The stream is a StreetLearn area's test routes as a robot would send them
 (the real CNN bits, odometry with 10 % noise, the turn code), one JSON line
-per observation through :func:`evaluation.live.run_stream`, on the 2 m map
+per observation through :func:`evaluation.dense.live.run_stream`, on the 2 m map
 of the extract around the area (built or loaded from the trial's cache).
 Printed: median, 95th percentile and maximum latency per observation, for the
 histogram filter, and the time of the JSON decoding and encoding around it.
@@ -24,8 +24,8 @@ import numpy as np
 
 
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.live import LiveLocaliser, run_stream
-    from evaluation.trial_data import default_cache_dir, dense_map, streetlearn_sequences
+    from evaluation.dense.inputs import default_cache_dir, dense_map, streetlearn_sequences
+    from evaluation.dense.live import LiveLocaliser, run_stream
     from mapfilter import HistogramFilter, OdometryMotion
     from maps.streetlearn import StreetLearnArea
     from observation_models import ConfusionBSDModel, TurnModel

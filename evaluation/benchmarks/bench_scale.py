@@ -342,8 +342,8 @@ def _long_case(graph: Any, motion: str) -> dict[str, Any]:
 def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     """Build one map and time every method on it (called in a fresh subprocess per map)."""
     t0 = time.perf_counter()
-    import maps.build  # noqa: F401 - imports are not build time
     import mapfilter  # noqa: F401
+    import maps.build  # noqa: F401 - imports are not build time
 
     out: dict[str, Any] = {"spec": spec, "import_s": time.perf_counter() - t0, "peak_reset": reset_peak(),
                            "load_average_start": os.getloadavg()[0], "active_set": active_supported()}

@@ -25,8 +25,8 @@ SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 def main(argv: list[str] | None = None) -> int:
     """Write the page and the GeoJSON files into a temporary folder and print their sizes."""
-    from evaluation.sequence_files import read_sequence, streetlearn_to_sequences
-    from evaluation.viewer import TrialView, write_trial_html
+    from evaluation.dense.sequence_files import read_sequence, streetlearn_to_sequences
+    from evaluation.dense.viewer import TrialView, write_trial_html
     from maps.basemap import Basemap
     from maps.build import build_location_graph
     from maps.geojson import map_collection, track_collection, write_geojson

@@ -10,8 +10,8 @@ import numpy as np
 from evaluation.arguments import existing_file, output_figure, output_file, positive_float
 from evaluation.commands.map_options import add_map_definition_arguments, map_definition
 from maps.build import build_location_graph
-from maps.errors import DataError
 from maps.descriptors import pattern_labels
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.osm import parse_bbox, read_osm, read_place
 from maps.plot import pattern_histogram, plot_map

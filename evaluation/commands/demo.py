@@ -12,9 +12,9 @@ import argparse
 from pathlib import Path
 
 from evaluation.arguments import classifier_accuracy, int_in, output_dir, positive_int, seed
-from evaluation.evaluate import evaluate_task, simulated_task_on_graph
-from evaluation.methods import available_methods, method_names
-from evaluation.plots import plot_accuracy_curves
+from evaluation.routes.evaluate import evaluate_task, simulated_task_on_graph
+from evaluation.routes.methods import available_methods, method_names
+from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
 

@@ -5,12 +5,22 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evaluation.arguments import (classifier_accuracy, existing_dir, existing_file, float_in, int_in, output_figure,
-                                  output_file, positive_int, seed, turn_threshold)
-from evaluation.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
-from evaluation.experiments.runner import Runner
-from evaluation.methods import available_methods, method_name
-from evaluation.plots import plot_accuracy_curves
+from evaluation.arguments import (
+    classifier_accuracy,
+    existing_dir,
+    existing_file,
+    float_in,
+    int_in,
+    output_figure,
+    output_file,
+    positive_int,
+    seed,
+    turn_threshold,
+)
+from evaluation.parallel import Runner
+from evaluation.routes.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
+from evaluation.routes.methods import available_methods, method_name
+from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
 

@@ -6,7 +6,14 @@ import argparse
 from pathlib import Path
 
 from evaluation.arguments import cache_dir, existing_dir, existing_file, output_figure, output_file, positive_int
-from evaluation.ldd_eval import ALL_METHODS, DEFAULT_METHODS, run_ldd_eval, run_ldd_filter, table_3_1, write_outputs
+from evaluation.ldd.place_recognition import (
+    ALL_METHODS,
+    DEFAULT_METHODS,
+    run_ldd_eval,
+    run_ldd_filter,
+    table_3_1,
+    write_outputs,
+)
 from evaluation.outputs import declare_cache, declare_file
 from maps.errors import DataError
 
@@ -64,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     if args.filter_plot:
         if args.filter_frames < 1:
             raise DataError(f"--filter-frames {args.filter_frames}: expected a positive number of frames")
-        from evaluation.ldd_filter import plot_filter
+        from evaluation.ldd.sequence_filter import plot_filter
 
         res = run_ldd_filter(args.dataset, args.filter_method, args.filter_frames, cache, args.backbone,
                              args.weights, args.device, args.edge_model, args.ldd_rule)

@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import IO, Any
 
 from evaluation.arguments import existing_file, output_file, positive_float, positive_int, probability, seed
-from evaluation.live import LiveLocaliser, run_stream
-from evaluation.model_specs import load_models
+from evaluation.dense.live import LiveLocaliser, run_stream
+from evaluation.sensors import load_models
 from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -103,8 +103,8 @@ class RecordingLocaliser(LiveLocaliser):
 def _write_outputs(args: argparse.Namespace, live: RecordingLocaliser, graph: LocationGraph) -> None:
     import numpy as np
 
-    from evaluation.trial import TrialRun
-    from evaluation.trial_outputs import track_features, write_route_outputs
+    from evaluation.dense.trial import TrialRun
+    from evaluation.dense.views import track_features, write_route_outputs
     from maps.geojson import write_geojson
 
     recs = live.records

@@ -5,8 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evaluation.arguments import (existing_dir, existing_file, non_negative_int, open_probability, output_file,
-                                  positive_float, positive_int, seed)
+from evaluation.arguments import (
+    existing_dir,
+    existing_file,
+    non_negative_int,
+    open_probability,
+    output_file,
+    positive_float,
+    positive_int,
+    seed,
+)
 from maps.atomic import write_json
 from maps.errors import DataError
 
@@ -41,8 +49,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Train, print TPR/TNR/accuracy per classifier (Table 6.1 layout)."""
-    from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd  # torch: when it runs
     from observation_models.images.backbones import load_backbone
+    from observation_models.images.bsd_cnn import TASKS, load_bsd_dataset, train_bsd  # torch: when it runs
 
     if args.epochs < 1 or args.batch_size < 1 or args.patience < 1 or not 0 < args.val_fraction < 1:
         raise DataError("--epochs, --batch-size and --patience must be positive and --val-fraction in (0, 1)")

@@ -3,9 +3,9 @@
 Two inputs: a StreetLearn area (``--dataset``: the published test routes'
 real CNN bits, other sensors simulated at the panoramas' true poses), or a
 user's own recorded routes (``--sequence FILE``, repeatable: everything from
-the recording, :mod:`evaluation.recorded`). Both run the same filter design
-(:mod:`evaluation.trial_pipeline`; its defaults are
-:data:`~evaluation.trial_pipeline.CHOSEN`, chosen on another area than the
+the recording, :mod:`evaluation.dense.recorded`). Both run the same filter design
+(:mod:`evaluation.dense.pipeline`; its defaults are
+:data:`~evaluation.dense.pipeline.CHOSEN`, chosen on another area than the
 one reported) and give the same scores, JSON, plots, GeoJSON and viewer page.
 """
 
@@ -34,10 +34,8 @@ from evaluation.arguments import (
     turn_threshold,
 )
 from evaluation.commands.map_options import add_map_definition_arguments, map_definition
-from evaluation.model_specs import load_models
-from evaluation.trial import format_scores
-from evaluation.trial_data import CALIBRATED_MAP_OPTIONS, default_cache_dir
-from evaluation.trial_pipeline import (
+from evaluation.dense.inputs import CALIBRATED_MAP_OPTIONS, default_cache_dir
+from evaluation.dense.pipeline import (
     BITS_MODELS,
     CHOSEN,
     METHODS,
@@ -53,7 +51,9 @@ from evaluation.trial_pipeline import (
     score_runs,
     with_error_runs,
 )
-from evaluation.trial_plots import plot_trial
+from evaluation.dense.plots import plot_trial
+from evaluation.dense.trial import format_scores
+from evaluation.sensors import load_models
 from maps.atomic import write_json
 from maps.errors import DataError
 from maps.osm import parse_bbox
@@ -67,7 +67,7 @@ _unit = float_in(0.0, 1.0, hi_open=True, what="a value in [0, 1)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Arguments of ``mapfilter trial``; the filter's defaults are :data:`evaluation.trial_pipeline.CHOSEN`."""
+    """Arguments of ``mapfilter trial``; the filter's defaults are :data:`evaluation.dense.pipeline.CHOSEN`."""
     d = CHOSEN
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder (needs coords.csv)")
@@ -185,7 +185,7 @@ def setup_from_args(args: argparse.Namespace) -> TrialSetup:
 
 def run(args: argparse.Namespace) -> int:
     """Run the trial and write the JSON (and plot, GeoJSON, viewer page)."""
-    from evaluation.experiments.runner import Runner
+    from evaluation.parallel import Runner
 
     t_start = time.perf_counter()
     design = design_from_args(args)
@@ -241,8 +241,8 @@ def _check_source_flags(args: argparse.Namespace, setup: TrialSetup) -> None:
 def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDesign, calibrate_on: Any,
                     cache: Path, runner: Any, keep: int) -> tuple[dict[str, Any], list, Any, list, tuple]:
     """The user's recorded routes: bits (or views through --bsd-model), heading and distance columns."""
-    from evaluation.recorded import RecordedSensors, recorded_extent, recorded_to_trial
-    from evaluation.sequence_files import read_sequences
+    from evaluation.dense.recorded import RecordedSensors, recorded_extent, recorded_to_trial
+    from evaluation.dense.sequence_files import read_sequences
 
     recs = read_sequences(args.sequence)
     sensors = RecordedSensors(setup.turns, setup.threshold, compass=bool(setup.compass_deg),
@@ -291,7 +291,7 @@ def _recorded_trial(args: argparse.Namespace, setup: TrialSetup, design: TrialDe
 
 
 def _write_views(args: argparse.Namespace, dense: Any, runs: list, sequences: list, payload: dict) -> None:
-    from evaluation.trial_outputs import track_features, write_route_outputs
+    from evaluation.dense.views import track_features, write_route_outputs
     from maps.basemap import Basemap
     from maps.geojson import write_geojson
 

@@ -7,10 +7,17 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.arguments import (existing_dir, existing_file, non_negative_float, non_negative_int, output_figure,
-                                  output_file, positive_float)
+from evaluation.arguments import (
+    existing_dir,
+    existing_file,
+    non_negative_float,
+    non_negative_int,
+    output_figure,
+    output_file,
+    positive_float,
+)
 from evaluation.commands.map_options import add_map_definition_arguments, map_definition
-from evaluation.validate_bsd import validate_bsd
+from evaluation.routes.validate_bsd import validate_bsd
 from maps.atomic import write_json
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES

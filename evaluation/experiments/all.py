@@ -13,8 +13,15 @@ import time
 from pathlib import Path
 from typing import Any
 
-from evaluation.arguments import (classifier_accuracy, existing_dir, int_in, output_dir, positive_float, positive_int,
-                                  seed)
+from evaluation.arguments import (
+    classifier_accuracy,
+    existing_dir,
+    int_in,
+    output_dir,
+    positive_float,
+    positive_int,
+    seed,
+)
 from evaluation.experiments.runner import check_alpha
 from evaluation.outputs import declare_cache
 from maps.atomic import atomic_open

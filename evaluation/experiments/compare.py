@@ -23,7 +23,7 @@ from evaluation.experiments.runner import (
     sensor_specs,
     write_result,
 )
-from evaluation.methods import available_methods
+from evaluation.routes.methods import available_methods
 from maps.atomic import atomic_open, write_json
 
 NAME = "compare"

@@ -16,9 +16,18 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import (classifier_accuracy, existing_file, int_in, non_negative_float, output_dir,
-                                  positive_int, seed, turn_threshold)
-from evaluation.experiments.runner import Runner, check_alpha, write_result
+from evaluation.arguments import (
+    classifier_accuracy,
+    existing_file,
+    int_in,
+    non_negative_float,
+    output_dir,
+    positive_int,
+    seed,
+    turn_threshold,
+)
+from evaluation.experiments.runner import check_alpha, write_result
+from evaluation.parallel import Runner
 from maps.atomic import atomic_path
 from maps.errors import DataError
 
@@ -57,7 +66,7 @@ def _sensors(cfg: dict[str, Any]) -> tuple[list, list, list, list]:
     the filter models the bits with the same accuracy (clipped to 0.51–0.99),
     the odometry more tolerantly than it is simulated, turns with a 5 % error.
     """
-    from evaluation.model_specs import load_models
+    from evaluation.sensors import load_models
     from observation_models import BSDModel, TurnModel
     from observation_models.base import ObservationModel, TransitionModel
     from observation_models.odometry import OdometryModel
@@ -76,8 +85,8 @@ def _sensors(cfg: dict[str, Any]) -> tuple[list, list, list, list]:
 
 def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
     """The virtual users, regenerated from the seed (every method sees the same)."""
+    from evaluation.dense.trial import TrialSequence
     from evaluation.simulate import dense_walks
-    from evaluation.trial import TrialSequence
     from observation_models.base import Moves
 
     rng = np.random.default_rng(cfg["seed"])
@@ -97,7 +106,7 @@ def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
 
 def run_dense_method(map_path: str, method: str, cfg: dict[str, Any]) -> dict[str, Any]:
     """One method on the experiment's virtual users (regenerated from the seed: every method sees the same)."""
-    from evaluation.trial import localise_sequence, odometry_reach, score
+    from evaluation.dense.trial import localise_sequence, odometry_reach, score
     from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
     from maps.location_graph import LocationGraph
 

@@ -14,7 +14,6 @@ from typing import Any
 from evaluation.experiments.runner import (
     ALL_BITS,
     Condition,
-    Runner,
     add_common_arguments,
     check_alpha,
     check_common,
@@ -27,6 +26,7 @@ from evaluation.experiments.runner import (
     sensor_specs,
     write_result,
 )
+from evaluation.parallel import Runner
 
 NAME = "features"
 FIGURE = "5.16"

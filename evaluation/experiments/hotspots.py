@@ -19,7 +19,6 @@ import numpy as np
 from evaluation.arguments import non_negative_int, positive_float
 from evaluation.experiments.runner import (
     Condition,
-    Runner,
     add_common_arguments,
     cached_graph,
     check_common,
@@ -29,8 +28,9 @@ from evaluation.experiments.runner import (
     sensor_specs,
     write_result,
 )
-from evaluation.metrics import localisation, top1_current
-from evaluation.plots import plot_accuracy_curves
+from evaluation.parallel import Runner
+from evaluation.routes.metrics import localisation, top1_current
+from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import atomic_path, save_figure
 from maps.errors import DataError
 from maps.location_graph import LocationGraph

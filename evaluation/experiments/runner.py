@@ -16,19 +16,19 @@ import argparse
 import dataclasses
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from tqdm import tqdm
 
 from evaluation.arguments import classifier_accuracy, existing_file, int_in, output_dir, positive_int, seed
-from evaluation.evaluate import simulated_task_on_graph
-from evaluation.methods import EvaluationTask, get_method, parse_method_options
-from evaluation.metrics import localisation, top1_current
-from evaluation.plots import plot_accuracy_curves
+from evaluation.parallel import Runner
+from evaluation.routes.evaluate import simulated_task_on_graph
+from evaluation.routes.methods import EvaluationTask, get_method, parse_method_options
+from evaluation.routes.metrics import localisation, top1_current
+from evaluation.routes.plots import plot_accuracy_curves
 from evaluation.simulate import save_routes
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -148,120 +148,6 @@ def run_condition(map_path: str, cond: Condition) -> dict[str, Any]:
 
 
 # ------------------------------------------------------------------ fan-out
-def _init_worker() -> None:
-    # One numba thread per process: the processes are the parallelism.
-    import signal
-
-    import numba
-
-    numba.set_num_threads(1)
-    # Ctrl-C is the parent's to handle (it stops the pool); SIGTERM from it ends a worker at once
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-
-
-class Runner:
-    """Run jobs serially, on local processes, or on a Dask cluster.
-
-    Parameters
-    ----------
-    workers
-        Local processes (1 = in this process, which keeps per-method timings clean).
-    scheduler
-        Address of a ``dask.distributed`` scheduler (e.g. ``tcp://host:8786``), or a
-        ``distributed.Client``; overrides ``workers``.
-    """
-
-    def __init__(self, workers: int = 1, scheduler: Any = None, connect_timeout: float = 5.0) -> None:
-        if workers < 1:
-            raise DataError(f"--workers {workers}: expected >= 1")
-        self.workers = workers
-        self._client = None
-        self._own_client = False
-        if scheduler is not None:
-            if isinstance(scheduler, str):
-                try:
-                    from distributed import Client
-                except ImportError as exc:  # pragma: no cover - dependency of the project
-                    raise DataError("--scheduler needs dask.distributed (pip install 'dask[distributed]')") from exc
-                try:
-                    self._client = Client(scheduler, timeout=connect_timeout)
-                except (OSError, TimeoutError, ValueError) as exc:
-                    raise DataError(f"--scheduler {scheduler}: cannot reach the Dask scheduler ({exc})") from exc
-                self._own_client = True
-            else:
-                self._client = scheduler
-
-    @property
-    def distributed(self) -> bool:
-        """Whether jobs go to a Dask cluster."""
-        return self._client is not None
-
-    @property
-    def n_workers(self) -> int:
-        """How many jobs run at once: the cluster's worker threads, or the local processes."""
-        if self._client is not None:
-            return max(1, int(sum(self._client.nthreads().values())))
-        return self.workers
-
-    def share(self, obj: Any) -> Any:
-        """``obj`` for the jobs' arguments: sent once to every worker of a cluster (a future), else itself."""
-        if self._client is None:
-            return obj
-        return self._client.scatter(obj, broadcast=True, hash=False)
-
-    def close(self) -> None:
-        if self._client is not None and self._own_client:
-            self._client.close()
-
-    def __enter__(self) -> Runner:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def map(self, fn: Callable[..., Any], jobs: Sequence[tuple[Any, ...]], desc: str = "conditions") -> list[Any]:
-        """``[fn(*job) for job in jobs]``, in order, with a progress bar."""
-        results: list[Any] = [None] * len(jobs)
-        with tqdm(total=len(jobs), desc=desc, unit="job") as bar:
-            if self._client is not None:
-                from distributed import as_completed
-
-                futures = {self._client.submit(fn, *job, pure=False): i for i, job in enumerate(jobs)}
-                for fut in as_completed(list(futures)):
-                    results[futures[fut]] = fut.result()
-                    bar.update(1)
-            elif self.workers == 1 or len(jobs) == 1:
-                for i, job in enumerate(jobs):
-                    results[i] = fn(*job)
-                    bar.update(1)
-            else:
-                from concurrent.futures import ProcessPoolExecutor
-                from concurrent.futures import as_completed as cf_completed
-
-                pool = ProcessPoolExecutor(max_workers=min(self.workers, len(jobs)), initializer=_init_worker)
-                try:
-                    futs = {pool.submit(fn, *job): i for i, job in enumerate(jobs)}
-                    for fut in cf_completed(futs):
-                        results[futs[fut]] = fut.result()
-                        bar.update(1)
-                except BaseException:
-                    _stop_pool(pool)  # Ctrl-C or a failed job: do not wait for the remaining jobs
-                    raise
-                pool.shutdown()
-        return results
-
-
-def _stop_pool(pool: Any) -> None:
-    """Cancel the queued jobs of a ``ProcessPoolExecutor`` and end its workers now."""
-    processes = list(getattr(pool, "_processes", {}).values())  # private, but the only handle on the workers
-    pool.shutdown(wait=False, cancel_futures=True)
-    for proc in processes:
-        proc.terminate()
-    for proc in processes:
-        proc.join(timeout=5)
-
-
 def run_conditions(map_path: str | os.PathLike[str], conditions: Sequence[Condition], runner: Runner,
                    desc: str = "conditions") -> dict[str, dict[str, Any]]:
     """Run every condition on one map: label → curve."""
@@ -340,7 +226,7 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
 
 def method_options(args: argparse.Namespace, methods: Sequence[str]) -> tuple[tuple[str, Any], ...]:
     """``--option KEY=VALUE`` pairs, typed and checked against the options ``methods`` declare
-    (:func:`evaluation.methods.parse_method_options`), as a hashable tuple for :class:`Condition`."""
+    (:func:`evaluation.routes.methods.parse_method_options`), as a hashable tuple for :class:`Condition`."""
     return tuple(parse_method_options(getattr(args, "option", None) or [], methods).items())
 
 
@@ -358,7 +244,7 @@ def check_common(args: argparse.Namespace) -> None:
         raise DataError(f"--routes {args.routes}: expected >= 1")
     if args.length < 2:
         raise DataError(f"--length {args.length}: expected >= 2")
-    from evaluation.model_specs import load_models
+    from evaluation.sensors import load_models
     from observation_models.base import ObservationModel, TransitionModel
 
     specs = sensor_specs(args)  # every model resolves before anything is written

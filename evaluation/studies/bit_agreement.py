@@ -5,7 +5,7 @@ older map. This study builds the dense map of the *calibration* area under
 every candidate definition (:func:`candidate_grid`: road network, pedestrian
 ways, sidewalks, junction definition, junction radius, gap-ray length),
 matches each panorama to the nearest dense state heading its way
-(:func:`evaluation.trial_data.matched_states`) and scores how well the map
+(:func:`evaluation.dense.inputs.matched_states`) and scores how well the map
 bits explain the CNN bits. The choice is made by a criterion fixed before
 looking (:data:`CRITERION`), on the calibration area only; it is then applied
 unchanged to the *test* area, whose numbers are reported and never used.
@@ -42,9 +42,9 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from evaluation.dense.inputs import DenseMap, default_cache_dir, dense_map, matched_states
+from evaluation.routes.validate_bsd import validate_bsd
 from evaluation.studies import bit_scores as bs
-from evaluation.trial_data import DenseMap, default_cache_dir, dense_map, matched_states
-from evaluation.validate_bsd import validate_bsd
 from maps.atomic import write_json
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
@@ -64,7 +64,7 @@ Q_FIXED = 0.75
 # ------------------------------------------------------------------------ candidates
 @dataclass(frozen=True)
 class MapCandidate:
-    """One map definition: the keyword arguments of :func:`evaluation.trial_data.dense_map` it changes."""
+    """One map definition: the keyword arguments of :func:`evaluation.dense.inputs.dense_map` it changes."""
 
     network: str = "drive"
     extra_highways: tuple[str, ...] = ()
@@ -105,7 +105,7 @@ class MapCandidate:
         return out
 
     def dense_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`evaluation.trial_data.dense_map`."""
+        """Keyword arguments of :func:`evaluation.dense.inputs.dense_map`."""
         return {**self.road_options(), **self.build_options()}
 
     def as_dict(self) -> dict[str, Any]:

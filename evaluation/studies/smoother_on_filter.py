@@ -6,7 +6,7 @@ filter itself (the virtual users of ``mapfilter experiment dense``: bits at
 ``--accuracy``, lr turns, 10 % odometry, simulated through the models): the best mode's mean
 position and the heading of its head state, every step counted as dominant
 (the filter's run does not expose its mode probability yet), the measured
-odometry. Scored with :func:`evaluation.trial.score_estimates`: the filter's
+odometry. Scored with :func:`evaluation.dense.trial.score_estimates`: the filter's
 estimate, the smoothed estimate as it arrives (causal, comparable step for
 step) and each step's last refinement (delayed by up to ``lag`` observations).
 
@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.trial import TrialSequence, score_estimates
+from evaluation.dense.trial import TrialSequence, score_estimates
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.atomic import write_json
 
@@ -40,7 +40,7 @@ LAGS = (1, 5, 10, 20)
 
 def _filtered(graph: Any, seqs: list[TrialSequence], bits_model: Any, max_distance_m: float) -> list[Any]:
     """The histogram filter of ``mapfilter trial`` (odometry, lr turns, jump) over the sequences."""
-    from evaluation.trial import localise_sequence
+    from evaluation.dense.trial import localise_sequence
     from mapfilter import HistogramFilter, OdometryMotion
     from observation_models.odometry import OdometryModel
     from observation_models.turns import TurnModel
@@ -66,7 +66,7 @@ def filter_runs(accuracy: float, n_routes: int, seed: int) -> tuple[Any, list[Tr
 def trial_runs(dataset: str, osm: str, q: float, n_routes: int, seed: int) -> tuple[Any, list[TrialSequence],
                                                                                   list[Any]]:
     """A StreetLearn area's test routes on its dense OSM map, filtered as ``mapfilter trial`` does."""
-    from evaluation.trial_data import default_cache_dir, dense_map, streetlearn_sequences
+    from evaluation.dense.inputs import default_cache_dir, dense_map, streetlearn_sequences
     from maps.errors import DataError
     from maps.streetlearn import StreetLearnArea
     from observation_models.bsd import ConfusionBSDModel

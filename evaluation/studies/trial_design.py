@@ -3,7 +3,7 @@
 The development (calibration) area is unionsquare5k, the routes inside the
 midtown extract, its bits' models fitted on wallstreet5k; wallstreet5k (the
 test area) is never run here. Every variant changes **one** thing from the
-chosen design (:data:`evaluation.trial_pipeline.CHOSEN`), so each row says
+chosen design (:data:`evaluation.dense.pipeline.CHOSEN`), so each row says
 what that choice is worth there:
 
 1. the bits' observation model (q = 0.75, per-bit / raw-conditioned / joint
@@ -47,8 +47,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from evaluation.trial_data import default_cache_dir
-from evaluation.trial_pipeline import (
+from evaluation.dense.inputs import default_cache_dir
+from evaluation.dense.pipeline import (
     BEFORE,
     CHOSEN,
     TrialDesign,

@@ -37,9 +37,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.trial import TrialSequence
-from evaluation.trial_data import default_cache_dir, matched_states
-from evaluation.trial_pipeline import CHOSEN, TrialInputs, TrialSetup, headline, prepare, run_trial
+from evaluation.dense.inputs import default_cache_dir, matched_states
+from evaluation.dense.pipeline import CHOSEN, TrialInputs, TrialSetup, headline, prepare, run_trial
+from evaluation.dense.trial import TrialSequence
 from mapfilter import OdometryMotion
 from maps.atomic import write_json
 from maps.errors import DataError

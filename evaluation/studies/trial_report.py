@@ -13,7 +13,7 @@ Areas (each one's bits' model fitted on the *other*):
   (the chosen design, bayes), calibrated on unionsquare5k.
 
 Nothing here is fitted or chosen: every row runs
-:data:`evaluation.trial_pipeline.CHOSEN` (or the labelled variant) exactly as
+:data:`evaluation.dense.pipeline.CHOSEN` (or the labelled variant) exactly as
 ``mapfilter trial`` does.
 
 Run::
@@ -32,8 +32,8 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.trial_data import default_cache_dir
-from evaluation.trial_pipeline import BEFORE, CHOSEN, TrialDesign, TrialSetup, headline, prepare, run_trial
+from evaluation.dense.inputs import default_cache_dir
+from evaluation.dense.pipeline import BEFORE, CHOSEN, TrialDesign, TrialSetup, headline, prepare, run_trial
 from maps.atomic import atomic_open, write_json
 from maps.errors import DataError
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation._viewer_page import PAGE
+from evaluation.dense._viewer_page import PAGE
 from maps.atomic import atomic_open
 from maps.basemap import Basemap
 from maps.errors import DataError

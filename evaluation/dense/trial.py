@@ -33,10 +33,11 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from evaluation.parallel import CHUNKS_PER_WORKER, chunk_slices
+from maps.errors import DataError
 from maps.geodesy import EARTH_RADIUS_M, haversine_m, local_xy
 from maps.location_graph import LocationGraph
 from observation_models.odometry import OdometryModel
-from maps.errors import DataError
 
 SUCCESS_M = 5.0
 HOLD_STEPS = 5
@@ -505,3 +506,31 @@ def format_scores(summary: dict[str, Any], steps: Sequence[int] = (10, 20, 40), 
 
 def _fmt(v: float | None) -> str:
     return "—" if v is None else f"{v:.1f}"
+
+
+def _localise_chunk(filt: Any, sequences: Sequence[TrialSequence], keep: Sequence[int],
+                    mode_radius_m: float) -> list[TrialRun]:
+    own = filt.copy()  # the worker's threads share the filter sent to it: each job steps a belief of its own
+    return [localise_sequence(own, s, mode_radius_m, keep_top=k) for s, k in zip(sequences, keep)]
+
+
+def localise_all(filt: Any, sequences: Sequence[TrialSequence], runner: Any = None, keep_top: int = 0,
+                 keep_index: int = 0, mode_radius_m: float = 10.0, progress: bool = True,
+                 desc: str = "trial") -> list[TrialRun]:
+    """:func:`~evaluation.dense.trial.localise_sequence` over every sequence, here or on ``runner``'s cluster.
+
+    ``keep_top`` states of the posterior are kept per step for the sequence
+    ``keep_index`` only (the viewer's route). With a ``runner`` that has a
+    scheduler, the filter is sent to every worker once and the sequences go
+    in chunks; the runs come back in order, equal to the local ones.
+    """
+    keep = [keep_top if k == keep_index else 0 for k in range(len(sequences))]
+    if runner is None or not runner.distributed:
+        from tqdm import tqdm
+
+        return [localise_sequence(filt, s, mode_radius_m, keep_top=k)
+                for s, k in zip(tqdm(sequences, desc=desc, unit="route", disable=not progress), keep)]
+    shared = runner.share(filt)
+    slices = chunk_slices(len(sequences), CHUNKS_PER_WORKER * runner.n_workers)
+    jobs = [(shared, list(sequences[s]), keep[s], mode_radius_m) for s in slices]
+    return [run for chunk in runner.map(_localise_chunk, jobs, desc=f"{desc} (chunks)") for run in chunk]

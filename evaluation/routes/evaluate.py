@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.methods import EvaluationTask, get_method
-from evaluation.metrics import last_k_hits, top1_current
-from evaluation.model_specs import load_models
+from evaluation.routes.methods import EvaluationTask, get_method
+from evaluation.routes.metrics import last_k_hits, top1_current
+from evaluation.routes.sources import resolve_sources
+from evaluation.sensors import load_models
 from evaluation.simulate import virtual_users
-from evaluation.sources import resolve_sources
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import ObservationTable, StreetLearnArea
@@ -88,7 +88,7 @@ def simulated_task_on_graph(graph: LocationGraph, alpha: float, turn_mode: str, 
     """Virtual users on a graph, simulated through the models.
 
     ``observations`` and ``transitions`` are model specs
-    (:mod:`evaluation.model_specs`): the users observe through them (a model
+    (:mod:`evaluation.sensors`): the users observe through them (a model
     taking ``q`` gets the accuracy α, e.g. ``bsd`` = :class:`BSDModel` (α)),
     turn codes come from :class:`TurnModel` (exact, as the thesis simulates
     them), and the filters score the observations with the same models (with
@@ -125,7 +125,7 @@ def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observat
                   published: np.ndarray | None = None, runner: Any = None) -> EvaluationResult:
     """Run ``method`` on ``task`` and score it (with a distributed ``runner``: routes spread over its workers)."""
     if runner is not None and runner.distributed:
-        from evaluation.fanout import run_method
+        from evaluation.routes.fanout import run_method
 
         out = run_method(task, method, runner)
     else:

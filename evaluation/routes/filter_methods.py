@@ -33,7 +33,7 @@ import numpy as np
 
 from evaluation.arguments import boolean, existing_dir, float_in, one_of, positive_int, seed
 from evaluation.calibration import Calibration, calibration_on, choose_calibration
-from evaluation.methods import EvaluationTask, MethodOutput, register_method
+from evaluation.routes.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.histogram import HistogramFilter
 from mapfilter.motion import motion_by_name
 from mapfilter.particle import ParticleFilter

@@ -33,8 +33,8 @@ from maps.atomic import atomic_open, atomic_path, save_figure, write_json
 from maps.errors import DataError
 from observation_models.images.baselines import CLM, CWI, GIST, CLMDescriptor, DenseSIFT, LDDMethod
 from observation_models.images.ldd import LDD_25, LDD_50, LDDConfig
-from observation_models.ldd_matching import LDDescriptor
 from observation_models.images.proposals import read_image
+from observation_models.ldd_matching import LDDescriptor
 
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".ppm", ".tif", ".tiff")
 DEFAULT_METHODS: tuple[str, ...] = ("LDD-25", "LDD-50", "CLM-25", "CLM-50", "CWI", "SIFT", "GIST")
@@ -301,8 +301,8 @@ def run_ldd_filter(dataset_dir: str | os.PathLike[str], method: str = "LDD-25", 
                    weights: str | None = None, device: str | None = None, edge_model: str | None = None,
                    ldd_rule: str = "best-pair") -> dict:
     """The dataset's queries as a route through its references, filtered with ``LDDModel`` (see
-    :mod:`evaluation.ldd_filter`); descriptors come from the same cache as :func:`run_ldd_eval`."""
-    from evaluation.ldd_filter import filter_accuracy
+    :mod:`evaluation.ldd.sequence_filter`); descriptors come from the same cache as :func:`run_ldd_eval`."""
+    from evaluation.ldd.sequence_filter import filter_accuracy
 
     if not method.endswith(("LDD-25", "LDD-50")):
         raise DataError(f"--filter-method {method!r}: expected an LDD variant (LDD-25, LDD-50, vLDD-25, vLDD-50)")

@@ -1,8 +1,8 @@
 """What a localised route looks like outside the numbers: a GeoJSON collection and the offline HTML viewer.
 
-Both come from the same :class:`~evaluation.trial.TrialRun` (with the
+Both come from the same :class:`~evaluation.dense.trial.TrialRun` (with the
 posterior kept: ``localise_sequence(..., keep_top=K)``) and its
-:class:`~evaluation.trial.TrialSequence`, so ``trial`` and ``localise``
+:class:`~evaluation.dense.trial.TrialSequence`, so ``trial`` and ``localise``
 write them the same way.
 """
 
@@ -14,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.trial import TrialRun, TrialSequence
-from evaluation.viewer import TrialView
+from evaluation.dense.trial import TrialRun, TrialSequence
+from evaluation.dense.viewer import TrialView
 from maps.basemap import Basemap
 from maps.geodesy import haversine_m
 from maps.geojson import feature_collection, track_collection
@@ -72,7 +72,7 @@ def write_route_outputs(html: str | os.PathLike[str] | None, run: TrialRun, sequ
                         info: Mapping[str, Any] | None = None, observed_bits: np.ndarray | None = None,
                         time_s: np.ndarray | None = None) -> None:
     """Write the viewer page of one route (when ``html`` is given)."""
-    from evaluation.viewer import write_trial_html
+    from evaluation.dense.viewer import write_trial_html
 
     if html is None:
         return

@@ -239,7 +239,7 @@ def parse_method_options(items: Sequence[str], methods: Sequence[str]) -> dict[s
     return out
 
 
-_PLUGIN_MODULES: tuple[str, ...] = ("evaluation.filter_methods", "evaluation.thesis_method")
+_PLUGIN_MODULES: tuple[str, ...] = ("evaluation.routes.filter_methods", "evaluation.routes.thesis_method")
 
 
 def _load_plugins() -> None:

@@ -1,4 +1,4 @@
-"""The HTML page of :mod:`evaluation.viewer`: style and script inline, ``__TITLE__`` and ``__DATA__`` filled in.
+"""The HTML page of :mod:`evaluation.dense.viewer`: style and script inline, ``__TITLE__`` and ``__DATA__`` filled in.
 
 Layers, bottom up: base canvas (buildings, roads), heat canvas (the
 posterior of the current step), SVG overlay (tracks so far and the markers

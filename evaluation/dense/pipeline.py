@@ -15,7 +15,7 @@ command runs.
   odometry and turn errors, the estimate;
 * :func:`bits_model` — the bits' model of a design, fitted on the calibration area;
 * :func:`run_trial` — one design through the histogram or the particle filter,
-  scored (:func:`evaluation.trial.score`).
+  scored (:func:`evaluation.dense.trial.score`).
 
 :data:`CHOSEN` is the design the study chose on unionsquare5k (midtown
 extract, calibrated on wallstreet5k); :data:`BEFORE` is the trial as it ran
@@ -33,9 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.evaluate import default_turn_threshold
-from evaluation.trial import TrialRun, TrialSequence, odometry_reach, score, score_estimates, smooth_run
-from evaluation.trial_data import (
+from evaluation.dense.inputs import (
     CALIBRATED_MAP_OPTIONS,
     DenseMap,
     TrialRoutes,
@@ -44,6 +42,8 @@ from evaluation.trial_data import (
     oracle_bits,
     streetlearn_sequences,
 )
+from evaluation.dense.trial import TrialRun, TrialSequence, odometry_reach, score, score_estimates, smooth_run
+from evaluation.routes.evaluate import default_turn_threshold
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -162,8 +162,8 @@ BEFORE = TrialDesign(bits="q", junction_area_m=0.0, turn_eps=0.05, heading_chang
 class TrialSetup:
     """What is observed, and on which map (the simulated sensors are what a user's devices would measure).
 
-    ``map_options`` are :func:`evaluation.trial_data.dense_map` keyword arguments
-    (default :data:`~evaluation.trial_data.CALIBRATED_MAP_OPTIONS`, chosen on
+    ``map_options`` are :func:`evaluation.dense.inputs.dense_map` keyword arguments
+    (default :data:`~evaluation.dense.inputs.CALIBRATED_MAP_OPTIONS`, chosen on
     unionsquare5k by :mod:`evaluation.studies.bit_agreement`); ``oracle_bits``
     swaps the CNN bits for our map's bits at the matched states (an ORACLE).
     """
@@ -466,7 +466,7 @@ def localise_routes(filt: Any, sequences: Sequence[TrialSequence], graph: Locati
     """
     from tqdm import tqdm
 
-    from evaluation.fanout import localise_all
+    from evaluation.dense.trial import localise_all
 
     t0 = time.perf_counter()
     runs = localise_all(filt, sequences, runner, keep_top, keep_index, design.mode_radius_m, progress=progress,

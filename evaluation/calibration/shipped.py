@@ -151,7 +151,7 @@ def calibration_on(folder: str | Path, evaluated: StreetLearnArea) -> Calibratio
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="Fit the shipped StreetLearn calibrations (one per area + pooled).")
     p.add_argument("areas", nargs="+", help="StreetLearn area folders")
-    p.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "observation_models" / "calibrations"
+    p.add_argument("--out", default=str(Path(__file__).resolve().parents[2] / "observation_models" / "calibrations"
                                         / SHIPPED))
     args = p.parse_args(argv)
     content = fit_calibrations(args.areas)

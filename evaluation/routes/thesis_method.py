@@ -8,9 +8,8 @@ import numpy as np
 from tqdm import tqdm
 
 from evaluation.arguments import boolean, int_in, one_of, positive_int
-from evaluation.methods import EvaluationTask, MethodOutput, register_method
+from evaluation.routes.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.thesis_matcher import ThesisMatcher
-
 
 OPTIONS = {"db_length": int_in(1, 16), "top_k": positive_int, "window": positive_int,
            "index": one_of("bktree", "scan"), "progress": boolean}

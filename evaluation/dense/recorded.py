@@ -1,4 +1,4 @@
-"""A user's recorded routes (sequence files, :mod:`evaluation.sequence_files`) as trial sequences.
+"""A user's recorded routes (sequence files, :mod:`evaluation.dense.sequence_files`) as trial sequences.
 
 Everything comes from the recording: the BSD bits (or the four views, turned
 into bits by a trained BSD model, as ``mapfilter predict-bsd`` makes), the
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from evaluation.sequence_files import RecordedSequence
-from evaluation.trial import TrialSequence
+from evaluation.dense.sequence_files import RecordedSequence
+from evaluation.dense.trial import TrialSequence
 from maps.errors import DataError
 from maps.geodesy import haversine_m
 from maps.turns import classify_turns, heading_change

@@ -13,12 +13,12 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.trial import TrialSequence, simulate_sequence, truth_graph
+from evaluation.dense.trial import TrialSequence, simulate_sequence, truth_graph
 from maps.atomic import write_json
 from maps.errors import DataError
+from maps.geodesy import haversine_m
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea
-from maps.geodesy import haversine_m
 
 _CACHE_VERSION = 2  # 2: raw junction distances searched to 100 m; map-definition options in the key
 OFF_ROAD_M = 15.0

@@ -1,0 +1,1 @@
+"""The landmark distribution descriptor evaluated: place recognition on image pairs, and LDD inside a filter."""
