@@ -159,3 +159,22 @@ output_file = ArgType(_nonempty(OutputFile), "a file name to write", "output fil
 output_figure = ArgType(_nonempty(OutputFigure), "an image file name to write (.png, .pdf, .svg ...)", "figure")
 output_dir = ArgType(_nonempty(OutputFolder), "a folder to write into", "output folder")
 cache_dir = ArgType(_nonempty(CacheFolder), "a cache folder", "cache folder")
+
+
+def deprecated_alias(new_flag: str) -> type[argparse.Action]:
+    """An ``action=`` for an old flag name: stores like ``new_flag`` and says once, on stderr, to use that.
+
+    >>> p = argparse.ArgumentParser()
+    >>> _ = p.add_argument("--calibrate-on", dest="calibrate_on")
+    >>> _ = p.add_argument("--calibration", dest="calibrate_on", action=deprecated_alias("--calibrate-on"))
+    """
+
+    class DeprecatedAlias(argparse.Action):
+        def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, values: Any,
+                     option_string: str | None = None) -> None:
+            import sys
+
+            print(f"{parser.prog}: note: {option_string} is deprecated; use {new_flag}", file=sys.stderr)
+            setattr(namespace, self.dest, values)
+
+    return DeprecatedAlias

@@ -126,7 +126,7 @@ def test_candidates_and_the_tie_rule() -> None:
 TRUTH = MapCandidate(junctions="degree+turn")
 
 
-def _area(folder: Path, osm: Path, lat0: float, seed: int) -> Path:
+def _area(folder: Path, osm: Path, lat0: float, seed: int, oidx_offset: int = 0) -> Path:
     """A StreetLearn-format area on the hand-made city whose "CNN" bits are TRUTH's map bits, 5 % flipped."""
     write_city(osm, lat0=lat0)
     m = read_osm(osm)
@@ -136,14 +136,15 @@ def _area(folder: Path, osm: Path, lat0: float, seed: int) -> Path:
     cnn = np.where(rng.random(bits.shape) < 0.05, 1 - bits, bits)
     nbrs = [list(st.succ_indices[st.succ_indptr[i]:st.succ_indptr[i + 1]]) for i in range(st.n_states)]
     assert st.latlon is not None
-    return write_area(folder, st.heading, nbrs, bits, cnn, np.array([[0, 1, 2]]), latlon=st.latlon)
+    return write_area(folder, st.heading, nbrs, bits, cnn, np.array([[0, 1, 2]]), latlon=st.latlon,
+                      oidx_offset=oidx_offset)  # other panoramas than the other area's: no leakage
 
 
 @pytest.fixture(scope="module")
 def two_cities(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     d = tmp_path_factory.mktemp("study")
     return {"calib": _area(d / "calib", d / "calib.osm", 40.70, 0), "calib_osm": d / "calib.osm",
-            "test": _area(d / "test", d / "test.osm", 40.75, 1), "test_osm": d / "test.osm", "dir": d}
+            "test": _area(d / "test", d / "test.osm", 40.75, 1, oidx_offset=100_000), "test_osm": d / "test.osm", "dir": d}
 
 
 def test_the_study_recovers_the_definition_the_bits_came_from(two_cities: dict[str, Path], tmp_path: Path) -> None:
@@ -168,15 +169,15 @@ def test_study_command_writes_json_and_plot_and_refuses_leakage(two_cities: dict
     c, co = str(two_cities["calib"]), str(two_cities["calib_osm"])
     t, to = str(two_cities["test"]), str(two_cities["test_osm"])
     out, png = tmp_path / "r.json", tmp_path / "r.png"
-    rc = main(["--calibrate", c, co, "--test", t, to, "--grid", "small", "--spacing", "4", "--edge-margin", "0",
+    rc = main(["--calibrate-on", c, co, "--test", t, to, "--grid", "small", "--spacing", "4", "--edge-margin", "0",
                "--cache-dir", str(tmp_path), "--json", str(out), "--plot", str(png), "--quiet"])
     assert rc == 0 and png.stat().st_size > 10_000
     r = json.loads(out.read_text())
     assert r["grid"] == "small" and len(r["candidates"]) == 4 and "criterion" in r
     assert "chosen:" in capsys.readouterr().out
-    assert main(["--calibrate", c, co, "--test", c, co, "--json", str(tmp_path / "x.json")]) == 2
+    assert main(["--calibrate-on", c, co, "--test", c, co, "--json", str(tmp_path / "x.json")]) == 2
     assert "leaks" in capsys.readouterr().err
-    assert main(["--calibrate", c, co, "--test", t, to, "--nets", "vgg", "--json", str(tmp_path / "x.json")]) == 2
+    assert main(["--calibrate-on", c, co, "--test", t, to, "--nets", "vgg", "--json", str(tmp_path / "x.json")]) == 2
     assert not (tmp_path / "x.json").exists()
 
 
@@ -207,7 +208,7 @@ def test_study_on_the_streetlearn_areas(tmp_path: Path) -> None:
     us_osm = shared_path("osm", "manhattan_midtown_chelsea.osm.pbf")
     ws_osm = shared_path("osm", "manhattan_lower_financial_district.osm.pbf")
     out = tmp_path / "r.json"
-    rc = main(["--calibrate", str(us), str(us_osm), "--test", str(ws), str(ws_osm), "--grid", "small",
+    rc = main(["--calibrate-on", str(us), str(us_osm), "--test", str(ws), str(ws_osm), "--grid", "small",
                "--nets", "resnet18", "--cache-dir", str(tmp_path), "--json", str(out), "--quiet"])
     assert rc == 0
     r = json.loads(out.read_text())

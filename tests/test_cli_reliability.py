@@ -144,7 +144,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("evaluate", ["--dataset", "{nan_area}", "--json", "{out}/r.json"], "coords.csv: row 7, column 1 (latitude)"),
     ("evaluate", ["--dataset", "{area}", "--observations", "bsd:nope"], "--observations 'bsd:nope'"),
     ("evaluate", ["--dataset", "{out}/nowhere"], "argument --dataset: {out}/nowhere: not found"),
-    ("evaluate", ["--dataset", "{area}", "--method", "bayes", "--calibration", "{area}"], "leaks the answer"),
+    ("evaluate", ["--dataset", "{area}", "--method", "bayes", "--calibrate-on", "{area}"], "leaks the answer"),
     # build-map
     ("build-map", ["--osm", "{out}/none.osm", "--out", "{out}/m.npz"], "argument --osm: {out}/none.osm: not found"),
     ("build-map", ["--osm", "{corrupt_pbf}", "--out", "{out}/m.npz"], "not a readable OSM file"),

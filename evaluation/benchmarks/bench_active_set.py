@@ -23,12 +23,13 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from evaluation.exits import script
 
 DEFAULT_THRESHOLDS = (1e-30, 1e-20, 1e-15, 1e-12, 1e-9, 1e-6)
 REPORT_AT = (5, 10, 20, 30, 40)
@@ -102,6 +103,7 @@ HEADER = ("| area | threshold | top-1 % L = 5/10/20/30/40 | max top-1 change (po
           "|---|---|---|---|---|---|---|---|---|---|")
 
 
+@script("python -m evaluation.benchmarks.bench_active_set")
 def main(argv: list[str] | None = None) -> int:
     from maps.errors import DataError
 
@@ -111,17 +113,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--routes", type=int, default=None, help="first N test routes (default all)")
     p.add_argument("--json", default=None, help="write the rows here")
     args = p.parse_args(argv)
-    try:
-        if any(not (0.0 < t < 1.0) for t in args.thresholds):
-            raise DataError(f"--thresholds: expected shares in (0, 1), got {args.thresholds}")
-        for folder in args.dataset:
-            if not Path(folder).is_dir():
-                raise DataError(f"--dataset {folder}: not a folder")
-        print(HEADER)
-        rows = [r for folder in args.dataset for r in area_rows(folder, args.thresholds, args.routes)]
-    except DataError as exc:
-        print(f"bench_active_set: {exc}", file=sys.stderr)
-        return 2
+    if any(not (0.0 < t < 1.0) for t in args.thresholds):
+        raise DataError(f"--thresholds: expected shares in (0, 1), got {args.thresholds}")
+    for folder in args.dataset:
+        if not Path(folder).is_dir():
+            raise DataError(f"--dataset {folder}: not a folder")
+    print(HEADER)
+    rows = [r for folder in args.dataset for r in area_rows(folder, args.thresholds, args.routes)]
     if args.json:
         from maps.atomic import write_json
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.exits import script
 from mapfilter import HistogramFilter, NoUTurn, NumpyHistogramFilter, ParticleFilter, ViterbiMatcher
 from maps.atomic import write_json
 from maps.turns import route_turns
@@ -92,6 +93,7 @@ def run(dataset: str | None, n_routes: int = 500, numpy_routes: int = 10, partic
             "numba_over_numpy": ratio}
 
 
+@script("python -m evaluation.benchmarks.bench_filters")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", help="StreetLearn area folder (default: the synthetic city)")

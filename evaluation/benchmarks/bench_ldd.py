@@ -20,6 +20,7 @@ import time
 import numpy as np
 import torch
 
+from evaluation.exits import script
 from evaluation.ldd.place_recognition import load_pair_dataset
 from maps.atomic import write_json
 from observation_models.images.backbones import load_backbone
@@ -39,6 +40,7 @@ def _best_of(fn, repeats: int) -> float:
     return best
 
 
+@script("python -m evaluation.benchmarks.bench_ldd")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", help="query/ref dataset folder (e.g. ../shared/data/vpr/vprbench_corridor)")

@@ -22,6 +22,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from evaluation.exits import script
+
 DEFAULT_OSM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "osm" / \
     "london_fitzrovia_marylebone.osm.pbf"
 TARGETS_S = {10.0: 10.0, 1.0: 60.0}  # issue 4: file → BSD map under 10 s at 10 m, under 60 s at 1 m
@@ -55,6 +57,7 @@ def _subprocess(osm: str, spacing: float, radius: float, cache_dir: str | None =
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+@script("python -m evaluation.benchmarks.bench_maps")
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -16,6 +16,8 @@ import io
 import time
 from pathlib import Path
 
+from evaluation.exits import script
+
 DEFAULT_DATASET = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "streetlearn" / "unionsquare5k"
 
 
@@ -42,6 +44,7 @@ def bench(folder: Path, repeat: int) -> dict[str, dict[str, float]]:
     return out
 
 
+@script("python -m evaluation.benchmarks.bench_matfile")
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="StreetLearn area folder")

@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from evaluation.exits import script
 from mapfilter.route_search import HammingRouteMatcher
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea
@@ -54,6 +55,7 @@ def naive_search(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray | None
     return best
 
 
+@script("python -m evaluation.benchmarks.bench_route_search")
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print seconds per route and the speed-up ratios."""
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)

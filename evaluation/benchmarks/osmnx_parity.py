@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.exits import script
+
 CUTS = {
     "manhattan_lower_financial_district.osm.pbf": (-74.0120, 40.7040, -74.0040, 40.7100),
     "london_fitzrovia_marylebone.osm.pbf": (-0.1420, 51.5195, -0.1330, 51.5250),
@@ -63,6 +65,7 @@ def _compare(pbf: Path, bbox: tuple[float, float, float, float], spacing: float,
     return out
 
 
+@script("python -m evaluation.benchmarks.osmnx_parity")
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print/write the results."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

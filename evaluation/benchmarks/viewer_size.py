@@ -20,9 +20,12 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.exits import script
+
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
 
 
+@script("python -m evaluation.benchmarks.viewer_size")
 def main(argv: list[str] | None = None) -> int:
     """Write the page and the GeoJSON files into a temporary folder and print their sizes."""
     from evaluation.dense.sequence_files import read_sequence, streetlearn_to_sequences

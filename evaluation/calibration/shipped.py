@@ -8,10 +8,10 @@ streetlearn.json``): one fit per area, and one pooled over all of them. Every
 fit records which panoramas it saw.
 
 On an area to evaluate, the fit used is one that saw none of that area's
-panoramas (:func:`maps.streetlearn.shares_panoramas`): on a benchmark area,
+panoramas (:mod:`evaluation.calibration.leakage`): on a benchmark area,
 the other area's fit; on any other area, the pooled fit. Commands print and
 record which fit was used and where it was fitted. A calibration area given
-explicitly (``--calibration``) that shares panoramas with the evaluated area
+explicitly (``--calibrate-on``) that shares panoramas with the evaluated area
 is refused.
 
 Regenerate the file with::
@@ -31,9 +31,11 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.calibration.leakage import leaks, refuse_leakage
+from evaluation.exits import script
 from maps.atomic import atomic_open
 from maps.errors import DataError
-from maps.streetlearn import StreetLearnArea, shares_panoramas
+from maps.streetlearn import StreetLearnArea
 from observation_models.bsd import ConfusionBSDModel, RawConfusionBSDModel
 from observation_models.embedding import EmbeddingModel
 
@@ -54,7 +56,7 @@ class Calibration:
 
     def leaks_into(self, area: StreetLearnArea) -> bool:
         """True when this fit saw any panorama of ``area``."""
-        return any(shares_panoramas(area, fp) for fp in self.fingerprints)
+        return any(leaks(area, fp) for fp in self.fingerprints)
 
     def raw_confusion(self, source: str) -> RawConfusionBSDModel:
         return RawConfusionBSDModel(np.asarray(self._bsd(source)["raw_p1"]))
@@ -133,21 +135,20 @@ def choose_calibration(area: StreetLearnArea, source: str) -> Calibration:
     usable = [c for c in usable if (source.partition(":")[2] in c.bsd if kind == "bsd" else source in c.embedding_scale)]
     if not usable:
         raise DataError(f"no shipped calibration of {source!r} leaves out the panoramas of {area.name}: "
-                        "give --calibration with another area, or --q")
+                        "give --calibrate-on with another area, or --q")
     return max(usable, key=lambda c: (len(c.areas), c.name))
 
 
 def calibration_on(folder: str | Path, evaluated: StreetLearnArea) -> Calibration:
     """A fit on an explicitly given area, refused when it shares panoramas with the evaluated area."""
     other = StreetLearnArea(folder)
-    if shares_panoramas(evaluated, other):
-        raise DataError(f"--calibration {other.folder}: it holds panoramas of the evaluated area {evaluated.name} "
-                        "(the same area or a copy of it): fitting there leaks the answer; give another area")
+    refuse_leakage(evaluated, other, "--calibrate-on")
     fit = fit_area_calibration([other], other.name)
     return Calibration(name=fit["name"], areas=tuple(fit["areas"]), fingerprints=(other.fingerprint(),),
                        bsd=fit["bsd"], embedding_scale=fit["embedding_scale"], origin=f"fitted on {other.folder}")
 
 
+@script("python -m evaluation.calibration")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="Fit the shipped StreetLearn calibrations (one per area + pooled).")
     p.add_argument("areas", nargs="+", help="StreetLearn area folders")

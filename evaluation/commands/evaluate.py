@@ -7,6 +7,7 @@ from pathlib import Path
 
 from evaluation.arguments import (
     classifier_accuracy,
+    deprecated_alias,
     existing_dir,
     existing_file,
     float_in,
@@ -17,12 +18,14 @@ from evaluation.arguments import (
     seed,
     turn_threshold,
 )
+from evaluation.calibration.leakage import refuse_leakage
 from evaluation.parallel import Runner
 from evaluation.routes.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
 from evaluation.routes.methods import available_methods, method_name
 from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
+from maps.streetlearn import StreetLearnArea
 
 NAME = "evaluate"
 HELP = "Localise test routes with one method and report top-1 accuracy against route length."
@@ -55,9 +58,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--q", type=float_in(0.5, 1.0, lo_open=True, what="a classifier accuracy in (0.5, 1]"), default=None,
                    help="bayes/particle/viterbi: plain BSD model with accuracy q instead of the calibrated one")
-    p.add_argument("--calibration", type=existing_dir, default=None,
-                   help="bayes/particle/viterbi: area folder to fit observation models on (default: the fit shipped "
-                        "with mapfilter that saw none of the evaluated panoramas)")
+    p.add_argument("--calibrate-on", dest="calibration", type=existing_dir, default=None, metavar="DATASET",
+                   help="bayes/particle/viterbi: ANOTHER area folder to fit the observation models on (default: the "
+                        "fit shipped with mapfilter that saw none of the evaluated panoramas)")
+    p.add_argument("--calibration", dest="calibration", type=existing_dir, action=deprecated_alias("--calibrate-on"),
+                   help=argparse.SUPPRESS)
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers, with the "
                         "same results as here")
@@ -78,9 +83,8 @@ def _run(args: argparse.Namespace, runner: Runner) -> int:
             raise DataError(f"--q {args.q}: expected a classifier accuracy in (0.5, 1]")
         options["q"] = args.q
     if args.calibration:
-        if args.dataset and Path(args.calibration).resolve() == Path(args.dataset).resolve():
-            raise DataError(f"--calibration {args.calibration}: the evaluated area itself; fitting the models on it "
-                            "leaks the answer, give another area")
+        if args.dataset:  # refused before any work; the method checks again where it fits
+            refuse_leakage(StreetLearnArea(args.dataset), StreetLearnArea(args.calibration), "--calibrate-on")
         options["calibration"] = args.calibration
     if args.particles is not None:
         if args.particles < 1:

@@ -9,7 +9,7 @@ command runs.
   heading change), the routes, the ORACLE switch;
 * :func:`prepare` — builds (or loads) the dense map, the routes with their
   simulated sensors, and the labelled CNN bits of the *calibration* area
-  (never the test area: :func:`maps.streetlearn.shares_panoramas` refuses it);
+  (never the test area: :func:`evaluation.calibration.leakage.refuse_leakage` refuses it);
 * :class:`TrialDesign` — what the filter assumes: the bits' observation model
   and where it was fitted, the motion (junction areas, jump), the filter's
   odometry and turn errors, the estimate;
@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.inputs import (
     CALIBRATED_MAP_OPTIONS,
     DenseMap,
@@ -47,7 +48,7 @@ from evaluation.routes.evaluate import default_turn_threshold
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from maps.streetlearn import StreetLearnArea, shares_panoramas
+from maps.streetlearn import StreetLearnArea
 from observation_models.base import ObservationModel, Tempered
 from observation_models.bit_errors import BitErrorRunModel, pair_codes
 from observation_models.bsd import BSDModel, ConfusionBSDModel, JointBSDModel, RawConfusionBSDModel
@@ -244,9 +245,7 @@ class TrialInputs:
 
 def check_calibration_area(test: StreetLearnArea, other: StreetLearnArea) -> None:
     """Refuse a calibration area that holds panoramas of the test area (the same area or a copy: leakage)."""
-    if shares_panoramas(test, other):
-        raise DataError(f"--calibrate-on {other.folder}: it holds panoramas of the test area {test.name} "
-                        "(the same area or a copy): fitting there leaks the answer; give another area")
+    refuse_leakage(test, other, "--calibrate-on")
     if other.latlon is None:
         raise DataError(f"{other.folder}: --calibrate-on needs an area with coords.csv")
 

@@ -34,7 +34,6 @@ import io
 import json
 import math
 import os
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -42,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.exits import script
 from maps.atomic import atomic_open
 from maps.errors import DataError
 
@@ -453,6 +453,7 @@ def streetlearn_to_sequences(area: Any, source: str, out_dir: str | os.PathLike[
     return written
 
 
+@script("python -m evaluation.dense.sequence_files")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.dense.sequence_files AREA --out DIR``: the published test routes as sequence files."""
     import argparse
@@ -466,13 +467,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--routes", type=int, default=None, help="the first N routes (default all)")
     p.add_argument("--format", default="csv", choices=("csv", "jsonl"))
     args = p.parse_args(argv)
-    try:
-        area = StreetLearnArea(args.area)
-        routes = None if args.routes is None else range(args.routes)
-        files = streetlearn_to_sequences(area, args.observations, args.out, routes, args.format)
-    except DataError as exc:
-        print(f"sequence_files: error: {exc}", file=sys.stderr)
-        return 2
+    area = StreetLearnArea(args.area)
+    routes = None if args.routes is None else range(args.routes)
+    files = streetlearn_to_sequences(area, args.observations, args.out, routes, args.format)
     print(f"wrote {len(files)} sequence files to {args.out}")
     return 0
 

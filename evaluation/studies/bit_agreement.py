@@ -22,7 +22,7 @@ with their shape kept and their level scaled to a mean accuracy of 0.75
 Run::
 
     python -m evaluation.studies.bit_agreement \\
-        --calibrate ../shared/data/streetlearn/unionsquare5k ../shared/data/osm/manhattan_midtown_chelsea.osm.pbf \\
+        --calibrate-on ../shared/data/streetlearn/unionsquare5k ../shared/data/osm/manhattan_midtown_chelsea.osm.pbf \\
         --test ../shared/data/streetlearn/wallstreet5k ../shared/data/osm/manhattan_lower_financial_district.osm.pbf \\
         --json results/bit_agreement.json --plot results/bit_agreement.png
 """
@@ -42,7 +42,10 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from evaluation.arguments import deprecated_alias
+from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.inputs import DenseMap, default_cache_dir, dense_map, matched_states
+from evaluation.exits import script
 from evaluation.routes.validate_bsd import validate_bsd
 from evaluation.studies import bit_scores as bs
 from maps.atomic import write_json
@@ -203,19 +206,9 @@ def load_area(folder: str | Path, osm: str | Path, edge_margin_m: float, nets: S
                     fold_blocks_m=block_m)
 
 
-def check_no_leakage(calib: AreaData, test: AreaData, tol_m: float = 1.0) -> None:
-    """Refuse a calibration area that is the test area or holds the same panoramas."""
-    from scipy.spatial import cKDTree
-
-    if calib.area.folder.resolve() == test.area.folder.resolve():
-        raise DataError("--calibrate and --test are the same area: calibrating on the test area leaks the answer")
-    a, b = calib.area.latlon, test.area.latlon
-    assert a is not None and b is not None
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(a[:, 0].mean()))])
-    shared = np.isfinite(cKDTree(a * scale).query(b * scale, distance_upper_bound=tol_m)[0])
-    if shared.mean() > 0.01:
-        raise DataError(f"--calibrate {calib.area.name} holds {int(shared.sum())} panoramas of --test "
-                        f"{test.area.name} (within {tol_m:g} m): that leaks the answer")
+def check_no_leakage(calib: AreaData, test: AreaData) -> None:
+    """Refuse a calibration area that is the test area or holds its panoramas (the one leakage rule)."""
+    refuse_leakage(test.area, calib.area, "--calibrate-on")
 
 
 def build(data: AreaData, cand: MapCandidate, spacing: float, radius: float, cache: Path | None) -> DenseMap:
@@ -398,8 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``python -m evaluation.studies.bit_agreement``."""
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.bit_agreement",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--calibrate", nargs=2, required=True, metavar=("DATASET", "OSM"),
-                   help="calibration area and its extract: every choice is made here")
+    p.add_argument("--calibrate-on", dest="calibrate", nargs=2, metavar=("DATASET", "OSM"),
+                   help="calibration area and its extract: every choice is made here (required)")
+    p.add_argument("--calibrate", dest="calibrate", nargs=2, action=deprecated_alias("--calibrate-on"),
+                   help=argparse.SUPPRESS)
     p.add_argument("--test", nargs=2, required=True, metavar=("DATASET", "OSM"),
                    help="test area and its extract: only reported")
     p.add_argument("--spacing", type=float, default=2.0, help="dense map spacing in metres (default 2)")
@@ -415,28 +410,26 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@script("python -m evaluation.studies.bit_agreement")
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the study; exit code 2 with one line on bad input."""
-    import sys
 
     args = build_parser().parse_args(argv)
-    try:
-        for flag, v in (("--spacing", args.spacing), ("--radius", args.radius)):
-            if not np.isfinite(v) or v <= 0:
-                raise DataError(f"{flag} {v}: expected a positive distance in metres")
-        if not np.isfinite(args.edge_margin) or args.edge_margin < 0:
-            raise DataError(f"--edge-margin {args.edge_margin}: expected a non-negative distance in metres")
-        nets = args.nets
-        if nets is not None and MAIN_NET not in nets:
-            raise DataError(f"--nets {nets}: the criterion needs {MAIN_NET}")
-        calib = load_area(*args.calibrate, edge_margin_m=args.edge_margin, nets=nets)
-        test = load_area(*args.test, edge_margin_m=args.edge_margin, nets=calib.nets)
-        cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
-        result = run_study(calib, test, candidate_grid(args.grid), args.spacing, args.radius, cache,
-                           progress=not args.quiet)
-    except DataError as exc:
-        print(f"bit_agreement: error: {exc}", file=sys.stderr)
-        return 2
+    if args.calibrate is None:
+        raise DataError("--calibrate-on DATASET OSM: required (the area every choice is made on)")
+    for flag, v in (("--spacing", args.spacing), ("--radius", args.radius)):
+        if not np.isfinite(v) or v <= 0:
+            raise DataError(f"{flag} {v}: expected a positive distance in metres")
+    if not np.isfinite(args.edge_margin) or args.edge_margin < 0:
+        raise DataError(f"--edge-margin {args.edge_margin}: expected a non-negative distance in metres")
+    nets = args.nets
+    if nets is not None and MAIN_NET not in nets:
+        raise DataError(f"--nets {nets}: the criterion needs {MAIN_NET}")
+    calib = load_area(*args.calibrate, edge_margin_m=args.edge_margin, nets=nets)
+    test = load_area(*args.test, edge_margin_m=args.edge_margin, nets=calib.nets)
+    cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
+    result = run_study(calib, test, candidate_grid(args.grid), args.spacing, args.radius, cache,
+                       progress=not args.quiet)
     result["edge_margin_m"] = args.edge_margin
     result["grid"] = args.grid
     write_json(args.json, result)

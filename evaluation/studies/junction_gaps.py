@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -37,6 +36,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.exits import script
 from maps.atomic import write_json
 from maps.bsd import compute_bsd, junction_distances
 from maps.errors import DataError
@@ -163,6 +163,7 @@ def _summary(which: np.ndarray, cls: np.ndarray, cnn_bit: np.ndarray, inside: np
     return {"n": int(which.sum()), "classes": classes}
 
 
+@script("python -m evaluation.studies.junction_gaps")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.studies.junction_gaps``: print and write the classification."""
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.junction_gaps", description=__doc__.split("\n\n")[0])
@@ -174,14 +175,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--json", required=True, help="write the classification here")
     add_map_definition_arguments(p)
     args = p.parse_args(argv)
-    try:
-        if not np.isfinite(args.radius) or args.radius <= 0:
-            raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
-        road, build = map_definition(args)
-        r = junction_gaps(args.dataset, args.osm, args.radius, args.observations, road, build, args.examples)
-    except DataError as exc:
-        print(f"junction_gaps: error: {exc}", file=sys.stderr)
-        return 2
+    if not np.isfinite(args.radius) or args.radius <= 0:
+        raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
+    road, build = map_definition(args)
+    r = junction_gaps(args.dataset, args.osm, args.radius, args.observations, road, build, args.examples)
     write_json(args.json, r)
     print(f"{r['dataset']} ({r['roads']}, junctions {r['junctions']}, radius {r['junction_radius_m']:g} m): "
           f"{r['n_panoramas']} panoramas")

@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.exits import script
 from mapfilter.smoothing import FixedLagSmoother, StepInput
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -190,6 +191,7 @@ def plot(result: dict[str, Any], target: str) -> None:
     plt.close(fig)
 
 
+@script("python -m evaluation.studies.smoother_lag")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--walks", type=int, default=50)

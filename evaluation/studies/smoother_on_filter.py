@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.dense.trial import TrialSequence, score_estimates
+from evaluation.exits import script
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.atomic import write_json
 
@@ -116,6 +117,7 @@ def _digest(summary: dict[str, Any]) -> dict[str, Any]:
             "at_route_length": summary["at_route_length"]}
 
 
+@script("python -m evaluation.studies.smoother_on_filter")
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75],

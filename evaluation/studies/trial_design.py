@@ -59,6 +59,7 @@ from evaluation.dense.pipeline import (
     run_trial,
     standard_error_pct,
 )
+from evaluation.exits import script
 from maps.atomic import write_json
 from maps.errors import DataError
 
@@ -195,26 +196,21 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@script("python -m evaluation.studies.trial_design")
 def main(argv: Sequence[str] | None = None) -> int:
     from maps.atomic import atomic_open
 
     args = build_parser().parse_args(argv)
-    try:
-        setup = TrialSetup(n_routes=args.routes)
-        study = run_study(args.dataset, args.osm, tuple(args.calibrate_on), variants(args.size), setup,
-                          particles=args.particles, cache_dir=args.cache_dir or default_cache_dir(),
-                          progress=not args.quiet)
-        write_json(args.json, study)
-        table = markdown_table(study)
-        if args.markdown:
-            with atomic_open(args.markdown, "w") as f:
-                f.write(table + "\n")
-        print(table)
-    except DataError as exc:
-        import sys
-
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    setup = TrialSetup(n_routes=args.routes)
+    study = run_study(args.dataset, args.osm, tuple(args.calibrate_on), variants(args.size), setup,
+                      particles=args.particles, cache_dir=args.cache_dir or default_cache_dir(),
+                      progress=not args.quiet)
+    write_json(args.json, study)
+    table = markdown_table(study)
+    if args.markdown:
+        with atomic_open(args.markdown, "w") as f:
+            f.write(table + "\n")
+    print(table)
     return 0
 
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -40,9 +39,9 @@ from scipy.spatial import cKDTree
 from evaluation.dense.inputs import default_cache_dir, matched_states
 from evaluation.dense.pipeline import CHOSEN, TrialInputs, TrialSetup, headline, prepare, run_trial
 from evaluation.dense.trial import TrialSequence
+from evaluation.exits import script
 from mapfilter import OdometryMotion
 from maps.atomic import write_json
-from maps.errors import DataError
 
 
 def _route_pairs(inputs: TrialInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -143,6 +142,7 @@ def independent_flip_control(inputs: TrialInputs, rates: Sequence[float], seed: 
     return {"flip_rates": np.round(p, 4).tolist(), "cnn_bits": cnn, "independent_flips": control}
 
 
+@script("python -m evaluation.studies.trial_limits")
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_limits", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", required=True)
@@ -151,16 +151,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--cache-dir", default=None)
     p.add_argument("--json", required=True)
     args = p.parse_args(argv)
-    try:
-        inputs = prepare(TrialSetup(), args.dataset, args.osm, tuple(args.calibrate_on),
-                         args.cache_dir or default_cache_dir(), progress=False)
-        errors = cnn_errors(inputs)
-        out = {"area": inputs.area.name, "osm": args.osm, "reachability": reachability(inputs),
-               "lateral_offsets": lateral_offsets(inputs), "heading_change_tails": heading_change_tails(inputs),
-               "cnn_errors": errors, "control": independent_flip_control(inputs, errors["error_rate"])}
-    except DataError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    inputs = prepare(TrialSetup(), args.dataset, args.osm, tuple(args.calibrate_on),
+                     args.cache_dir or default_cache_dir(), progress=False)
+    errors = cnn_errors(inputs)
+    out = {"area": inputs.area.name, "osm": args.osm, "reachability": reachability(inputs),
+           "lateral_offsets": lateral_offsets(inputs), "heading_change_tails": heading_change_tails(inputs),
+           "cnn_errors": errors, "control": independent_flip_control(inputs, errors["error_rate"])}
     write_json(args.json, out)
     import json
 

@@ -34,8 +34,8 @@ from typing import Any
 
 from evaluation.dense.inputs import default_cache_dir
 from evaluation.dense.pipeline import BEFORE, CHOSEN, TrialDesign, TrialSetup, headline, prepare, run_trial
+from evaluation.exits import script
 from maps.atomic import atomic_open, write_json
-from maps.errors import DataError
 
 #: (label, method, setup changes, design) of each row
 ROWS: tuple[tuple[str, str, dict[str, Any], TrialDesign], ...] = (
@@ -86,6 +86,7 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+@script("python -m evaluation.studies.trial_report")
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_report", description=__doc__.split("\n")[0])
     p.add_argument("--dev", nargs=2, required=True, metavar=("DATASET", "OSM"), help="the development area")
@@ -99,20 +100,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--markdown", default=None)
     args = p.parse_args(argv)
     cache = args.cache_dir or default_cache_dir()
-    try:
-        dev, test = tuple(args.dev), tuple(args.test)
-        rows = []
-        if args.only != "test":
-            rows += run_area("development", dev[0], dev[1], test, None, ROWS, args.particles, cache, True)
-        if args.only != "dev":
-            rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
-        if args.only != "dev" and not args.skip_all_routes:
-            rows += run_area("test, all", test[0], test[1], dev, None, ROWS[:1], args.particles, cache, True)
-    except DataError as exc:
-        import sys
-
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    dev, test = tuple(args.dev), tuple(args.test)
+    rows = []
+    if args.only != "test":
+        rows += run_area("development", dev[0], dev[1], test, None, ROWS, args.particles, cache, True)
+    if args.only != "dev":
+        rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
+    if args.only != "dev" and not args.skip_all_routes:
+        rows += run_area("test, all", test[0], test[1], dev, None, ROWS[:1], args.particles, cache, True)
     write_json(args.json, {"design": CHOSEN.as_dict(), "before": BEFORE.as_dict(), "rows": rows})
     table = markdown(rows)
     if args.markdown:
