@@ -178,3 +178,73 @@ def deprecated_alias(new_flag: str) -> type[argparse.Action]:
             setattr(namespace, self.dest, values)
 
     return DeprecatedAlias
+
+
+def _setting_type(tp: Any, meta: Any, where: str) -> ArgType:
+    """The argparse ``type=`` of a declared setting: its field's type, then its check."""
+    from maps.errors import DataError
+    from maps.fields import parse_text
+
+    def parse(text: str) -> Any:
+        try:
+            value = parse_text(text, tp, where)
+        except DataError as exc:
+            raise ValueError(str(exc)) from exc
+        if meta.check is not None and value is not None and not meta.check(value):
+            raise ValueError(text)
+        return value
+
+    return ArgType(parse, meta.expected or "a value", where.lstrip("-").replace("-", "_"))
+
+
+def add_setting_arguments(p: argparse.ArgumentParser | Any, cls: type, defaults: Any, exclude: tuple[str, ...] = (),
+                          prefix: str = "") -> None:
+    """Add one flag per declared field of the settings class ``cls`` (:mod:`maps.fields`), nested ones too.
+
+    The flags store into ``<prefix><field>`` only when given (``argparse.SUPPRESS``),
+    so :func:`settings_from_args` applies exactly what the user typed on top of
+    any base (the defaults, or a ``--design`` file). ``defaults`` is shown in the help.
+    """
+    from maps.fields import declared, field_type, is_settings
+
+    for f, meta in declared(cls):
+        if f.name in exclude:
+            continue
+        default = getattr(defaults, f.name)
+        if is_settings(default):
+            add_setting_arguments(p, type(default), default, prefix=f"{prefix}{f.name}.")
+            continue
+        tp = field_type(cls, f.name)
+        shown = ",".join(default) if isinstance(default, tuple) else default
+        helptext = f"{meta.help} (default {shown if shown not in ('', None) else 'none'})"
+        kwargs: dict[str, Any] = {"dest": f"{prefix}{f.name}", "default": argparse.SUPPRESS, "help": helptext}
+        if tp is bool:
+            p.add_argument(meta.flag, action=argparse.BooleanOptionalAction, **kwargs)
+        else:
+            if meta.choices is not None:
+                kwargs["choices"] = meta.choices
+            p.add_argument(meta.flag, type=_setting_type(tp, meta, meta.flag), metavar=meta.metavar, **kwargs)
+
+
+def settings_from_args(args: argparse.Namespace, base: Any, prefix: str = "") -> tuple[Any, dict[str, Any]]:
+    """``base`` with every flag of :func:`add_setting_arguments` that was given; and {dotted key: value} given."""
+    import dataclasses
+
+    from maps.fields import check_settings, declared, is_settings
+
+    changes: dict[str, Any] = {}
+    given: dict[str, Any] = {}
+    for f, _ in declared(base):
+        value = getattr(base, f.name)
+        if is_settings(value):
+            inner, inner_given = settings_from_args(args, value, f"{prefix}{f.name}.")
+            if inner_given:
+                changes[f.name] = inner
+                given.update(inner_given)
+        elif hasattr(args, f"{prefix}{f.name}"):
+            changes[f.name] = getattr(args, f"{prefix}{f.name}")
+            given[f"{prefix}{f.name}"] = changes[f.name]
+    out = dataclasses.replace(base, **changes) if changes else base
+    if not prefix:
+        check_settings(out)
+    return out, given

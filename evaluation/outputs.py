@@ -27,7 +27,7 @@ of :mod:`evaluation.arguments` (``output_file``, ``output_figure``,
 ``output_dir``, ``cache_dir``, ``existing_file`` ...) mark their values, and
 :meth:`OutputPlan.declare_args` declares every marked value. Outputs derived
 from an argument (``report.json`` → ``report_table.md``) are declared in the
-command's ``run`` with :func:`declare_file`, :func:`declare_folder` or
+command's ``run`` with :func:`declare_file` or
 :func:`declare_cache`, before the work.
 """
 
@@ -383,12 +383,6 @@ def declare_file(path: str | os.PathLike[str], option: str, figure: bool = False
     """Declare an output file in the open plan (outside a plan: only check it)."""
     plan = current_plan()
     return plan.file(path, option, figure) if plan else check_output(path, option, "figure" if figure else "file")
-
-
-def declare_folder(path: str | os.PathLike[str], option: str) -> Path:
-    """Declare an output folder in the open plan (outside a plan: only check it)."""
-    plan = current_plan()
-    return plan.folder(path, option) if plan else check_output(path, option, "folder")
 
 
 def declare_cache(path: str | os.PathLike[str], option: str) -> Path:

@@ -133,15 +133,6 @@ def save_routes(target: str | os.PathLike[str], routes: np.ndarray, observed: Se
         np.savez_compressed(tmp, **arrays, **{k: np.array(v) for k, v in meta.items()})
 
 
-def load_routes(path: str | os.PathLike[str]) -> dict[str, np.ndarray]:
-    """Read a file written by :func:`save_routes`."""
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except (OSError, ValueError) as exc:
-        raise DataError(f"{path}: not a routes file written by save_routes ({exc})") from exc
-
-
 def dense_walks(graph: LocationGraph, n_routes: int, n_obs: int, rng: np.random.Generator,
                 step_m: tuple[float, float] = (8.0, 16.0)) -> list[dict[str, np.ndarray]]:
     """Walks for dense trials: continuous positions along random routes, an observation every 8–16 m.

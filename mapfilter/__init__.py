@@ -6,10 +6,18 @@ observations); the same :class:`HistogramFilter` and :class:`ParticleFilter`
 run on sparse (10–15 m) and dense (1–2 m) maps.
 """
 
-from maps.errors import DataError
 from mapfilter.belief import Belief
-from mapfilter.collect import BatchResult, Collector, Entropy, Estimate, LogEvidence, MaxProbability, ModeMean, \
-    Reinitialised, TopK
+from mapfilter.collect import (
+           BatchResult,
+           Collector,
+           Entropy,
+           Estimate,
+           LogEvidence,
+           MaxProbability,
+           ModeMean,
+           Reinitialised,
+           TopK,
+)
 from mapfilter.histogram import HistogramFilter
 from mapfilter.histogram_numpy import NumpyHistogramFilter
 from mapfilter.motion import Chain, MotionModel, NoUTurn, UniformSuccessors
@@ -17,6 +25,7 @@ from mapfilter.odometry import OdometryMotion
 from mapfilter.particle import ParticleFilter
 from mapfilter.route_search import EmbeddingRouteMatcher, HammingRouteMatcher, RouteSearchMatcher, RouteSearchResult
 from mapfilter.viterbi import ViterbiMatcher, ViterbiResult
+from maps.errors import DataError
 
 __version__ = "0.2.0"
 

@@ -112,11 +112,6 @@ class Belief:
         return self.probabilities
 
     @property
-    def log_posterior(self) -> np.ndarray:
-        with np.errstate(divide="ignore"):
-            return np.log(self.probabilities)
-
-    @property
     def argmax(self) -> int:
         """Most probable graph state (lowest index on ties)."""
         if self.best is not None:

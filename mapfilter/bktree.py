@@ -21,11 +21,6 @@ from heapq import heappush, heappushpop
 from maps.errors import DataError
 
 
-def hamming(a: int, b: int) -> int:
-    """Number of differing bits between two non-negative integers."""
-    return (a ^ b).bit_count()
-
-
 class BKTree:
     """BK-tree of non-negative integer descriptors with item ids.
 

@@ -3,15 +3,16 @@
 filterpy's ``monte_carlo`` resamplers draw from numpy's *global* random state
 (``numpy.random.random``) and take no generator. A filter must draw only from
 its own seeded generator, so that the same seed gives the same result in any
-process and thread (Dask workers run filters side by side), and the batch
-kernels must resample inside numba. So the schemes are written here against
-uniforms the caller draws: from the filter's ``numpy.random.Generator`` in
-:func:`resample`, from the counter-based generator of the batch kernels in
-:mod:`mapfilter._particle_kernel`. Each gives the same indices as filterpy's
-function of the same name fed the same uniforms (tested), except residual
-resampling: filterpy computes the residual as ``w - floor(N w)``, negative for
-every particle that got a copy; here it is the fractional part
-``N w - floor(N w)`` of Liu & Chen (1998).
+process and thread (Dask workers run filters side by side), and the kernels
+must resample inside numba. So the schemes are written here against uniforms
+the caller draws (the counter-based generator of
+:mod:`mapfilter._particle_kernel`, seeded from the filter's). filterpy is the
+test oracle, not a dependency of the filters: each scheme gives the same
+indices as filterpy's function of the same name fed the same uniforms
+(``tests/test_filters_particle.py``), except residual resampling: filterpy
+computes the residual as ``w - floor(N w)``, negative for every particle that
+got a copy; here it is the fractional part ``N w - floor(N w)`` of Liu & Chen
+(1998).
 
 ``uniforms`` is an (N,) array in [0, 1): systematic uses ``uniforms[0]``,
 stratified and multinomial all N, residual the first N - Σ floor(N w).
@@ -72,18 +73,3 @@ def check_scheme(scheme: str) -> int:
     if scheme not in SCHEME_CODES:
         raise DataError(f"resampling: expected one of {list(SCHEMES)}, got {scheme!r}")
     return SCHEME_CODES[scheme]
-
-
-def resample(weights: np.ndarray, scheme: str, rng: np.random.Generator) -> np.ndarray:
-    """Indices of ``len(weights)`` particles resampled by ``scheme`` with uniforms from ``rng``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> resample(np.array([0.0, 1.0, 0.0]), "systematic", np.random.default_rng(0)).tolist()
-    [1, 1, 1]
-    """
-    w = np.asarray(weights, dtype=np.float64)
-    out = np.empty(w.shape[0], dtype=np.int64)
-    resample_indices(w / w.sum(), rng.random(w.shape[0]), check_scheme(scheme), out)
-    return out

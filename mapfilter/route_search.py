@@ -16,12 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from mapfilter._route_search_kernel import edge_cycle_lengths, route_search, route_search_batch
-from maps.errors import DataError
 from maps.descriptors import bsd_codes, check_bsd, hamming_costs, hamming_table
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from maps.turns import PUBLISHED_THRESHOLD_DEG
-
-TURN_MODES = {"none": 0, "binary": 1, "lr": 2}
+from maps.turns import PUBLISHED_THRESHOLD_DEG, TURN_MODES, check_turn_mode
 
 
 @dataclass(frozen=True)
@@ -56,9 +54,7 @@ class RouteSearchResult:
 
 
 def _check_turns(turns: np.ndarray | None, mode: str, n_steps: int) -> tuple[int, np.ndarray]:
-    if mode not in TURN_MODES:
-        raise DataError(f"turns: expected one of {sorted(TURN_MODES)}, got {mode!r}")
-    code = TURN_MODES[mode]
+    code = TURN_MODES.index(check_turn_mode(mode, "turns"))
     if code == 0:
         return 0, np.zeros(max(n_steps - 1, 0), dtype=np.int64)
     if turns is None:
@@ -169,9 +165,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
         if obs.ndim != 3:
             raise DataError(f"observations: expected shape (R, L, 4), got {obs.shape}")
         n_routes, n_steps, _ = obs.shape
-        if turn_mode not in TURN_MODES:
-            raise DataError(f"turns: expected one of {sorted(TURN_MODES)}, got {turn_mode!r}")
-        if TURN_MODES[turn_mode]:
+        if TURN_MODES.index(check_turn_mode(turn_mode, "turns")):
             if turns is None or np.shape(turns) != (n_routes, n_steps - 1):
                 raise DataError(f"turns: expected shape {(n_routes, n_steps - 1)}, got "
                                 f"{None if turns is None else np.shape(turns)}")
@@ -191,7 +185,7 @@ class HammingRouteMatcher(RouteSearchMatcher):
                 hi = min(lo + chunk, n_routes)
                 best[lo:hi], n_cand[lo:hi] = route_search_batch(
                     g.succ_indptr, g.succ_indices, cycles, g.heading, table, obs_codes[lo:hi], codes[lo:hi],
-                    TURN_MODES[turn_mode], self.turn_threshold, cull, self.min_candidates)
+                    TURN_MODES.index(turn_mode), self.turn_threshold, cull, self.min_candidates)
                 bar.update(hi - lo)
         return best, n_cand
 

@@ -53,8 +53,8 @@ from typing import Literal
 import gtsam
 import numpy as np
 
-from maps.geodesy import EARTH_RADIUS_M
 from maps.errors import DataError
+from maps.geodesy import latlon_from_xy, local_xy
 
 Status = Literal["inactive", "started", "reset", "smoothing"]
 
@@ -93,19 +93,11 @@ class LocalFrame:
 
     def to_xy(self, latlon: np.ndarray) -> np.ndarray:
         """(…, 2) lat/lon degrees → (…, 2) metres east, north."""
-        lat0, lon0 = self.origin_latlon
-        ll = np.asarray(latlon, dtype=np.float64)
-        east = np.radians(ll[..., 1] - lon0) * EARTH_RADIUS_M * np.cos(np.radians(lat0))
-        north = np.radians(ll[..., 0] - lat0) * EARTH_RADIUS_M
-        return np.stack([east, north], axis=-1)
+        return local_xy(latlon, np.asarray(self.origin_latlon))
 
     def to_latlon(self, xy: np.ndarray) -> np.ndarray:
         """(…, 2) metres east, north → (…, 2) lat/lon degrees."""
-        lat0, lon0 = self.origin_latlon
-        xy = np.asarray(xy, dtype=np.float64)
-        lat = lat0 + np.degrees(xy[..., 1] / EARTH_RADIUS_M)
-        lon = lon0 + np.degrees(xy[..., 0] / (EARTH_RADIUS_M * np.cos(np.radians(lat0))))
-        return np.stack([lat, lon], axis=-1)
+        return latlon_from_xy(xy, np.asarray(self.origin_latlon))
 
 
 @dataclass(frozen=True)

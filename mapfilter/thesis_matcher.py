@@ -32,11 +32,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mapfilter.bktree import BKTree
-from mapfilter.route_search import TURN_MODES
 from maps.descriptors import N_BSD_BITS, bsd_codes, check_bsd, pack_route
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from maps.turns import DEFAULT_THRESHOLD_DEG, edge_turns
+from maps.turns import DEFAULT_THRESHOLD_DEG, check_turn_mode, edge_turns
 
 SEED_DATABASE_ROUTES = 40_000_000  # the seed's London database: 40 × 10⁶ routes of 40 locations
 SEED_DATABASE_BYTES = 800 * 1024**2  # ≈ 800 MB raw
@@ -144,8 +143,7 @@ def build_route_database(graph: LocationGraph, max_length: int = 15, turn_mode: 
     """
     if not 1 <= max_length <= 64 // N_BSD_BITS:
         raise DataError(f"db_length: expected 1 … {64 // N_BSD_BITS} (descriptors are 64-bit), got {max_length}")
-    if turn_mode not in TURN_MODES:
-        raise DataError(f"turns: expected one of {sorted(TURN_MODES)}, got {turn_mode!r}")
+    check_turn_mode(turn_mode, "turns")
     ip, ix = graph.succ_indptr, graph.succ_indices
     codes = (np.zeros(graph.n_edges, dtype=np.int64) if turn_mode == "none" else
              edge_turns(graph.heading, graph.edge_sources(), ix, turn_mode, turn_threshold).astype(np.int64))

@@ -18,17 +18,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from maps.errors import DataError
+from maps.geodesy import degree_scale
 from maps.location_graph import LocationGraph
 from maps.osm import BBox, OsmMap
 from maps.roads import Buildings, RoadNetwork
-
-_M_PER_DEG_LAT = 111_320.0
 
 
 def _metres_frame(latlon: np.ndarray) -> tuple[float, np.ndarray]:
     """Latitude of an equirectangular frame and its (2,) metres per degree of (lat, lon)."""
     lat0 = float(np.mean(latlon[:, 0])) if len(latlon) else 0.0
-    return lat0, np.array([_M_PER_DEG_LAT, _M_PER_DEG_LAT * np.cos(np.radians(lat0))])
+    return lat0, degree_scale(lat0)
 
 
 def _in_box(latlon: np.ndarray, bbox: BBox) -> np.ndarray:

@@ -29,7 +29,7 @@ from maps.descriptors import N_BSD_BITS, check_bsd
 from maps.errors import DataError
 
 if TYPE_CHECKING:
-    import networkx as nx
+    pass
 
 FRONT_JUNCTION, RIGHT_GAP, BACK_JUNCTION, LEFT_GAP = 0, 1, 2, 3
 BSD_BIT_NAMES: tuple[str, ...] = ("front_junction", "right_gap", "back_junction", "left_gap")
@@ -159,33 +159,6 @@ class LocationGraph:
     def edge_sources(self) -> np.ndarray:
         """(E,) source state of each edge, aligned with ``succ_indices``."""
         return np.repeat(np.arange(self.n_states, dtype=np.int32), self.out_degree())
-
-    def predecessors_csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Reverse adjacency in CSR form.
-
-        Returns
-        -------
-        indptr, indices, edge_ids
-            The predecessors of ``j`` are ``indices[indptr[j]:indptr[j+1]]``;
-            ``edge_ids`` gives the position of each such edge in ``succ_indices``.
-        """
-        src = self.edge_sources()
-        order = np.argsort(self.succ_indices, kind="stable")
-        counts = np.bincount(self.succ_indices, minlength=self.n_states)
-        indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-        return indptr, src[order].astype(np.int32), order.astype(np.int64)
-
-    def to_networkx(self, crs: str | None = None) -> nx.MultiDiGraph:
-        """The states as a ``networkx.MultiDiGraph`` that osmnx can plot and save (GraphML, GeoPackage).
-
-        Node attributes ``x``/``y`` (lon/lat with ``crs="EPSG:4326"`` where the
-        graph has lat/lon), ``x_m``/``y_m`` (metres), ``heading``, ``bsd``
-        (e.g. ``"1010"``) and one 0/1 attribute per bit; edges carry ``length``
-        in metres. See :func:`maps.networkx_io.graph_to_networkx`.
-        """
-        from maps.networkx_io import graph_to_networkx
-
-        return graph_to_networkx(self, crs=crs)
 
     # ---------------------------------------------------------------- file I/O
     def save(self, path: str | os.PathLike[str]) -> None:

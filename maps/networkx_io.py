@@ -34,7 +34,7 @@ pipeline as for an OSM file.
 
 Out
 ---
-:func:`graph_to_networkx` (``LocationGraph.to_networkx()``) gives a
+:func:`to_networkx` gives a
 ``networkx.MultiDiGraph`` of the *states* that ``osmnx.plot_graph``,
 ``osmnx.save_graphml`` and ``osmnx.save_graph_geopackage`` accept.
 """
@@ -494,7 +494,7 @@ def _bsd_strings(bsd: np.ndarray) -> list[str]:
     return ["".join(map(str, row)) for row in np.asarray(bsd, dtype=np.uint8).tolist()]
 
 
-def graph_to_networkx(graph: LocationGraph, crs: str | None = None) -> nx.MultiDiGraph:
+def to_networkx(graph: LocationGraph, crs: str | None = None) -> nx.MultiDiGraph:
     """The states of ``graph`` as a ``networkx.MultiDiGraph`` osmnx can plot and save.
 
     Nodes are the state ids 0..N-1 with ``x``, ``y`` (see ``crs``), ``lat``,
@@ -541,7 +541,7 @@ def graph_to_networkx(graph: LocationGraph, crs: str | None = None) -> nx.MultiD
     else:
         length = np.hypot(*(xy[dst] - xy[src]).T)
     meta: dict[str, Any] = {"name": graph.name, "source": graph.source,
-                            "created_with": "mapfilter (maps.networkx_io.graph_to_networkx)"}
+                            "created_with": "mapfilter (maps.networkx_io.to_networkx)"}
     if out_crs is not None:
         meta["crs"] = out_crs
     g = nx.MultiDiGraph(**meta)
@@ -559,3 +559,7 @@ def graph_to_networkx(graph: LocationGraph, crs: str | None = None) -> nx.MultiD
     g.add_edges_from((int(a), int(b), 0, {"length": float(ln), "osmid": e})
                      for e, (a, b, ln) in enumerate(zip(src.tolist(), dst.tolist(), np.nan_to_num(length).tolist())))
     return g
+
+
+#: the former name of :func:`to_networkx`
+graph_to_networkx = to_networkx

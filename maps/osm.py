@@ -27,17 +27,17 @@ data), in metres (east, north); :class:`LocalProjection` converts both ways.
 
 from __future__ import annotations
 
-import functools
 import logging
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Iterable
 from typing import Any
 
 import numpy as np
 
 from maps.errors import DataError
+from maps.geodesy import LocalProjection, margin_degrees  # noqa: F401 - LocalProjection: re-exported for users
 from maps.roads import Buildings, RoadNetwork
 
 log = logging.getLogger(__name__)
@@ -57,42 +57,6 @@ _NO_ACCESS = frozenset(("no", "private"))
 SIDEWALK_FOOTWAYS = frozenset(("sidewalk", "crossing", "traffic_island"))
 _SKIP_SERVICE = frozenset(("parking", "parking_aisle", "driveway", "private", "emergency_access"))
 BBox = tuple[float, float, float, float]  # west, south, east, north (degrees)
-
-
-@functools.lru_cache(maxsize=16)
-def _transformer(crs: str, inverse: bool) -> Any:
-    from pyproj import Transformer
-
-    a, b = ("EPSG:4326", crs) if not inverse else (crs, "EPSG:4326")
-    return Transformer.from_crs(a, b, always_xy=True)
-
-
-@dataclass(frozen=True)
-class LocalProjection:
-    """Transverse Mercator centred at (``lat0``, ``lon0``): degrees ↔ metres (east, north)."""
-
-    lat0: float
-    lon0: float
-
-    @property
-    def crs(self) -> str:
-        """The PROJ string of the metric frame."""
-        return f"+proj=tmerc +lat_0={self.lat0:.7f} +lon_0={self.lon0:.7f} +k=1 +datum=WGS84 +units=m +no_defs"
-
-    def _tf(self, inverse: bool) -> Any:
-        return _transformer(self.crs, inverse)
-
-    def to_xy(self, latlon: np.ndarray) -> np.ndarray:
-        """(n, 2) latitude/longitude → (n, 2) metres."""
-        latlon = np.asarray(latlon, dtype=np.float64).reshape(-1, 2)
-        x, y = self._tf(False).transform(latlon[:, 1], latlon[:, 0])
-        return np.column_stack([x, y])
-
-    def to_latlon(self, xy: np.ndarray) -> np.ndarray:
-        """(n, 2) metres → (n, 2) latitude/longitude."""
-        xy = np.asarray(xy, dtype=np.float64).reshape(-1, 2)
-        lon, lat = self._tf(True).transform(xy[:, 0], xy[:, 1])
-        return np.column_stack([lat, lon])
 
 
 @dataclass(frozen=True, eq=False)
@@ -135,8 +99,7 @@ class OsmMap:
         if self.extent is None:
             return np.ones(len(latlon), dtype=bool)
         w, s, e, n = self.extent
-        dlat = margin_m / 111_320.0
-        dlon = dlat / max(np.cos(np.radians((s + n) / 2)), 1e-6)
+        dlat, dlon = margin_degrees(margin_m, (s + n) / 2)
         return ((latlon[:, 1] >= w + dlon) & (latlon[:, 1] <= e - dlon) & (latlon[:, 0] >= s + dlat)
                 & (latlon[:, 0] <= n - dlat))
 

@@ -11,6 +11,7 @@ from maps.descriptors import N_PATTERNS, bsd_codes, pattern_labels
 from maps.location_graph import LocationGraph
 from maps.roads import Buildings, RoadNetwork
 
+
 def pattern_histogram(bsd: np.ndarray) -> np.ndarray:
     """(16,) number of states with each pattern code (:func:`maps.descriptors.bsd_codes`)."""
     return np.bincount(bsd_codes(bsd, "map bits"), minlength=N_PATTERNS)

@@ -14,7 +14,6 @@ import numpy as np
 
 from maps.errors import DataError
 
-
 JUNCTION_DEFINITIONS: tuple[str, ...] = ("degree", "name", "degree+name", "degree+turn", "ways")
 
 

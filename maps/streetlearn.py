@@ -28,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from maps.errors import DataError
 from maps.descriptors import N_BSD_BITS, check_bsd
+from maps.errors import DataError
+from maps.geodesy import equidistant_xy
 from maps.location_graph import LocationGraph, csr_from_lists
 
 _BSD_RE = re.compile(r"^bsd_(?P<net>[A-Za-z0-9]+)\.mat$")
@@ -123,17 +124,6 @@ def _scalar_or_nan(value: np.ndarray, where: str, reducer: Any = None) -> float:
     if arr.size == 0:
         return float("nan")
     return float(reducer(arr)) if reducer is not None else float(arr[0])
-
-
-def _local_xy(lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
-    """Project lat/lon to metres in an azimuthal equidistant frame centred on the area."""
-    from pyproj import Transformer
-
-    lat0, lon0 = float(np.mean(lat)), float(np.mean(lon))
-    tf = Transformer.from_crs("EPSG:4326", f"+proj=aeqd +lat_0={lat0} +lon_0={lon0} +datum=WGS84 +units=m",
-                              always_xy=True)
-    x, y = tf.transform(lon, lat)
-    return np.column_stack([x, y])
 
 
 _LATLON_RANGE = ((-90.0, 90.0), (-180.0, 180.0))
@@ -296,7 +286,7 @@ class StreetLearnArea:
         latlon = self.latlon
         if latlon is not None and len(latlon) != n:
             raise DataError(f"{self.folder / 'coords.csv'}: {len(latlon)} rows, but graph.mat has {n} locations")
-        xy = _local_xy(latlon[:, 0], latlon[:, 1]) if latlon is not None else np.full((n, 2), np.nan)
+        xy = equidistant_xy(latlon) if latlon is not None else np.full((n, 2), np.nan)
         try:
             return LocationGraph(xy=xy, heading=heading, succ_indptr=indptr, succ_indices=indices, bsd=bsd,
                                  latlon=latlon, raw=raw, name=self.name, source=str(self.folder))

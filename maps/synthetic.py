@@ -14,8 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from maps.errors import DataError
 from maps._synthetic_kernel import place_buildings, removable_streets
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.memory import build_nbytes, check_fits
 from maps.osm import LocalProjection

@@ -10,9 +10,29 @@ from __future__ import annotations
 
 import numpy as np
 
+from maps.errors import DataError
+
 NO_TURN, LEFT, RIGHT = 0, 1, 2
 DEFAULT_THRESHOLD_DEG = 60.0
 PUBLISHED_THRESHOLD_DEG = 30.0  # threshold of the StreetLearn reference search
+#: the turn observation modes, one vocabulary for the whole project: no turn information, turn / no turn,
+#: none / left / right
+TURN_MODES: tuple[str, ...] = ("none", "binary", "lr")
+#: how many turn codes a mode observes
+TURN_CLASSES: dict[str, int] = {"binary": 2, "lr": 3}
+
+
+def check_turn_mode(mode: str, what: str = "--turns", allow_none: bool = True) -> str:
+    """``mode`` if it is a turn mode (``"none"`` only with ``allow_none``), else :class:`DataError` naming ``what``."""
+    modes = TURN_MODES if allow_none else tuple(TURN_CLASSES)
+    if mode not in modes:
+        raise DataError(f"{what} {mode!r}: expected one of {', '.join(modes)}")
+    return mode
+
+
+def default_turn_threshold(mode: str, published: bool = False) -> float:
+    """30° for binary turns on the published benchmark (as published), else the thesis' 60°."""
+    return PUBLISHED_THRESHOLD_DEG if (published and mode == "binary") else DEFAULT_THRESHOLD_DEG
 
 
 def heading_change(h_from: np.ndarray | float, h_to: np.ndarray | float) -> np.ndarray:
@@ -45,7 +65,8 @@ def classify_turns(delta: np.ndarray, mode: str, threshold: float = DEFAULT_THRE
         return binary_turns(delta, threshold)
     if mode == "lr":
         return lr_turns(delta, threshold)
-    raise ValueError(f"turn mode: expected 'binary' or 'lr', got {mode!r}")
+    check_turn_mode(mode, "turn mode", allow_none=False)
+    raise AssertionError(mode)  # pragma: no cover - check_turn_mode raised
 
 
 def route_turns(heading: np.ndarray, route: np.ndarray, mode: str, threshold: float = DEFAULT_THRESHOLD_DEG) -> np.ndarray:

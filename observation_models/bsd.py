@@ -22,11 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from maps.errors import DataError
 from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
+from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
-
 
 
 class _BitTableModel(ObservationModel):
@@ -171,22 +170,45 @@ JUNCTION_BINS = np.array([5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0001])
 GAP_BINS = np.array([1.5, 5.0, 10.0, 20.0, 30.0, 40.0, 44.5])
 
 
+def raw_bin(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
+    """Bin of each raw value: ``searchsorted(edges, v)``; beyond the last edge and missing (NaN) share the last."""
+    v = np.asarray(values, dtype=np.float64)
+    return np.minimum(np.searchsorted(edges, np.nan_to_num(v, nan=np.inf)), len(edges))
+
+
+def raw_table(graph: LocationGraph, states: np.ndarray | None = None) -> np.ndarray:
+    """(n, 4) the raw measurement behind each bit (:data:`RAW_KEYS` order) at ``states`` (default all); NaN where
+    the graph has no such measurement."""
+    idx = np.arange(graph.n_states) if states is None else np.asarray(states, dtype=np.int64)
+    cols = [graph.raw[k][idx] if k in graph.raw else np.full(len(idx), np.nan) for k in RAW_KEYS]
+    return np.column_stack(cols).astype(np.float64) if len(idx) else np.empty((0, N_BSD_BITS))
+
+
+def table_categories(map_bits: np.ndarray, raw: np.ndarray, junction_edges: np.ndarray = JUNCTION_BINS,
+                     gap_edges: np.ndarray = GAP_BINS) -> tuple[np.ndarray, int]:
+    """(n, 4) category ``map bit * n_bins + bin of the raw measurement`` of each bit, and categories per bit.
+
+    ``raw`` is (n, 4) in :data:`RAW_KEYS` order; ``n_bins`` is one more than the
+    longer edge list (the last bin: beyond the edges, or missing).
+    """
+    m = np.asarray(map_bits, dtype=np.int64)
+    raw = np.asarray(raw, dtype=np.float64)
+    if raw.shape != m.shape or m.ndim != 2 or m.shape[1] != N_BSD_BITS:
+        raise DataError(f"raw measurements {raw.shape}: expected the shape of the map bits {m.shape} (n, 4)")
+    edges = (np.asarray(junction_edges, dtype=np.float64), np.asarray(gap_edges, dtype=np.float64))
+    n_bins = max(len(edges[0]), len(edges[1])) + 1
+    cats = np.empty_like(m)
+    for k in range(N_BSD_BITS):
+        cats[:, k] = m[:, k] * n_bins + raw_bin(raw[:, k], edges[k % 2])
+    return cats, 2 * n_bins
+
+
 def raw_categories(graph: LocationGraph) -> tuple[np.ndarray, int]:
     """(N, 4) category of each state's bits: map bit × bin of its raw measurement (last bin: missing).
 
     Returns the categories and the number of categories per bit.
     """
-    n_bins = len(JUNCTION_BINS) + 1
-    cats = np.empty((graph.n_states, N_BSD_BITS), dtype=np.int64)
-    for k, key in enumerate(RAW_KEYS):
-        edges = JUNCTION_BINS if k % 2 == 0 else GAP_BINS
-        v = graph.raw.get(key)
-        if v is None:
-            b = np.full(graph.n_states, len(edges))
-        else:
-            b = np.where(np.isnan(v), len(edges), np.searchsorted(edges, np.nan_to_num(v, nan=0.0)))
-        cats[:, k] = graph.bsd[:, k].astype(np.int64) * n_bins + np.minimum(b, len(edges))
-    return cats, 2 * n_bins
+    return table_categories(graph.bsd, raw_table(graph))
 
 
 class RawConfusionBSDModel(_BitTableModel):
@@ -207,11 +229,14 @@ class RawConfusionBSDModel(_BitTableModel):
     >>> # model = RawConfusionBSDModel.fit(train.graph, train.observations("bsd:resnet18").query)
     """
 
-    def __init__(self, p1: np.ndarray) -> None:
+    def __init__(self, p1: np.ndarray, junction_edges: np.ndarray = JUNCTION_BINS,
+                 gap_edges: np.ndarray = GAP_BINS) -> None:
         p1 = np.asarray(p1, dtype=np.float64)
         if p1.ndim != 2 or p1.shape[0] != N_BSD_BITS or not np.all((p1 >= 0) & (p1 <= 1)):
             raise DataError(f"p1: expected (4, C) probabilities, got shape {p1.shape}")
         self.p1 = p1
+        self.junction_edges = np.asarray(junction_edges, dtype=np.float64)
+        self.gap_edges = np.asarray(gap_edges, dtype=np.float64)
 
     @classmethod
     def fit(cls, graph: LocationGraph, observed_bits: np.ndarray, prior_strength: float = 10.0,
@@ -247,8 +272,7 @@ class RawConfusionBSDModel(_BitTableModel):
     def fit_states_pooled(cls, triples: list[tuple[LocationGraph, np.ndarray, np.ndarray]],
                           prior_strength: float = 10.0, smoothing: float = 1.0) -> RawConfusionBSDModel:
         """:meth:`fit_states` on several training areas: (graph, states, observed bits) triples."""
-        cats_all, obs_all, bits_all = [], [], []
-        n_cat = 0
+        bits_all, raw_all, obs_all = [], [], []
         for graph, states, observed_bits in triples:
             obs = check_bsd(observed_bits, "observed bits")
             states = np.asarray(states, dtype=np.int64)
@@ -256,15 +280,28 @@ class RawConfusionBSDModel(_BitTableModel):
                 raise DataError(f"fit: expected observed bits of shape {(len(states), N_BSD_BITS)}, got {obs.shape}")
             if states.size and (states.min() < 0 or states.max() >= graph.n_states):
                 raise DataError(f"fit: states must index the {graph.n_states} states of {graph.name}")
-            cats, n_cat = raw_categories(graph)
-            cats_all.append(cats[states])
-            obs_all.append(obs)
             bits_all.append(graph.bsd[states])
-        if not cats_all:
+            raw_all.append(raw_table(graph, states))
+            obs_all.append(obs)
+        if not bits_all:
             raise DataError("fit: expected at least one training area")
-        cats, obs = np.concatenate(cats_all), np.concatenate(obs_all)
+        return cls.fit_table(np.concatenate(bits_all), np.concatenate(raw_all), np.concatenate(obs_all),
+                             prior_strength, smoothing)
+
+    @classmethod
+    def fit_table(cls, map_bits: np.ndarray, raw: np.ndarray, observed_bits: np.ndarray,
+                  prior_strength: float = 10.0, smoothing: float = 1.0, junction_edges: np.ndarray = JUNCTION_BINS,
+                  gap_edges: np.ndarray = GAP_BINS) -> RawConfusionBSDModel:
+        """Fit from a labelled table: map bits, the raw measurements behind them (n, 4), the observed bits.
+
+        Every fit of this model comes here (the graph-based ones build the
+        table); the bins are :data:`JUNCTION_BINS` / :data:`GAP_BINS` unless given.
+        """
+        obs = check_bsd(observed_bits, "observed bits")
+        bits = check_bsd(map_bits, "map bits")
+        cats, n_cat = table_categories(bits, raw, junction_edges, gap_edges)
         n_bins = n_cat // 2
-        plain = ConfusionBSDModel.fit(np.concatenate(bits_all), obs, smoothing=smoothing)
+        plain = ConfusionBSDModel.fit(bits, obs, smoothing=smoothing)
         p1 = np.empty((N_BSD_BITS, n_cat))
         for k in range(N_BSD_BITS):
             base = np.where(np.arange(n_cat) // n_bins == 1, plain.tpr[k], 1.0 - plain.tnr[k])
@@ -272,19 +309,24 @@ class RawConfusionBSDModel(_BitTableModel):
             count = np.bincount(cats[:, k], minlength=n_cat)
             denom = count + prior_strength
             p1[k] = np.where(denom > 0, (ones + prior_strength * base) / np.maximum(denom, 1e-300), base)
-        return cls(p1)
+        return cls(p1, junction_edges, gap_edges)
+
+    def p_one_table(self, map_bits: np.ndarray, raw: np.ndarray) -> np.ndarray:
+        """(n, 4) ``P(obs 1)`` at the rows of a labelled table (map bits and their raw measurements)."""
+        cats, n_cat = table_categories(map_bits, raw, self.junction_edges, self.gap_edges)
+        if n_cat != self.p1.shape[1]:
+            raise DataError(f"RawConfusionBSDModel: fitted with {self.p1.shape[1]} categories, table gives {n_cat}")
+        return self.p1[np.arange(N_BSD_BITS)[None, :], cats]
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:
-        cats, n_cat = raw_categories(graph)
-        if n_cat != self.p1.shape[1]:
-            raise DataError(f"RawConfusionBSDModel: fitted with {self.p1.shape[1]} categories, graph gives {n_cat}")
-        return self.p1[np.arange(N_BSD_BITS), cats]  # p1[k, cats[s, k]] for every state s, bit k
+        return self.p_one_table(graph.bsd, raw_table(graph))  # p1[k, category of bit k at state s]
 
     def scaled_to_accuracy(self, q: float, graph: LocationGraph, states: np.ndarray) -> RawConfusionBSDModel:
         """The same model with each bit's mean accuracy at ``states`` of ``graph`` (its training table) set to ``q``."""
         states = np.asarray(states, dtype=np.int64)
         s = accuracy_scale(self.p_one(graph)[states], graph.bsd[states], q)
-        return RawConfusionBSDModel(np.clip(0.5 + s[:, None] * (self.p1 - 0.5), 0.0, 1.0))
+        return RawConfusionBSDModel(np.clip(0.5 + s[:, None] * (self.p1 - 0.5), 0.0, 1.0), self.junction_edges,
+                                    self.gap_edges)
 
     def __repr__(self) -> str:
         return f"RawConfusionBSDModel({self.p1.shape[1]} categories per bit)"

@@ -231,8 +231,3 @@ def similarity_matrix(queries: PackedDescriptors | Sequence[LDDescriptor],
             cos[:, :, s] = prod.reshape(na, kq, nb, kr).transpose(0, 2, 1, 3)
         out[sl] = _scores(cos, q.counts[sl], r.counts, q.ids[sl], r.ids, rule == "greedy-mean")
     return out
-
-
-def ldd_similarity(a: LDDescriptor, b: LDDescriptor, rule: str = "best-pair") -> float:
-    """Similarity of two descriptors (see :func:`similarity_matrix`)."""
-    return float(similarity_matrix([a], [b], rule)[0, 0])

@@ -3,7 +3,7 @@
 States that have a reference image get ``log softmax(s / T)`` over all
 reference images, where ``s`` is the LDD similarity of the query to each
 reference and ``T`` a temperature fitted on matched pairs
-(:func:`fit_temperature`). States without a reference image get ``-log M``
+(:func:`fit_softmax_temperature`). States without a reference image get ``-log M``
 (``M`` references): the average of the softmax, i.e. no evidence either way.
 """
 
@@ -25,7 +25,7 @@ def _log_softmax(z: np.ndarray, axis: int = -1) -> np.ndarray:
     return z - np.log(np.exp(z).sum(axis=axis, keepdims=True))
 
 
-def fit_temperature(sim: np.ndarray, correct: np.ndarray,
+def fit_softmax_temperature(sim: np.ndarray, correct: np.ndarray,
                     grid: np.ndarray = np.exp(np.linspace(np.log(1e-3), np.log(10.0), 301))) -> float:
     """Temperature maximising ``Σ_q log Σ_{j correct} softmax(sim[q] / T)_j``.
 
@@ -39,7 +39,7 @@ def fit_temperature(sim: np.ndarray, correct: np.ndarray,
     sim = np.asarray(sim, dtype=np.float64)
     correct = np.asarray(correct, dtype=bool)
     if sim.shape != correct.shape or not correct.any(axis=1).all():
-        raise DataError("fit_temperature: every query needs at least one correct reference of the same shape")
+        raise DataError("fit_softmax_temperature: every query needs at least one correct reference of the same shape")
     best, best_t = -np.inf, float(grid[0])
     for t in grid:
         lp = _log_softmax(sim / t, axis=1)
@@ -60,7 +60,7 @@ class LDDModel(ObservationModel):
     n_states
         Number of graph states (default: the length of a sequence, or max key + 1).
     temperature
-        Softmax temperature (see :func:`fit_temperature`).
+        Softmax temperature (see :func:`fit_softmax_temperature`).
     dropout
         :meth:`simulate` drops each landmark with this probability.
     rule

@@ -15,10 +15,8 @@ from typing import Any
 import numpy as np
 
 from maps.errors import DataError
-from maps.turns import PUBLISHED_THRESHOLD_DEG, classify_turns
+from maps.turns import PUBLISHED_THRESHOLD_DEG, TURN_CLASSES, classify_turns
 from observation_models.base import Moves, TransitionModel
-
-TURN_CLASSES = {"binary": 2, "lr": 3}
 
 
 class TurnModel(TransitionModel):

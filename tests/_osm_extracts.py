@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from maps.geodesy import METRES_PER_DEGREE
+
 LAT0, LON0 = 51.5, -0.1
-DLAT = 100.0 / 111_195.0  # ~100 m
+DLAT = 100.0 / METRES_PER_DEGREE  # ~100 m
 DLON = DLAT / np.cos(np.radians(LAT0))
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluation.dense.trial import TrialSequence
+from evaluation.dense.sequence import TrialSequence
 from evaluation.simulate import dense_walks
 from maps.location_graph import LocationGraph
 from observation_models.base import Moves

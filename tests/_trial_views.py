@@ -9,12 +9,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from evaluation.dense.viewer import TrialView, top_k_points
+from evaluation.dense.viewer import TrialView
+from maps.geodesy import degree_scale
 from maps.location_graph import LocationGraph
 
 
 def _metres(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(a[..., 0].mean()))])
+    scale = degree_scale(float(a[..., 0].mean()))
     return np.hypot(*((a - b) * scale).reshape(-1, 2).T)
 
 
@@ -51,7 +52,8 @@ def localised_route(graph: LocationGraph, length: int = 30, q: float = 0.85, see
         belief = belief * q ** (4 - h) * (1 - q) ** h
         belief /= belief.sum()
         est.append(int(np.argmax(belief)))
-        ll, w = top_k_points(belief, graph.latlon, k)
+        top = np.argsort(-belief, kind="stable")[:k]  # the k heaviest states, heaviest first
+        ll, w = graph.latlon[top], belief[top]
         pll.append(ll)
         pw.append(w)
     est = np.asarray(est)

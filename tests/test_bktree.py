@@ -5,7 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mapfilter.bktree import BKTree, hamming
+from mapfilter.bktree import BKTree
+
+
+def hamming(a: int, b: int) -> int:
+    return (a ^ b).bit_count()
 from maps.errors import DataError
 
 

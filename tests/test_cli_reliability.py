@@ -25,13 +25,14 @@ from streetlearn_fixture import write_area
 from test_maps_osm import _extract
 
 from evaluation.cli import failure_line, main
+from maps.geodesy import METRES_PER_DEGREE
 from maps.location_graph import LocationGraph
 from maps.synthetic import synthetic_city
 
 REPO = Path(__file__).resolve().parents[1]
 ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
 LAT0, LON0 = 51.5, -0.1
-DLAT = 1.0 / 111_195.0
+DLAT = 1.0 / METRES_PER_DEGREE
 DLON = DLAT / np.cos(np.radians(LAT0))
 
 

@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 from _trial_sequences import virtual_sequences
 
-from evaluation.dense.trial import haversine_m, localise_sequence, score
+from evaluation.dense.run import localise_sequence
+from evaluation.dense.scores import score
 from evaluation.simulate import dense_walks
 from mapfilter import HistogramFilter, NumpyHistogramFilter, ParticleFilter
 from mapfilter.odometry import OdometryMotion
 from maps.errors import DataError
+from maps.geodesy import METRES_PER_DEGREE, haversine_m
 from maps.location_graph import LocationGraph, csr_from_lists
 from maps.synthetic import synthetic_city
 from observation_models.bsd import BSDModel
@@ -25,7 +27,7 @@ def line_graph(n: int = 30, spacing: float = 2.0) -> LocationGraph:
     indptr, indices = csr_from_lists([[i + 1] if i + 1 < n else [] for i in range(n)])
     xy = np.column_stack([np.arange(n) * spacing, np.zeros(n)])
     return LocationGraph(xy=xy, heading=np.full(n, 90.0), succ_indptr=indptr, succ_indices=indices,
-                         bsd=np.zeros((n, 4), dtype=np.uint8), latlon=np.column_stack([np.zeros(n), xy[:, 0] / 111_320.0]))
+                         bsd=np.zeros((n, 4), dtype=np.uint8), latlon=np.column_stack([np.zeros(n), xy[:, 0] / METRES_PER_DEGREE]))
 
 
 @pytest.fixture(scope="module")

@@ -8,8 +8,7 @@ import numpy as np
 import pytest
 
 from evaluation.experiments.runner import Condition, masked_task
-from evaluation.simulate import load_routes, random_routes, save_routes, virtual_users
-from maps.errors import DataError
+from evaluation.simulate import random_routes, save_routes, virtual_users
 from maps.synthetic import synthetic_city
 from observation_models import BSDModel, ConfusionBSDModel, TurnModel
 from observation_models.example_compass import Compass
@@ -55,9 +54,8 @@ def test_routes_round_trip_and_shared_across_conditions(tmp_path: Path) -> None:
     np.testing.assert_array_equal(a.routes, b.routes)  # same virtual users whatever α or mask
     assert not b.observed[0][..., [1, 3]].any() and not b.graph.bsd[:, [1, 3]].any()
     save_routes(tmp_path / "r.npz", a.routes, a.observed, [a.turns], alpha=0.7)
-    back = load_routes(tmp_path / "r.npz")
+    with np.load(tmp_path / "r.npz", allow_pickle=False) as data:  # plain arrays: numpy reads them back
+        back = {k: data[k] for k in data.files}
     np.testing.assert_array_equal(back["routes"], a.routes)
     np.testing.assert_array_equal(back["observed_0"], a.observed[0])
     assert float(back["alpha"]) == 0.7
-    with pytest.raises(DataError):
-        load_routes(tmp_path / "missing.npz")

@@ -12,7 +12,7 @@ import pytest
 from _trial_sequences import virtual_sequences
 
 from evaluation.cli import main
-from evaluation.dense.trial import localise_all, localise_sequence
+from evaluation.dense.run import localise_all, localise_sequence
 from evaluation.parallel import Runner, chunk_slices
 from evaluation.routes.evaluate import simulated_task_on_graph
 from evaluation.routes.fanout import run_method, task_chunk

@@ -10,6 +10,7 @@ import pytest
 
 from maps.basemap import Basemap, graph_polylines
 from maps.errors import DataError
+from maps.geodesy import degree_scale
 from maps.geojson import bsd_pattern, map_collection, polygon, state_features, track_collection, write_geojson
 from maps.synthetic import CityParams, synthetic_buildings, synthetic_city, synthetic_roads
 
@@ -78,7 +79,7 @@ def test_roads_derived_from_the_graph_cover_every_link(city) -> None:
     lines = graph_polylines(graph)
     assert all(len(line) >= 2 for line in lines)
     # every successor link between two locations is exactly one piece of one polyline
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(np.mean(graph.latlon[:, 0])))])
+    scale = degree_scale(float(np.mean(graph.latlon[:, 0])))
     keys = [tuple(k) for k in np.round(graph.latlon * scale / 0.05).astype(np.int64).tolist()]
     loc = {k: i for i, k in enumerate(sorted(set(keys)))}
     ids = np.array([loc[k] for k in keys])
@@ -104,7 +105,7 @@ def test_basemap_crop_and_simplify(city) -> None:
     simple = dense.simplified(0.5)
     assert len(simple.roads[0]) == 2  # a straight line needs two points
     wiggly = base.simplified(1.0)
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(51.5))])
+    scale = degree_scale(51.5)
     for a, b in zip(base.roads, wiggly.roads):
         assert shapely.hausdorff_distance(shapely.LineString(a * scale), shapely.LineString(b * scale)) <= 1.0 + 1e-6
     with pytest.raises(DataError, match="lat/lon"):

@@ -15,7 +15,7 @@ from maps.location_graph import LocationGraph, csr_from_lists
 from observation_models.images.bsd_cnn import (
     augment,
     classification_metrics,
-    fit_temperature,
+    fit_logit_temperature,
     load_bsd_dataset,
     load_bsd_model,
     train_bsd,
@@ -154,7 +154,7 @@ def test_calibration_and_metrics():
     y = rng.integers(0, 2, 2000)
     true_logit = np.where(y == 1, 1.0, -1.0) + rng.normal(0, 1.0, 2000)
     # x = ±1 + N(0, 1): the calibrated logit is 2x
-    assert 2.0 < fit_temperature(5 * true_logit, y) < 3.2  # Bayes log-odds are 2x, so T = 5 / 2
+    assert 2.0 < fit_logit_temperature(5 * true_logit, y) < 3.2  # Bayes log-odds are 2x, so T = 5 / 2
     m = classification_metrics(np.array([0.9, 0.2, 0.7, 0.4]), np.array([1, 1, 0, 0]))
     assert (m["tpr"], m["tnr"], m["accuracy"]) == (0.5, 0.5, 0.5)
 

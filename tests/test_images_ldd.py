@@ -31,8 +31,8 @@ from observation_models.images.proposals import (
     section_bounds,
     vanishing_point_x,
 )
-from observation_models.ldd_matching import LDDescriptor, PackedDescriptors, ldd_similarity, similarity_matrix
-from observation_models.ldd_model import LDDModel, fit_temperature
+from observation_models.ldd_matching import LDDescriptor, PackedDescriptors, similarity_matrix
+from observation_models.ldd_model import LDDModel, fit_softmax_temperature
 
 
 def scene(seed: int, w: int = 160, h: int = 120) -> np.ndarray:
@@ -185,7 +185,7 @@ def test_ldd_descriptor_counts_and_self_similarity(tiny):
         assert f.shape[1] == 128
         np.testing.assert_allclose(np.linalg.norm(f, axis=1), 1.0, rtol=1e-5)
     other = ex.describe(scene(7), "scene7")
-    assert 1.0 - 1e-5 <= ldd_similarity(d, d) <= 3.0 + 1e-5 and ldd_similarity(d, d) > ldd_similarity(d, other)
+    assert 1.0 - 1e-5 <= _similarity(d, d) <= 3.0 + 1e-5 and _similarity(d, d) > _similarity(d, other)
     # batched crops give the same descriptor as the naive per-crop loop
     naive = ex.describe(scene(2), "scene2", batched=False)
     for a, b in zip(d.features, naive.features):
@@ -214,12 +214,12 @@ def test_best_pair_rule_sums_sections_without_reusing_a_landmark():
     a = _desc([e[[0]], e[[0]], e[[2]]], [[box[1]], [box[1]], [box[2]]])
     b = _desc([e[[0]], [0.6, 0.8, 0, 0], e[[2]]], [[box[0]], [box[1]], [box[2]]])
     # best pairs: left A-b0 = 1, right B-b2 = 1; the centre pair would reuse A -> 0
-    assert ldd_similarity(a, b) == pytest.approx(2.0)
+    assert _similarity(a, b) == pytest.approx(2.0)
     # without the shared box the centre section contributes its best pair, cos 0.6
     a2 = _desc([e[[0]], e[[0]], e[[2]]], [[box[0]], [box[1]], [box[2]]])
-    assert ldd_similarity(a2, b) == pytest.approx(2.6)
+    assert _similarity(a2, b) == pytest.approx(2.6)
     empty = _desc([[], [], []], [[], [], []])
-    assert ldd_similarity(a, empty) == 0.0
+    assert _similarity(a, empty) == 0.0
     packed = PackedDescriptors.pack([a, b, empty])
     assert packed.counts.tolist() == [[1, 1, 1], [1, 1, 1], [0, 0, 0]]
     assert packed.ids[0, :, 0].tolist() == [0, 0, 1]  # the shared box keeps one id
@@ -230,9 +230,9 @@ def test_greedy_mean_rule_uses_each_landmark_once():
     a = _desc([e[[0, 1]], [], e[[2]]], [[[0, 0, 5, 5], [5, 0, 5, 5]], [], [[90, 0, 5, 5]]])
     b = _desc([e[[0, 0]], e[[1]], e[[2]]], [[[0, 0, 5, 5], [9, 0, 5, 5]], [[50, 0, 5, 5]], [[90, 0, 5, 5]]])
     # section 0: (a0, b0) = 1, then a1 must take b1 (cos 0) -> mean 0.5; section 1 empty on one side -> 0
-    assert ldd_similarity(a, b, rule="greedy-mean") == pytest.approx(0.5 + 0.0 + 1.0)
+    assert _similarity(a, b, "greedy-mean") == pytest.approx(0.5 + 0.0 + 1.0)
     with pytest.raises(DataError, match="matching rule"):
-        ldd_similarity(a, b, rule="hungarian")
+        _similarity(a, b, "hungarian")
 
 
 def test_empty_proposal_set_is_an_error(tiny):
@@ -242,15 +242,25 @@ def test_empty_proposal_set_is_an_error(tiny):
 
 
 def test_descriptor_cache_roundtrip(tiny, tmp_path):
+    from evaluation.ldd.place_recognition import describe_all
+
     path = tmp_path / "a.png"
     cv2.imwrite(str(path), scene(5))
-    ex = LDDExtractor(tiny, LDDConfig(crop_size=32, dim=64), cache_dir=tmp_path / "cache")
-    d1 = ex.describe_path(path)
+    ex = LDDExtractor(tiny, LDDConfig(crop_size=32, dim=64))
+    (d1,) = describe_all(ex, [path], tmp_path / "cache", "test")
     files = list((tmp_path / "cache").rglob("*.npz"))
     assert len(files) == 1
-    d2 = ex.describe_path(path)
+    (d2,) = describe_all(ex, [path], tmp_path / "cache", "test")
     for a, b in zip(d1.features, d2.features):
         np.testing.assert_array_equal(a, b)
+
+
+def _similarity(a, b, rule="best-pair"):
+    return float(similarity_matrix([a], [b], rule)[0, 0])
+
+
+def _describe_file(ex, path):
+    return ex.describe(read_image(path), str(path))
 
 
 # -------------------------------------------------------------------- baselines
@@ -313,7 +323,7 @@ def test_fit_temperature_recovers_a_sharper_softmax_for_cleaner_data():
     clean = rng.normal(0, 0.05, (n, n)) + np.eye(n)
     noisy = rng.normal(0, 0.5, (n, n)) + np.eye(n)
     correct = np.eye(n, dtype=bool)
-    assert fit_temperature(clean, correct) < fit_temperature(noisy, correct)
+    assert fit_softmax_temperature(clean, correct) < fit_softmax_temperature(noisy, correct)
 
 
 # ----------------------------------------------------------- evaluation, CLI
@@ -385,8 +395,8 @@ def test_corridor_subset_ldd_beats_chance():
     assert len(data.queries) == 111 and data.ground_truth[0] == frozenset({0, 1, 2})
     ex = LDDExtractor(load_backbone(device="cpu"), LDDConfig())
     idx = list(range(0, 111, 5))  # 23 places keep the check quick
-    q = [ex.describe_path(data.queries[i]) for i in idx]
-    r = [ex.describe_path(data.refs[i]) for i in idx]
+    q = [_describe_file(ex, data.queries[i]) for i in idx]
+    r = [_describe_file(ex, data.refs[i]) for i in idx]
     sim = similarity_matrix(q, r)
     top1 = np.mean(sim.argmax(axis=1) == np.arange(len(idx)))
     assert top1 > 0.3  # chance is 1/23
@@ -396,7 +406,7 @@ def test_corridor_subset_ldd_beats_chance():
 def test_gardens_point_full_resolution_triple():
     root = shared_path("vpr", "vprbench_oneimage_gardenspoint")
     ex = LDDExtractor(load_backbone(device="cpu"), LDDConfig(vanishing_point=True))
-    q = ex.describe_path(root / "query" / "0000000.jpg")
+    q = _describe_file(ex, root / "query" / "0000000.jpg")
     assert q.image_shape == (540, 960) and sum(q.counts) >= 20
-    refs = [ex.describe_path(root / "ref" / f"000000{i}.jpg") for i in (0, 1)]
-    assert all(ldd_similarity(q, r) > 0.5 for r in refs)
+    refs = [_describe_file(ex, root / "ref" / f"000000{i}.jpg") for i in (0, 1)]
+    assert all(_similarity(q, r) > 0.5 for r in refs)

@@ -7,6 +7,7 @@ import pytest
 
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
+from maps.networkx_io import to_networkx
 
 
 def small_graph(**overrides) -> LocationGraph:
@@ -25,11 +26,8 @@ def test_queries():
     assert g.successors(0).tolist() == [1, 2]
     assert g.out_degree().tolist() == [2, 1, 1]
     assert g.edge_sources().tolist() == [0, 0, 1, 2]
-    indptr, preds, edge_ids = g.predecessors_csr()
-    assert preds[indptr[2]:indptr[3]].tolist() == [0, 1]
-    assert g.succ_indices[edge_ids[indptr[2]:indptr[3]]].tolist() == [2, 2]
     assert g.positions_known
-    nxg = g.to_networkx()
+    nxg = to_networkx(g)
     assert sorted(nxg.edges()) == [(0, 1), (0, 2), (1, 2), (2, 0)]
 
 

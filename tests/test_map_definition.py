@@ -13,6 +13,7 @@ from evaluation.cli import main as cli_main
 from evaluation.dense.inputs import dense_map
 from maps.bsd import compute_bsd
 from maps.build import build_location_graph
+from maps.definition import MapDefinition
 from maps.errors import DataError
 from maps.location_graph import BACK_JUNCTION, FRONT_JUNCTION, RIGHT_GAP
 from maps.osm import read_osm
@@ -154,14 +155,16 @@ def test_build_options_are_recorded_and_change_the_bits(city: Path) -> None:
 def test_dense_map_cache_key_holds_the_options(city: Path, tmp_path: Path) -> None:
     m = read_osm(city)
     latlon = m.roads.to_latlon(np.concatenate(m.roads.edge_geometry))
-    a = dense_map(latlon, city, 4.0, cache_dir=tmp_path, progress=False)
-    b = dense_map(latlon, city, 4.0, cache_dir=tmp_path, progress=False, junctions="degree+turn", ray_length_m=35.0)
-    c = dense_map(latlon, city, 4.0, cache_dir=tmp_path, progress=False, extra_highways=("pedestrian",))
+    a = dense_map(latlon, city, MapDefinition(spacing_m=4.0), cache_dir=tmp_path, progress=False)
+    b = dense_map(latlon, city, MapDefinition(spacing_m=4.0, junctions="degree+turn", ray_length_m=35.0),
+                  cache_dir=tmp_path, progress=False)
+    c = dense_map(latlon, city, MapDefinition(spacing_m=4.0, extra_highways=("pedestrian",)), cache_dir=tmp_path,
+                  progress=False)
     assert len({a.cache_file, b.cache_file, c.cache_file}) == 3
     assert "junctions=degree+turn" in b.graph.source and "ray_length_m=35" in b.graph.source
     assert "extra_highways=pedestrian" in c.graph.source and c.graph.n_states > a.graph.n_states
-    again = dense_map(latlon, city, 4.0, cache_dir=tmp_path, progress=False, junctions="degree+turn",
-                      ray_length_m=35.0)
+    again = dense_map(latlon, city, MapDefinition(spacing_m=4.0, junctions="degree+turn", ray_length_m=35.0),
+                      cache_dir=tmp_path, progress=False)
     assert again.cache_file == b.cache_file and again.seconds_to_build == 0.0
     assert np.array_equal(again.graph.bsd, b.graph.bsd)
     key = json.loads(b.cache_file.with_suffix(".json").read_text())["key"]

@@ -10,10 +10,11 @@ import pytest
 from conftest import shared_path
 
 from maps.errors import DataError
+from maps.geodesy import METRES_PER_DEGREE
 from maps.osm import parse_bbox, read_osm
 
 LAT0, LON0 = 51.5, -0.1
-DLAT = 100.0 / 111_195.0  # ~100 m
+DLAT = 100.0 / METRES_PER_DEGREE  # ~100 m
 DLON = DLAT / np.cos(np.radians(LAT0))
 
 

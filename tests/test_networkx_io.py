@@ -1,4 +1,4 @@
-"""osmnx / networkx both ways: ``maps.from_osmnx`` against our own OSM reader, ``LocationGraph.to_networkx`` into osmnx."""
+"""osmnx / networkx both ways: ``maps.from_osmnx`` against our own OSM reader, ``maps.networkx_io.to_networkx`` into osmnx."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from conftest import shared_path
 import maps
 from maps.build import build_location_graph
 from maps.errors import DataError
-from maps.networkx_io import osm_map_from_osmnx, osm_to_xml
+from maps.networkx_io import osm_map_from_osmnx, osm_to_xml, to_networkx
 from maps.osm import read_osm
 from maps.plot import pattern_histogram
 from maps.synthetic import synthetic_city
@@ -172,7 +172,7 @@ def test_to_networkx_goes_into_osmnx(tmp_path: Path) -> None:
     import matplotlib.pyplot as plt
 
     g = synthetic_city(seed=2)
-    G = g.to_networkx()
+    G = to_networkx(g)
     assert G.is_multigraph() and G.graph["crs"] == "EPSG:4326"
     assert G.number_of_nodes() == g.n_states and G.number_of_edges() == g.n_edges
     node = G.nodes[5]
@@ -192,7 +192,7 @@ def test_to_networkx_goes_into_osmnx(tmp_path: Path) -> None:
     fig, ax = ox.plot_graph(G, show=False, close=False, node_size=2)
     assert len(ax.collections) >= 2  # edges and nodes drawn
     plt.close(fig)
-    utm = g.to_networkx(crs="EPSG:32630")  # projected (the city sits at a nominal London origin)
+    utm = to_networkx(g, crs="EPSG:32630")  # projected (the city sits at a nominal London origin)
     assert abs(utm.nodes[5]["x"] - utm.nodes[6]["x"]) < 1_000 and utm.graph["crs"] == "EPSG:32630"
     assert sorted(G.edges(keys=False)) == sorted(zip(g.edge_sources().tolist(), g.succ_indices.tolist()))
 
@@ -238,7 +238,7 @@ def test_real_extract_to_networkx_saves_and_plots(tmp_path: Path) -> None:
 
     osm = read_osm(shared_path("osm", "leeds_university_its.osm.pbf"))
     g = build_location_graph(osm.roads, osm.buildings, spacing=10.0)
-    G = g.to_networkx()
+    G = to_networkx(g)
     ox.save_graphml(G, tmp_path / "leeds.graphml")
     assert ox.load_graphml(tmp_path / "leeds.graphml").number_of_nodes() == g.n_states
     ox.save_graph_geopackage(G, tmp_path / "leeds.gpkg")
@@ -246,6 +246,6 @@ def test_real_extract_to_networkx_saves_and_plots(tmp_path: Path) -> None:
     fig, _ = ox.plot_graph(G, show=False, close=False, save=True, filepath=tmp_path / "leeds.png", dpi=60)
     plt.close(fig)
     assert (tmp_path / "leeds.png").stat().st_size > 10_000
-    local = g.to_networkx(crs=osm.projection.crs)  # our own metric frame: x/y equal the map's xy
+    local = to_networkx(g, crs=osm.projection.crs)  # our own metric frame: x/y equal the map's xy
     assert local.nodes[7]["x"] == pytest.approx(g.xy[7, 0], abs=1e-3)
     assert local.nodes[7]["y"] == pytest.approx(g.xy[7, 1], abs=1e-3)

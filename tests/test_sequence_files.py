@@ -198,7 +198,7 @@ def test_writer_refuses_misshaped(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_streetlearn_routes_convert(tmp_path: Path) -> None:
-    from evaluation.dense.trial import haversine_m
+    from maps.geodesy import haversine_m
     from maps.streetlearn import StreetLearnArea
 
     area = StreetLearnArea(shared_path("streetlearn", "unionsquare5k"))

@@ -246,7 +246,7 @@ def test_marginalising_smoother_keeps_the_current_pose_of_the_full_batch():
 
 # --------------------------------------------------------------- frame, bad input
 def test_local_frame_round_trip_and_accuracy():
-    from evaluation.dense.trial import haversine_m
+    from maps.geodesy import haversine_m
 
     frame = LocalFrame((40.71, -74.01))
     xy = np.array([[0.0, 0.0], [1500.0, -800.0], [-2000.0, 2000.0]])

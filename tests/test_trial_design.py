@@ -256,7 +256,7 @@ def _trial(city, *extra: str) -> list[str]:
 
 def test_trial_records_the_design_the_calibration_and_the_oracle(trial_city, tmp_path, capsys):
     from evaluation.cli import main
-    from evaluation.dense.pipeline import CHOSEN, CHOSEN_ON
+    from evaluation.dense.design import CHOSEN, CHOSEN_ON
 
     out = tmp_path / "t.json"
     assert main(_trial(trial_city, "--calibrate-on", str(trial_city["calib"]), str(trial_city["osm"]),
@@ -299,3 +299,109 @@ def test_trial_fallback_leakage_and_bad_design_flags(trial_city, tmp_path, capsy
         assert main(_trial(trial_city, flag, value, "--json", str(bad))) == 2
         assert flag in capsys.readouterr().err
     assert not bad.exists()
+
+
+# ------------------------------------------------------------------ the design as data
+def test_every_design_field_has_one_flag_and_a_json_entry():
+    import argparse
+    import dataclasses
+
+    from evaluation.commands.trial import add_arguments
+    from evaluation.dense.design import CHOSEN, TrialDesign
+    from maps.definition import MapDefinition
+    from maps.fields import declared
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    dests = {a.dest for a in p._actions}
+    for f, meta in declared(TrialDesign):
+        if f.name != "map":
+            assert f.name in dests and meta.flag in p._option_string_actions, f.name
+    for f, meta in declared(MapDefinition):
+        assert f"map.{f.name}" in dests and meta.flag in p._option_string_actions, f.name
+    block = CHOSEN.as_dict()
+    assert set(block) == {f.name for f in dataclasses.fields(TrialDesign)}
+    assert TrialDesign.from_dict(block, "test") == CHOSEN  # the JSON form reads back to the same design
+
+
+def test_design_file_reproduces_a_run_and_set_is_recorded(trial_city, tmp_path, capsys):
+    from evaluation.cli import main
+    from evaluation.dense.design import CHOSEN
+
+    first = tmp_path / "a.json"
+    args = ("--bits", "q", "--q", "0.8", "--junction-area", "2", "--set", "map.junction_radius_m=30")
+    assert main(_trial(trial_city, *args, "--json", str(first))) == 0
+    a = json.loads(first.read_text())
+    assert a["design"]["q"] == 0.8 and a["design"]["map"]["junction_radius_m"] == 30.0
+    assert a["design_source"]["flags"] == {"bits": "q", "q": 0.8, "junction_area_m": 2.0, "map.spacing_m": 2.0}
+    assert a["design_source"]["set"] == {"map.junction_radius_m": 30.0}
+    assert "map.junction_radius_m" in a["design_chosen_on"] and a["design_chosen_on"].startswith("user-modified")
+    again = tmp_path / "b.json"
+    assert main(_trial(trial_city, "--design", str(first), "--json", str(again))) == 0
+    b = json.loads(again.read_text())
+    assert b["design"] == a["design"] and b["within_5m"] == a["within_5m"]
+    assert b["median_error_m"] == a["median_error_m"] and b["design_source"]["file"] == str(first)
+    # a flag on top of the file wins, and the file's own block alone works too
+    block = tmp_path / "block.json"
+    block.write_text(json.dumps(a["design"]))
+    third = tmp_path / "c.json"
+    assert main(_trial(trial_city, "--design", str(block), "--q", "0.9", "--json", str(third))) == 0
+    assert json.loads(third.read_text())["design"]["q"] == 0.9
+    # the shipped design is the chosen one
+    chosen = tmp_path / "d.json"
+    assert main(_trial(trial_city, "--json", str(chosen))) == 0
+    assert json.loads(chosen.read_text())["design"] == CHOSEN.as_dict()
+    capsys.readouterr()
+
+
+@pytest.mark.parametrize("content, what", [
+    ("not json", "not JSON"),
+    ('{"design": {"bits": "q", "colour": 3}}', "unknown setting 'colour'"),
+    ('{"design": {"q": "high"}}', "q: expected a finite number"),
+    ('{"design": {"q": 1.5}}', "--q 1.5"),
+    ('{"design": {"map": {"spacing_m": 1e9}}}', "--spacing"),
+    ('[1, 2]', "expected a JSON object"),
+])
+def test_a_bad_design_file_is_one_line(trial_city, tmp_path, capsys, content, what):
+    from evaluation.cli import main
+
+    bad = tmp_path / "bad.json"
+    bad.write_text(content)
+    out = tmp_path / "o.json"
+    assert main(_trial(trial_city, "--design", str(bad), "--json", str(out))) == 2
+    err = capsys.readouterr().err
+    assert what in err and str(bad) in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("assignment, what", [
+    ("spacing_m=4", "unknown setting"), ("map.colour=1", "unknown setting"), ("q", "expected KEY=VALUE"),
+    ("q=abc", "expected a finite number"), ("jump_probability=1", "--jump"), ("map=3", "a group of settings"),
+    ("error_runs=maybe", "true or false"),
+])
+def test_set_refuses_what_the_declaration_refuses(trial_city, tmp_path, capsys, assignment, what):
+    from evaluation.cli import main
+
+    out = tmp_path / "o.json"
+    assert main(_trial(trial_city, "--set", assignment, "--json", str(out))) == 2
+    err = capsys.readouterr().err
+    assert what in err and "--set" in err and not out.exists()
+
+
+def test_settings_round_trip_and_overrides():
+    from maps.definition import MapDefinition
+    from maps.fields import changed, settings_dict, settings_from_dict, with_overrides
+
+    m = MapDefinition(spacing_m=2.0, extra_highways=("pedestrian", "footway"))
+    assert m.extra_highways == ("footway", "pedestrian")  # one spelling of a set of classes
+    assert settings_from_dict(MapDefinition, settings_dict(m), "t") == m
+    m2, applied = with_overrides(m, ["junctions=name", "ray_length_m=35", "junction_radius_m=none", "sidewalks=no"])
+    assert (m2.junctions, m2.ray_length_m, m2.junction_radius_m, m2.sidewalks) == ("name", 35.0, None, False)
+    assert applied == {"junctions": "name", "ray_length_m": 35.0, "junction_radius_m": None, "sidewalks": False}
+    assert changed(m2, m) == {"junctions": "name", "ray_length_m": 35.0, "sidewalks": False}
+    with pytest.raises(DataError, match="--junctions 'roads'"):
+        with_overrides(m, ["junctions=roads"])
+    with pytest.raises(DataError, match=r"--spacing 1000000000.0: expected metres in \[0.1, 100\]"):
+        MapDefinition(spacing_m=1e9).check()
+    with pytest.raises(DataError, match="--radius"):
+        MapDefinition(radius_m=1e9).check()

@@ -1,4 +1,4 @@
-"""Trial scores (evaluation.dense.trial): within 5/10/25 m, along/across-road error, localisation distance, smoothed."""
+"""Trial scores (evaluation.dense.scores): within 5/10/25 m, along/across-road error, localisation distance, smoothed."""
 
 from __future__ import annotations
 
@@ -8,16 +8,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from evaluation.dense.trial import (
-    TrialSequence,
-    along_across_m,
-    format_scores,
-    haversine_m,
-    score,
-    score_estimates,
-    travel_heading_deg,
-)
+from evaluation.dense.scores import format_scores, score, score_estimates
+from evaluation.dense.sequence import TrialSequence, along_across_m, travel_heading_deg
 from maps.errors import DataError
+from maps.geodesy import haversine_m
 
 M_PER_DEG = 6_371_008.8 * np.pi / 180.0  # at the equator
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from _trial_views import localised_route
 
-from evaluation.dense.viewer import TrialView, page_data, render_trial_html, top_k_points, write_trial_html
+from evaluation.dense.viewer import TrialView, page_data, render_trial_html, write_trial_html
 from maps.basemap import Basemap
 from maps.errors import DataError
 from maps.synthetic import CityParams, synthetic_buildings, synthetic_city, synthetic_roads
@@ -63,16 +63,6 @@ def test_base_map_is_cropped_to_the_route(city) -> None:
     data = page_data(view, base, crop_margin_m=60.0)
     assert 0 < len(data["buildings"]) < len(base.buildings) / 4
     assert 0 < len(data["roads"]) < len(base.roads)
-
-
-def test_top_k_points() -> None:
-    p = np.array([0.1, 0.5, 0.0, 0.3, 0.1])
-    ll = np.column_stack([np.arange(5.0), np.zeros(5)])
-    pts, w = top_k_points(p, ll, k=3)
-    assert w.tolist() == [0.5, 0.3, 0.1] and pts[:2, 0].tolist() == [1.0, 3.0]
-    assert len(top_k_points(p, ll, k=10)[1]) == 5
-    with pytest.raises(DataError, match="posterior"):
-        top_k_points(p, ll[:3])
 
 
 @pytest.mark.parametrize(("field", "value", "message"), [

@@ -22,6 +22,8 @@ import time
 
 import numpy as np
 
+from maps.definition import MapDefinition
+
 
 def main(argv: list[str] | None = None) -> int:
     from evaluation.dense.inputs import default_cache_dir, dense_map, streetlearn_sequences
@@ -38,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     area = StreetLearnArea(args.dataset)
-    dense = dense_map(area.latlon, args.osm, 2.0, 30.0, default_cache_dir(), progress=False)
+    dense = dense_map(area.latlon, args.osm, MapDefinition(spacing_m=2.0), default_cache_dir(), progress=False)
     rng = np.random.default_rng(0)
     routes = streetlearn_sequences(area, "bsd:resnet18", dense, [], [OdometryModel(0.1, 0.0), TurnModel("lr", 0, 60)],
                                    rng, args.routes)

@@ -7,9 +7,9 @@ import time
 
 import numpy as np
 
-from evaluation.arguments import existing_file, output_figure, output_file, positive_float
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.arguments import add_setting_arguments, existing_file, output_figure, output_file, settings_from_args
 from maps.build import build_location_graph
+from maps.definition import MapDefinition
 from maps.descriptors import pattern_labels
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -27,10 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
     src.add_argument("--place", help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
     p.add_argument("--bbox", type=_bbox, help="cut to W,S,E,N (degrees)")
-    p.add_argument("--spacing", type=positive_float, default=10.0,
-                   help="metres between locations along a road (default 10)")
-    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD search radius in metres (default 30)")
-    add_map_definition_arguments(p)
+    add_setting_arguments(p.add_argument_group("map definition"), MapDefinition, MapDefinition())
     p.add_argument("--allow-uturns", action="store_true", help="allow U-turns at every node (default: dead ends only)")
     p.add_argument("--name", help="area name stored in the map (default: the file name)")
     p.add_argument("--out", type=output_file, required=True, help="output map .npz")
@@ -54,33 +51,30 @@ def _bbox(text: str) -> str:
 
 def run(args: argparse.Namespace) -> int:
     """Read the map, build the graph, save it and print its summary."""
-    if not np.isfinite(args.spacing) or args.spacing <= 0:
-        raise DataError(f"--spacing {args.spacing}: expected a positive distance in metres")
-    if not np.isfinite(args.radius) or args.radius <= 0:
-        raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
+    definition, _ = settings_from_args(args, MapDefinition())
     bbox = parse_bbox(args.bbox) if args.bbox else None
-    osm_kwargs, opts = map_definition(args)
     t0 = time.perf_counter()
     if args.osm:
-        osm = read_osm(args.osm, bbox=bbox, name=args.name, **osm_kwargs)
+        osm = read_osm(args.osm, bbox=bbox, name=args.name, **definition.osm_options())
     else:
-        osm = read_place(args.place, name=args.name, **osm_kwargs)
+        osm = read_place(args.place, name=args.name, **definition.osm_options())
     t1 = time.perf_counter()
-    graph = build_location_graph(osm.roads, osm.buildings, spacing=args.spacing, radius=args.radius,
-                                 allow_uturns=args.allow_uturns, name=args.name or osm.roads.name,
-                                 source=f"{osm.source} {osm.selection}", progress=not args.quiet, **opts)
+    graph = build_location_graph(definition.roads(osm.roads), osm.buildings, spacing=definition.spacing_m,
+                                 radius=definition.radius_m, allow_uturns=args.allow_uturns,
+                                 name=args.name or osm.roads.name, source=f"{osm.source} {osm.selection}",
+                                 progress=not args.quiet, **definition.build_options())
     t2 = time.perf_counter()
     graph.save(args.out)
     km = osm.roads.total_length_m() / 1000.0
-    n_junctions = len(osm.roads.junction_xy(definition=opts["junctions"], turn_deg=opts.get("junction_turn_deg", 10.0)))
+    n_junctions = len(osm.roads.junction_xy(definition=definition.junctions, turn_deg=definition.junction_turn_deg))
     print(f"{graph.name}: {osm.roads.n_edges} road segments, {km:.2f} km of road, "
-          f"{n_junctions} junctions ({opts['junctions']}), {len(osm.buildings)} buildings")
+          f"{n_junctions} junctions ({definition.junctions}), {len(osm.buildings)} buildings")
     dropped = {k: v for k, v in osm.stats.items() if v and ("dropped" in k or "missing" in k or "clipped" in k)}
     if dropped:
         print("dropped/clipped: " + ", ".join(f"{k}={v}" for k, v in dropped.items()))
     n_loc = _n_locations(graph)
     print(f"{n_loc} locations, {graph.n_states} states (one per direction of travel), {graph.n_edges} transitions; "
-          f"spacing {args.spacing:g} m, radius {args.radius:g} m")
+          f"spacing {definition.spacing_m:g} m, radius {definition.radius_m:g} m")
     hist = pattern_histogram(graph.bsd)
     print("BSD pattern [F R B L]: " + "  ".join(f"{lab}:{c}" for lab, c in zip(pattern_labels(), hist)))
     print(f"bit rates: front {graph.bsd[:, 0].mean():.3f}  right {graph.bsd[:, 1].mean():.3f}  "

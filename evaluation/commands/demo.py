@@ -17,6 +17,7 @@ from evaluation.routes.methods import available_methods, method_names
 from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
+from maps.turns import TURN_MODES
 
 NAME = "demo"
 HELP = "Run the pipeline on the built-in synthetic city (no data needed): map, virtual users, all methods."
@@ -29,7 +30,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--routes", type=positive_int, default=100)
     p.add_argument("--length", type=int_in(2), default=30)
     p.add_argument("--alpha", type=classifier_accuracy, default=0.8, help="simulated classifier accuracy")
-    p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"))
+    p.add_argument("--turns", default="lr", choices=TURN_MODES)
     p.add_argument("--methods", type=method_names, default=None,
                    help="comma-separated methods (default: all available)")
 

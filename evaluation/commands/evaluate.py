@@ -20,12 +20,13 @@ from evaluation.arguments import (
 )
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.parallel import Runner
-from evaluation.routes.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
+from evaluation.routes.evaluate import dataset_task, evaluate_task, simulated_task
 from evaluation.routes.methods import available_methods, method_name
 from evaluation.routes.plots import plot_accuracy_curves
 from maps.atomic import write_json
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
+from maps.turns import TURN_MODES
 
 NAME = "evaluate"
 HELP = "Localise test routes with one method and report top-1 accuracy against route length."
@@ -47,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "odometry, module:Class[:json-kwargs]), repeatable")
     p.add_argument("--method", type=method_name, default="hamming",
                    help=f"localisation method ({', '.join(available_methods())})")
-    p.add_argument("--turns", default="none", choices=TURN_CHOICES)
+    p.add_argument("--turns", default="none", choices=TURN_MODES)
     p.add_argument("--turn-threshold", type=turn_threshold, default=None,
                    help="degrees (default 30 for binary turns on the benchmark, as published; else 60)")
     p.add_argument("--routes", type=positive_int, default=None,

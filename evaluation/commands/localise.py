@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from evaluation.arguments import existing_file, output_file, positive_float, positive_int, probability, seed
-from evaluation.dense.live import LiveLocaliser, run_stream
+from evaluation.dense.live import RecordingLocaliser, run_stream
 from evaluation.sensors import load_models
 from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter, UniformSuccessors
 from maps.errors import DataError
@@ -77,54 +77,5 @@ def run(args: argparse.Namespace) -> int:
                                    source="stdin" if args.input == "-" else args.input)
     print(f"mapfilter localise: {done} observations, {refused} lines refused", file=sys.stderr)
     if (args.geojson or args.html) and live.records:
-        _write_outputs(args, live, graph)
+        live.write_outputs(geojson=args.geojson, html=args.html, observations=", ".join(args.observations))
     return 0
-
-
-class RecordingLocaliser(LiveLocaliser):
-    """A live localiser that also keeps what the GeoJSON and the viewer page need."""
-
-    def __init__(self, filt: Any, graph: LocationGraph, odometry_index: int | None, keep_top: int) -> None:
-        super().__init__(filt, graph, odometry_index)
-        self.keep_top = keep_top
-        self.records: list[dict[str, Any]] = []
-        self.top: list[Any] = []
-        self.observed: list[Any] = []
-
-    def feed(self, time_s: float | None, observation: Any, between: Any) -> dict[str, Any]:
-        out = super().feed(time_s, observation, between)
-        self.records.append(out)
-        if self.keep_top:
-            self.top.append(self.last_belief.top_k(self.keep_top))
-        self.observed.append(observation)
-        return out
-
-
-def _write_outputs(args: argparse.Namespace, live: RecordingLocaliser, graph: LocationGraph) -> None:
-    import numpy as np
-
-    from evaluation.dense.trial import TrialRun
-    from evaluation.dense.views import track_features, write_route_outputs
-    from maps.geojson import write_geojson
-
-    recs = live.records
-    est = np.array([[r["lat"], r["lon"]] for r in recs])
-    smoothed = (np.array([[r["smoothed_lat"], r["smoothed_lon"]] for r in recs])
-                if all("smoothed_lat" in r for r in recs) else None)
-    run = TrialRun(estimate_latlon=est, estimate_state=np.array([r["state"] for r in recs]), seconds=0.0,
-                   smoothed_latlon=smoothed, posterior_top=live.top or None)
-    if args.geojson:
-        n = len(recs)
-        write_geojson(args.geojson, track_features([run], [None], {0: list(range(0, n, max(1, n // 8)))}, graph))
-    if args.html:
-        bits = None
-        try:  # the first observation model's observations, shown beside the map's bits when they are BSD bits
-            first = [o if len(live.filt.observation_models) == 1 else o[0] for o in live.observed]
-            arr = np.asarray(first, dtype=np.float64)
-            bits = arr.astype(np.uint8) if arr.shape == (len(recs), 4) and np.isin(arr, (0, 1)).all() else None
-        except (TypeError, ValueError):
-            bits = None
-        times = [r["time"] for r in recs]
-        write_route_outputs(args.html, run, None, graph, None, f"{graph.name} · live run",
-                            {"observations": ", ".join(args.observations), "steps": str(len(recs))},
-                            observed_bits=bits, time_s=None if None in times else np.array(times, dtype=float))

@@ -8,18 +8,18 @@ from pathlib import Path
 import numpy as np
 
 from evaluation.arguments import (
+    add_setting_arguments,
     existing_dir,
     existing_file,
     non_negative_float,
     non_negative_int,
     output_figure,
     output_file,
-    positive_float,
+    settings_from_args,
 )
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
 from evaluation.routes.validate_bsd import validate_bsd
 from maps.atomic import write_json
-from maps.errors import DataError
+from maps.definition import MapDefinition
 from maps.location_graph import BSD_BIT_NAMES
 from maps.osm import read_osm
 
@@ -32,10 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", type=existing_dir, required=True,
                    help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
     p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap file covering the area")
-    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres (default 30)")
     p.add_argument("--margin", type=non_negative_float, default=None,
                    help="keep locations at least this far inside the extract (metres, default: the radius)")
-    add_map_definition_arguments(p)
+    add_setting_arguments(p.add_argument_group("map definition"), MapDefinition, MapDefinition(),
+                          exclude=("spacing_m", "two_way"))
     p.add_argument("--examples", type=non_negative_int, default=5, help="disagreements listed per bit in the JSON")
     p.add_argument("--json", type=output_file, help="write the report here")
     p.add_argument("--plot", type=output_figure, help="write a map of the disagreements here (PNG)")
@@ -43,13 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the comparison and print per-bit agreement."""
-    if not np.isfinite(args.radius) or args.radius <= 0:
-        raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
-    osm_kwargs, opts = map_definition(args)
-    osm = read_osm(args.osm, **osm_kwargs)
-    report = validate_bsd(args.dataset, osm, radius=args.radius, margin_m=args.margin, n_examples=args.examples,
-                          **opts)
-    print(f"{Path(args.dataset).name} vs {Path(args.osm).name} ({osm.selection}, junctions {args.junctions}): "
+    definition, _ = settings_from_args(args, MapDefinition())
+    osm = read_osm(args.osm, **definition.osm_options())
+    report = validate_bsd(args.dataset, osm, radius=definition.radius_m, margin_m=args.margin,
+                          n_examples=args.examples, **definition.build_options())
+    print(f"{Path(args.dataset).name} vs {Path(args.osm).name} ({osm.selection}, junctions {definition.junctions}): "
           f"{report['n_locations']} locations inside the extract "
           f"({report['n_outside']} outside or within {report['margin_m']:g} m of its edge)")
     for name, a, c, ro, rp in zip(BSD_BIT_NAMES, report["agreement"], report["confusion"], report["bit_rate_ours"],
@@ -58,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
               f"(tp {c['tp']}, fp {c['fp']}, fn {c['fn']}, tn {c['tn']})")
     jd = report["junction_distance"]
     print(f"  all 4 bits equal {report['all_bits_agreement'] * 100:.1f} %; junction distance MAE "
-          f"{jd['mae_m']:.2f} m over {jd['n']} quadrants where both see a junction within {args.radius:g} m")
+          f"{jd['mae_m']:.2f} m over {jd['n']} quadrants where both see a junction within {definition.radius_m:g} m")
     if args.json:
         write_json(args.json, report)
     if args.plot:

@@ -111,7 +111,7 @@ PAGE = r"""<!DOCTYPE html>
   document.body.dataset.jsErrors = "0";
 
   var D = JSON.parse(document.getElementById("trial-data").textContent);
-  var N = D.n, KX = Math.cos(D.origin[0] * Math.PI / 180), M_PER_UNIT = D.q * 111320;
+  var N = D.n, KX = Math.cos(D.origin[0] * Math.PI / 180), M_PER_UNIT = D.q * D.m_per_deg;
   var $ = function (id) { return document.getElementById(id); };
   var mapEl = $("map"), base = $("base"), heat = $("heat"), svg = $("overlay");
   var view = { s: 1, cx: 0, cy: 0 }, step = 0, timer = null;

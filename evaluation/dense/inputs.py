@@ -1,8 +1,19 @@
-"""Inputs of the real-world dense-map trial: a cached dense OSM map around a StreetLearn area, and its routes."""
+"""Inputs of a dense-map trial: the dense OSM map around an area (cached), its routes, the labelled calibration bits.
+
+* :func:`dense_map` — the dense map of a :class:`~maps.definition.MapDefinition`
+  cut from an extract around a set of positions, built once and cached;
+* :func:`streetlearn_sequences` — a StreetLearn area's published test routes as
+  trial sequences: the real CNN bits, other sensors simulated at the truth;
+* :func:`matched_states`, :func:`oracle_bits` — each panorama's state on the
+  dense map, and our map's bits there (an ORACLE);
+* :class:`LabelledBits` / :func:`calibration_area` — the CNN bits of ANOTHER
+  area matched to its dense map, which the bits' models are fitted on (the
+  leakage rule of :mod:`evaluation.calibration.leakage` refuses the test area);
+* :func:`prepare` — all of it for one setup: :class:`TrialInputs`.
+"""
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
@@ -13,19 +24,22 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.dense.trial import TrialSequence, simulate_sequence, truth_graph
+from evaluation.calibration.leakage import refuse_leakage
+from evaluation.dense.design import CHOSEN, TrialSetup
+from evaluation.dense.sequence import TrialSequence, simulate_sequence, truth_graph
 from maps.atomic import write_json
+from maps.definition import MapDefinition
 from maps.errors import DataError
-from maps.geodesy import haversine_m
+from maps.geodesy import degree_scale, haversine_m, margin_degrees
 from maps.location_graph import LocationGraph
 from maps.streetlearn import StreetLearnArea
+from observation_models.example_compass import Compass
+from observation_models.heading_change import HeadingChangeModel
+from observation_models.odometry import OdometryModel
+from observation_models.turns import TurnModel
 
 _CACHE_VERSION = 2  # 2: raw junction distances searched to 100 m; map-definition options in the key
 OFF_ROAD_M = 15.0
-# The map definition chosen by evaluation.studies.bit_agreement on unionsquare5k (issue 11): pedestrian ways are
-# roads and a junction bit counts junctions within 35 m. Use as dense_map(..., **CALIBRATED_MAP_OPTIONS); the
-# defaults stay today's definition (the thesis' and every synthetic experiment's).
-CALIBRATED_MAP_OPTIONS: dict[str, Any] = {"extra_highways": ("pedestrian",), "junction_radius_m": 35.0}
 
 
 def default_cache_dir() -> Path:
@@ -37,8 +51,7 @@ def default_cache_dir() -> Path:
 
 
 def _bbox_of(latlon: np.ndarray, margin_m: float) -> tuple[float, float, float, float]:
-    dlat = margin_m / 111_320.0
-    dlon = dlat / np.cos(np.radians(latlon[:, 0].mean()))
+    dlat, dlon = margin_degrees(margin_m, float(latlon[:, 0].mean()))
     return (float(latlon[:, 1].min() - dlon), float(latlon[:, 0].min() - dlat),
             float(latlon[:, 1].max() + dlon), float(latlon[:, 0].max() + dlat))
 
@@ -58,34 +71,26 @@ class DenseMap:
     seconds_to_build: float
 
 
-def dense_map(latlon: np.ndarray, osm_path: str | Path, spacing: float, radius: float = 30.0,
-              cache_dir: str | Path | None = None, margin_m: float = 150.0, progress: bool = True,
-              network: str = "drive", two_way: bool = False, *, extra_highways: tuple[str, ...] = (),
-              sidewalks: bool = True, junctions: str = "degree", junction_turn_deg: float = 10.0,
-              **bsd_options: Any) -> DenseMap:
-    """Build (or load from the cache) the dense map of the extract around ``latlon``.
+def dense_map(latlon: np.ndarray, osm_path: str | Path, definition: MapDefinition,
+              cache_dir: str | Path | None = None, margin_m: float = 150.0, progress: bool = True) -> DenseMap:
+    """Build (or load from the cache) the dense map of ``definition`` in the extract around ``latlon``.
 
-    ``network``, ``extra_highways`` and ``sidewalks`` pick the roads (see
-    :func:`maps.osm.read_osm`); ``two_way`` lets every road be travelled both
-    ways (a pedestrian, or a map whose one-way tags are newer than the
-    observations); ``junctions`` / ``junction_turn_deg`` say which road nodes are
-    junctions (:meth:`maps.roads.RoadNetwork.junction_mask`); ``bsd_options``
-    go to :func:`maps.bsd.compute_bsd` (e.g. ``ray_length_m``,
-    ``junction_radius_m``). Every option is part of the cache key and of the
-    graph's ``source``.
+    The roads, junctions and bits follow ``definition``
+    (:class:`maps.definition.MapDefinition`); every field is part of the cache
+    key and of the graph's ``source``.
 
     Raises
     ------
     DataError
-        If spacing ≤ 0, or the extract does not overlap the locations.
+        A definition its checks refuse, or an extract that does not overlap the locations.
     """
     import time
 
     from maps.build import build_location_graph
     from maps.osm import file_bbox, read_osm
 
-    if not np.isfinite(spacing) or spacing <= 0:
-        raise DataError(f"--spacing {spacing}: expected a positive distance in metres")
+    definition.check()
+    spacing, radius = definition.spacing_m, definition.radius_m
     osm_path = Path(osm_path)
     if not osm_path.is_file():
         raise DataError(f"{osm_path}: OSM file not found")
@@ -97,26 +102,18 @@ def dense_map(latlon: np.ndarray, osm_path: str | Path, spacing: float, radius: 
     if box[0] >= box[2] or box[1] >= box[3] or not _inside(latlon, extent).any():
         raise DataError(f"{osm_path}: the extract {extent} does not overlap the dataset's locations {want}")
     st = osm_path.stat()
-    extra = tuple(sorted(str(h) for h in extra_highways))
-    options = {"network": network, "two_way": bool(two_way), "extra_highways": list(extra),
-               "sidewalks": bool(sidewalks), "junctions": junctions, "junction_turn_deg": float(junction_turn_deg),
-               **{k: bsd_options[k] for k in sorted(bsd_options)}}
     key = json.dumps([_CACHE_VERSION, str(osm_path.resolve()), st.st_size, int(st.st_mtime), [round(v, 6) for v in box],
-                      float(spacing), float(radius), options])
+                      float(spacing), float(radius), definition.cache_options()])
     digest = hashlib.sha1(key.encode()).hexdigest()[:16]
     cache = None if cache_dir is None else Path(cache_dir) / f"dense-{osm_path.name.split('.')[0]}-{digest}.npz"
     if cache is not None and cache.is_file():
         return DenseMap(graph=LocationGraph.load(cache), extent=extent, cache_file=cache, seconds_to_build=0.0)
     t0 = time.perf_counter()
-    osm = read_osm(osm_path, bbox=box, network=network, extra_highways=extra, sidewalks=sidewalks)
-    roads = dataclasses.replace(osm.roads, oneway=np.zeros_like(osm.roads.oneway)) if two_way else osm.roads
-    roads_text = f"network={network}" + (f" extra_highways={','.join(extra)}" if extra else "") + \
-        ("" if sidewalks else " sidewalks=False") + (" two_way=True" if two_way else "")
-    graph = build_location_graph(roads, osm.buildings, spacing=spacing, radius=radius,
+    osm = read_osm(osm_path, bbox=box, **definition.osm_options())
+    graph = build_location_graph(definition.roads(osm.roads), osm.buildings, spacing=spacing, radius=radius,
                                  name=f"{osm_path.name.split('.')[0]}-dense{spacing:g}m",
-                                 source=f"{osm_path} bbox={box} {roads_text}",
-                                 progress=progress, junctions=junctions, junction_turn_deg=junction_turn_deg,
-                                 **bsd_options)
+                                 source=f"{osm_path} bbox={box} {definition.roads_text()}",
+                                 progress=progress, **definition.build_options())
     seconds = time.perf_counter() - t0
     if cache is not None:
         graph.save(cache)
@@ -168,8 +165,7 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
     graph = dense.graph
     assert graph.latlon is not None
     # nearest road: the dense map's states are on the road centrelines every 1–2 m
-    lat0 = float(np.mean(graph.latlon[:, 0]))
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(lat0))])
+    scale = degree_scale(float(np.mean(graph.latlon[:, 0])))
     tree = cKDTree(graph.latlon * scale)
     match = matched_states(area, dense) if simulated else None
     sequences, ids = [], []
@@ -204,8 +200,7 @@ def matched_states(area: StreetLearnArea, dense: DenseMap, max_distance_m: float
 
     graph = dense.graph
     assert graph.latlon is not None and area.latlon is not None
-    lat0 = float(np.mean(graph.latlon[:, 0]))
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(lat0))])
+    scale = degree_scale(float(np.mean(graph.latlon[:, 0])))
     dist, idx = cKDTree(graph.latlon * scale).query(area.latlon * scale, k=min(k, graph.n_states))
     valid = idx < graph.n_states
     idx = np.where(valid, idx, 0)
@@ -230,14 +225,120 @@ def oracle_bits(area: StreetLearnArea, dense: DenseMap, source: str) -> tuple[np
     return bits, int((~ok).sum())
 
 
-def labelled_bits(area: StreetLearnArea, dense: DenseMap, source: str) -> tuple[np.ndarray, np.ndarray]:
-    """(map bits of the matched dense state, observed CNN bits) for every panorama with a match.
+@dataclass(frozen=True)
+class LabelledBits:
+    """The labelled CNN bits of the calibration area: observed bits at panoramas matched to its dense map."""
 
-    This is the labelled table a per-bit confusion is fitted from. Fit it on a
-    *different* area from the one the trial runs on: fitting on the test area
-    itself leaks the answer.
+    area: str
+    osm: str
+    graph: LocationGraph
+    states: np.ndarray
+    observed: np.ndarray
+    pair_states: np.ndarray | None = None
+    pair_observed: np.ndarray | None = None
+
+    @property
+    def map_bits(self) -> np.ndarray:
+        return self.graph.bsd[self.states]
+
+
+@dataclass
+class TrialInputs:
+    """Everything a design runs on: the test area's dense map and routes, the calibration table."""
+
+    setup: TrialSetup
+    area: StreetLearnArea
+    osm: Path
+    dense: DenseMap
+    routes: TrialRoutes
+    simulated_observations: list[Any]
+    simulated_transitions: list[Any]
+    calibration: LabelledBits | None
+    map_definition: MapDefinition = CHOSEN.map
+    oracle_unmatched: int | None = None
+
+
+def _check_calibration_area(test: StreetLearnArea, other: StreetLearnArea) -> None:
+    """Refuse a calibration area that holds panoramas of the test area (the leakage rule), or has no positions."""
+    refuse_leakage(test, other, "--calibrate-on")
+    if other.latlon is None:
+        raise DataError(f"{other.folder}: --calibrate-on needs an area with coords.csv")
+
+
+def prepare(setup: TrialSetup, dataset: str | Path, osm: str | Path,
+            calibrate_on: tuple[str | Path, str | Path] | None = None, cache_dir: str | Path | None = None,
+            progress: bool = True, map_definition: MapDefinition = CHOSEN.map) -> TrialInputs:
+    """Load the area, build (or load) its dense map, simulate the routes' sensors, label the calibration bits.
+
+    ``map_definition`` is the dense map's (a design's ``map``; default the chosen design's).
+
+    Raises
+    ------
+    DataError
+        Bad setup values, an area without coordinates, a calibration area that shares panoramas with the
+        test area (leakage), an extract that misses the area.
     """
-    match = matched_states(area, dense)
-    ok = match >= 0
-    return dense.graph.bsd[match[ok]], area.observations(source).query[ok]
+    setup.check()
+    map_definition.check()
+    area = StreetLearnArea(dataset)
+    if area.latlon is None:
+        raise DataError(f"{area.folder}: the dataset has no coords.csv; the trial needs each panorama's lat/lon")
+    if calibrate_on is not None:  # refused before the (long) map builds
+        _check_calibration_area(area, StreetLearnArea(calibrate_on[0]))
+    dense = map_around(area.latlon, osm, map_definition, setup.bbox, cache_dir, progress)
+    sim_obs: list[Any] = [Compass(setup.compass_deg)] if setup.compass_deg else []
+    sim_obs += list(setup.user_observation_models)
+    sim_between: list[Any] = [OdometryModel(sigma_rel=setup.odometry_noise, sigma_min_m=0.0)]
+    if setup.turns != "none":
+        sim_between.append(TurnModel(setup.turns, 0.0, setup.threshold))
+    if setup.heading_change_deg:
+        sim_between.append(HeadingChangeModel(setup.heading_change_deg))
+    sim_between += list(setup.user_transition_models)
+    bits, unmatched = (oracle_bits(area, dense, setup.observations) if setup.oracle_bits else (None, None))
+    routes = streetlearn_sequences(area, setup.observations, dense, sim_obs, sim_between,
+                                   np.random.default_rng(setup.seed), setup.n_routes, bits=bits)
+    calibration = (None if calibrate_on is None
+                   else calibration_area(calibrate_on[0], calibrate_on[1], setup, map_definition, cache_dir,
+                                         progress))  # checked above
+    return TrialInputs(setup=setup, area=area, osm=Path(osm), dense=dense, routes=routes,
+                       simulated_observations=sim_obs, simulated_transitions=sim_between, calibration=calibration,
+                       oracle_unmatched=unmatched, map_definition=map_definition)
 
+
+def map_around(latlon: np.ndarray | None, osm: str | Path, definition: MapDefinition,
+               bbox: tuple[float, float, float, float] | None, cache_dir: str | Path | None,
+               progress: bool = True) -> DenseMap:
+    """The dense map of ``definition`` around ``latlon`` (150 m margin), or exactly ``bbox`` (W, S, E, N)."""
+    margin = 150.0
+    if bbox is not None:  # the two corners, no margin: exactly the box given
+        w, s_, e, n = bbox
+        latlon, margin = np.array([[s_, w], [n, e]]), 0.0
+    if latlon is None:
+        raise DataError("--sequence: no file has lat/lon to place the map: give --bbox W,S,E,N")
+    return dense_map(latlon, osm, definition, cache_dir, margin_m=margin, progress=progress)
+
+
+def calibration_area(dataset: str | Path, osm: str | Path, setup: TrialSetup, definition: MapDefinition,
+                     cache_dir: str | Path | None, progress: bool = True,
+                     test: StreetLearnArea | None = None) -> LabelledBits:
+    """The labelled CNN bits of a calibration area on its dense map of ``definition``.
+
+    ``test``: the area under test, refused if ``dataset`` shares its panoramas (leakage).
+    """
+    other = StreetLearnArea(dataset)
+    if test is not None:
+        _check_calibration_area(test, other)
+    elif other.latlon is None:
+        raise DataError(f"{other.folder}: --calibrate-on needs an area with coords.csv")
+    assert other.latlon is not None
+    other_dense = map_around(other.latlon, osm, definition, None, cache_dir, progress)  # its own extent
+    match = matched_states(other, other_dense)
+    ok = match >= 0
+    observed = other.observations(setup.observations).query
+    # consecutive panoramas of the published routes, both matched: the bits' error runs
+    routes = other.test_routes
+    a, b = routes[:, :-1].ravel(), routes[:, 1:].ravel()
+    both = ok[a] & ok[b]
+    return LabelledBits(area=other.name, osm=str(osm), graph=other_dense.graph, states=match[ok],
+                       observed=observed[ok], pair_states=np.stack([match[a[both]], match[b[both]]], axis=1),
+                       pair_observed=np.stack([observed[a[both]], observed[b[both]]], axis=1))

@@ -42,7 +42,7 @@ def plot_trial(errors: np.ndarray, travelled: np.ndarray, payload: dict[str, Any
     errors, travelled
         (R, L) the filtered estimate's error and the distance travelled (m).
     payload
-        The trial's JSON payload (:func:`evaluation.dense.trial.score` summary keys,
+        The trial's JSON payload (:func:`evaluation.dense.scores.score` summary keys,
         ``dataset``, ``method``, ``spacing_m``, ``turns``, ``n_routes``).
     target
         PNG path.

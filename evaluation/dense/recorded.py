@@ -14,14 +14,21 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from evaluation.dense.sequence_files import RecordedSequence
-from evaluation.dense.trial import TrialSequence
+from evaluation.dense.design import TrialDesign, TrialSetup
+from evaluation.dense.filters import build_filter, with_error_runs
+from evaluation.dense.inputs import calibration_area, map_around
+from evaluation.dense.run import filter_record, localise_routes
+from evaluation.dense.scores import score_runs
+from evaluation.dense.sequence import TrialSequence
+from evaluation.dense.sequence_files import RecordedSequence, read_sequences
 from maps.errors import DataError
 from maps.geodesy import haversine_m
 from maps.turns import classify_turns, heading_change
+from observation_models.example_compass import Compass
 
 
 @dataclass(frozen=True)
@@ -122,3 +129,64 @@ def recorded_extent(seqs: Sequence[RecordedSequence]) -> np.ndarray | None:
     """(K, 2) every ground-truth position of the recordings (for the map's extent), or None when none has any."""
     fixes = [s.truth_latlon for s in seqs if s.truth_latlon is not None]
     return np.concatenate(fixes) if fixes else None
+
+
+@dataclass(frozen=True)
+class RecordedTrial:
+    """The dense trial on a user's recorded routes: the sequence files, the extract, and how bits and distances are
+    read (``bsd_model`` turns views into bits; ``gps_odometry_noise`` lets GPS fixes stand in for distances)."""
+
+    paths: tuple[str | os.PathLike[str], ...]
+    osm: str | os.PathLike[str]
+    bsd_model: str | os.PathLike[str] | None = None
+    gps_odometry_noise: float | None = None
+
+    def run(self, setup: TrialSetup, design: TrialDesign, calibrate_on: tuple[Any, Any] | None, cache: Any,
+            runner: Any = None, *,
+            method: str = "bayes", particles: int = 20_000, smooth: bool = True, keep_top: int = 0,
+            keep_index: int = 0, progress: bool = True) -> tuple[dict[str, Any], list, Any, list, tuple]:
+        """Localise every recorded route with ``design``: (payload, runs, dense map, sequences, (errors, travelled,
+        smoothed errors) or Nones when a route has no ground truth)."""
+        recs = read_sequences(self.paths)
+        sensors = RecordedSensors(setup.turns, setup.threshold, compass=bool(setup.compass_deg),
+                                  heading_change=bool(setup.heading_change_deg),
+                                  gps_odometry_noise=self.gps_odometry_noise)
+        rng = np.random.default_rng(setup.seed)
+        sequences, notes = [], []
+        for rec in recs:
+            seq, note = recorded_to_trial(rec, sensors, rng, self.bsd_model)
+            sequences.append(seq)
+            notes += [f"{rec.name}: {n}" for n in note]
+        if keep_index >= len(sequences):
+            raise DataError(f"--html-route {keep_index}: expected 0 … {len(sequences) - 1} ({len(sequences)} routes)")
+        calibration = (None if calibrate_on is None
+                       else calibration_area(calibrate_on[0], calibrate_on[1], setup, design.map, cache, progress))
+        dense = map_around(recorded_extent(recs), self.osm, design.map, setup.bbox, cache, progress)
+        other = [Compass(setup.compass_deg)] if setup.compass_deg else []
+        filt, models = build_filter(dense.graph, sequences, setup, design, calibration, other, method, particles,
+                                    setup.seed)
+        n_trans = len(sequences[0].between) if sequences else 0
+        sequences = with_error_runs(sequences, models)
+        runs, filtering, smoothing = localise_routes(filt, sequences, dense.graph, setup, design, n_trans, smooth,
+                                                     runner, keep_top, keep_index, progress, f"trial ({method})")
+        payload: dict[str, Any] = {"dataset": f"{len(recs)} recorded route(s)", "osm": str(self.osm),
+                                   "method": method, "spacing_m": design.map.spacing_m, "n_routes": len(sequences)}
+        arrays: tuple = (None, None, None)
+        if bool(np.isfinite(np.concatenate([s.truth_latlon for s in sequences])).all()):
+            scores, errors, travelled, smoothed = score_runs(runs, sequences, smooth)
+            payload.update(scores)
+            arrays = (errors, travelled, smoothed)
+        else:
+            payload["scored"] = "no: some sequence has no ground truth (lat/lon)"
+            payload["estimates_latlon"] = [np.round(r.estimate_latlon, 7).tolist() for r in runs]
+        payload.update({
+            "observations": "recorded bits",
+            **filter_record(setup, design, models, dense, runs, filtering, smoothing, smooth),
+            "oracle_bits": {"on": False},
+            "sensors": {"compass": "the recorded heading column" if setup.compass_deg else None,
+                        "heading_change": "the change of the recorded heading between rows" if setup.heading_change_deg
+                        else None, "odometry": "the recorded distance column" if self.gps_odometry_noise is None
+                        else "distance column, or GPS fixes where it is missing", "derived": notes},
+            "sequence_files": [str(p) for p in self.paths],
+        })
+        return payload, runs, dense, sequences, arrays

@@ -419,7 +419,7 @@ def streetlearn_to_sequences(area: Any, source: str, out_dir: str | os.PathLike[
         that is not ``bsd:<net>``, a route index out of range, a bad format or
         speed, or ``out_dir`` being a file.
     """
-    from evaluation.dense.trial import haversine_m  # the trial's own distance, so both trial paths see the same numbers
+    from maps.geodesy import haversine_m
     from maps.streetlearn import StreetLearnArea
 
     area = area if isinstance(area, StreetLearnArea) else StreetLearnArea(area)

@@ -9,7 +9,7 @@ heat layer, the estimate, the truth and the smoothed estimate with their
 tracks so far, the error now and so far (median, share within 5 m, a small
 chart), and the four observed bits beside the map's bits at the estimate.
 
-The input is plain arrays in a :class:`TrialView`; :func:`top_k_points`
+The input is plain arrays in a :class:`TrialView`; the posterior's top states (:meth:`mapfilter.belief.Belief.top_k`)
 turns a full posterior over the map's states into the capped point list.
 
 Size: coordinates are stored as integer micro-degrees from an origin (about
@@ -32,7 +32,7 @@ from evaluation.dense._viewer_page import PAGE
 from maps.atomic import atomic_open
 from maps.basemap import Basemap
 from maps.errors import DataError
-from maps.geodesy import check_latlon
+from maps.geodesy import METRES_PER_DEGREE, check_latlon, margin_degrees
 
 _Q = 1e-6  # degrees per stored unit
 
@@ -48,7 +48,7 @@ class TrialView:
     posterior_latlon, posterior_weight
         Optional, L entries each: (K_i, 2) positions and (K_i,) probabilities
         of the posterior's heaviest states after observation i (e.g. from
-        :func:`top_k_points`). Weights need not sum to 1 (the top K of a
+        the posterior's top states (:meth:`mapfilter.belief.Belief.top_k`)). Weights need not sum to 1 (the top K of a
         posterior hold less); the page shows the mass they hold.
     map_bits
         Optional (L, 4) map BSD bits at the estimate, order [front junction, right gap, back junction, left gap].
@@ -130,28 +130,6 @@ class TrialView:
 def _latlon(value: Any, name: str, n: int | None = None) -> np.ndarray:
     return check_latlon(value, f"TrialView.{name}", n)
 
-def top_k_points(posterior: np.ndarray, latlon: np.ndarray, k: int = 300) -> tuple[np.ndarray, np.ndarray]:
-    """The ``k`` heaviest states of a posterior over the map: ((k, 2) lat/lon, (k,) probability), heaviest first.
-
-    Parameters
-    ----------
-    posterior
-        (N,) probabilities (or unnormalised non-negative weights) over the map's states.
-    latlon
-        (N, 2) the states' positions (``graph.latlon``).
-    k
-        How many to keep.
-    """
-    p = np.asarray(posterior, dtype=np.float64)
-    if p.ndim != 1 or np.asarray(latlon).shape != (p.shape[0], 2):
-        raise DataError(f"top_k_points: expected posterior (N,) and latlon (N, 2), got {p.shape} and "
-                        f"{np.asarray(latlon).shape}")
-    k = min(int(k), p.shape[0])
-    idx = np.argpartition(-p, k - 1)[:k] if k < p.shape[0] else np.arange(p.shape[0])
-    idx = idx[np.argsort(-p[idx], kind="stable")]
-    return np.asarray(latlon)[idx], p[idx]
-
-
 # ------------------------------------------------------------------------- encoding
 def _quantise(latlon: np.ndarray, origin: np.ndarray) -> list[int | None]:
     """(P, 2) lat/lon → flat [x0, y0, x1, y1, …] integer micro-degrees (lon, lat) from ``origin``; None for NaN."""
@@ -188,8 +166,7 @@ def _points_of(view: TrialView) -> np.ndarray:
 
 
 def _box(points: np.ndarray, margin_m: float) -> tuple[float, float, float, float]:
-    dlat = margin_m / 111_320.0
-    dlon = dlat / max(np.cos(np.radians(float(np.mean(points[:, 0])))), 1e-6)
+    dlat, dlon = margin_degrees(margin_m, float(np.mean(points[:, 0])))
     return (float(points[:, 1].min() - dlon), float(points[:, 0].min() - dlat),
             float(points[:, 1].max() + dlon), float(points[:, 0].max() + dlat))
 
@@ -226,6 +203,7 @@ def page_data(view: TrialView, basemap: Basemap | None, max_posterior: int = 300
         "info": {str(k): str(v) for k, v in view.info.items()},
         "origin": [round(float(origin[0]), 7), round(float(origin[1]), 7)],
         "q": _Q,
+        "m_per_deg": round(METRES_PER_DEGREE, 3),  # the page's scale bar and distances: maps.geodesy's
         "n": view.n_steps,
         "roads": [_quantise(r, origin) for r in base.roads],
         "roads_from": base.roads_from,

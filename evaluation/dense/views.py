@@ -1,8 +1,8 @@
 """What a localised route looks like outside the numbers: a GeoJSON collection and the offline HTML viewer.
 
-Both come from the same :class:`~evaluation.dense.trial.TrialRun` (with the
+Both come from the same :class:`~evaluation.dense.run.TrialRun` (with the
 posterior kept: ``localise_sequence(..., keep_top=K)``) and its
-:class:`~evaluation.dense.trial.TrialSequence`, so ``trial`` and ``localise``
+:class:`~evaluation.dense.sequence.TrialSequence`, so ``trial`` and ``localise``
 write them the same way.
 """
 
@@ -14,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.dense.trial import TrialRun, TrialSequence
+from evaluation.dense.run import TrialRun
+from evaluation.dense.sequence import TrialSequence
 from evaluation.dense.viewer import TrialView
 from maps.basemap import Basemap
 from maps.geodesy import haversine_m
@@ -78,3 +79,20 @@ def write_route_outputs(html: str | os.PathLike[str] | None, run: TrialRun, sequ
         return
     view = trial_view(run, sequence, graph, title, info, observed_bits, time_s)
     write_trial_html(html, view, basemap if basemap is not None else Basemap.from_graph(graph))
+
+
+def write_trial_views(graph: LocationGraph, runs: Sequence[TrialRun], sequences: Sequence[TrialSequence],
+                      payload: Mapping[str, Any], route: int, geojson: str | os.PathLike[str] | None = None,
+                      html: str | os.PathLike[str] | None = None) -> None:
+    """A trial's GeoJSON (every route's tracks, the posterior of ``route`` at 8 steps) and viewer page of ``route``."""
+    from maps.geojson import write_geojson
+
+    if geojson:
+        steps = list(range(0, sequences[route].length, max(1, sequences[route].length // 8)))
+        write_geojson(geojson, track_features(runs, sequences, {route: steps}, graph))
+    if html:
+        info = {"method": payload["method"], "observations": payload["observations"],
+                "calibration": payload["calibration"], "map": f"{graph.n_states} states"}
+        write_route_outputs(html, runs[route], sequences[route], graph, Basemap.from_graph(graph),
+                            f"{payload['dataset']} · route {sequences[route].name or route}", info,
+                            observed_bits=np.asarray(sequences[route].observations[0]))

@@ -30,6 +30,7 @@ from evaluation.experiments.runner import check_alpha, write_result
 from evaluation.parallel import Runner
 from maps.atomic import atomic_path
 from maps.errors import DataError
+from maps.turns import TURN_MODES
 
 NAME = "dense"
 FIGURE = "§6.3.3"
@@ -42,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--map", type=existing_file, required=True, help="dense map .npz (build-map --spacing 1 or 2)")
     p.add_argument("--out", type=output_dir, required=True)
     p.add_argument("--alpha", type=classifier_accuracy, default=0.75, help="simulated per-bit accuracy α")
-    p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"))
+    p.add_argument("--turns", default="lr", choices=TURN_MODES)
     p.add_argument("--turn-threshold", type=turn_threshold, default=60.0)
     p.add_argument("--methods", default="bayes,particle")
     p.add_argument("--routes", type=positive_int, default=100)
@@ -85,7 +86,7 @@ def _sensors(cfg: dict[str, Any]) -> tuple[list, list, list, list]:
 
 def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
     """The virtual users, regenerated from the seed (every method sees the same)."""
-    from evaluation.dense.trial import TrialSequence
+    from evaluation.dense.sequence import TrialSequence
     from evaluation.simulate import dense_walks
     from observation_models.base import Moves
 
@@ -106,7 +107,9 @@ def _sequences(graph: Any, cfg: dict[str, Any]) -> list:
 
 def run_dense_method(map_path: str, method: str, cfg: dict[str, Any]) -> dict[str, Any]:
     """One method on the experiment's virtual users (regenerated from the seed: every method sees the same)."""
-    from evaluation.dense.trial import localise_sequence, odometry_reach, score
+    from evaluation.dense.filters import odometry_reach
+    from evaluation.dense.run import localise_sequence
+    from evaluation.dense.scores import score
     from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
     from maps.location_graph import LocationGraph
 

@@ -33,11 +33,10 @@ from evaluation.simulate import save_routes
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import ObservationTable
-from maps.turns import DEFAULT_THRESHOLD_DEG, edge_turns
+from maps.turns import DEFAULT_THRESHOLD_DEG, TURN_MODES, edge_turns
 
 ALL_BITS = (True, True, True, True)
 NO_BITS = (False, False, False, False)
-TURN_CHOICES = ("none", "binary", "lr")
 
 
 @dataclass(frozen=True)
@@ -206,7 +205,7 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
         p.add_argument("--alpha", type=classifier_accuracy, default=0.75,
                        help="simulated per-bit accuracy α (default 0.75)")
     if turns is not None:
-        p.add_argument("--turns", default=turns, choices=TURN_CHOICES, help=f"turn observations (default {turns})")
+        p.add_argument("--turns", default=turns, choices=TURN_MODES, help=f"turn observations (default {turns})")
     if methods is not None:
         p.add_argument("--methods", default=methods, help=f"comma-separated methods (default {methods})")
     p.add_argument("--routes", type=positive_int, default=routes, help=f"virtual users (default {routes})")

@@ -20,7 +20,7 @@ from maps.atomic import save_figure
 from maps.errors import DataError
 from maps.location_graph import LocationGraph, csr_from_lists
 from observation_models.ldd_matching import LDDescriptor, similarity_matrix
-from observation_models.ldd_model import LDDModel, fit_temperature
+from observation_models.ldd_model import LDDModel, fit_softmax_temperature
 
 
 def route_graph(n: int, name: str = "image sequence") -> LocationGraph:
@@ -75,7 +75,7 @@ def filter_accuracy(queries: Sequence[LDDescriptor], refs: Sequence[LDDescriptor
     correct = np.zeros((n_q, n_r), dtype=bool)
     for i, g in enumerate(ground_truth):
         correct[i, sorted(g)] = True
-    temp = fit_temperature(sim, correct) if temperature is None else float(temperature)
+    temp = fit_softmax_temperature(sim, correct) if temperature is None else float(temperature)
     graph = route_graph(n_r, "reference frames")
     model = LDDModel(list(refs), temperature=temp, rule=rule)
     hf = HistogramFilter(graph, model)

@@ -25,22 +25,14 @@ from evaluation.simulate import virtual_users
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.streetlearn import ObservationTable, StreetLearnArea
-from maps.turns import DEFAULT_THRESHOLD_DEG, PUBLISHED_THRESHOLD_DEG, route_turns
+from maps.turns import check_turn_mode, default_turn_threshold, route_turns
 from observation_models.base import ObservationModel, TransitionModel
 from observation_models.turns import TurnModel
-
-TURN_CHOICES = ("none", "binary", "lr")
-
-
-def default_turn_threshold(turn_mode: str, published: bool) -> float:
-    """30° for binary turns on the published benchmark (as published), else the thesis' 60°."""
-    return PUBLISHED_THRESHOLD_DEG if (published and turn_mode == "binary") else DEFAULT_THRESHOLD_DEG
 
 
 def observed_turns(graph: LocationGraph, routes: np.ndarray, turn_mode: str, threshold: float) -> np.ndarray:
     """(R, L-1) turn codes along each route from the state headings."""
-    if turn_mode not in TURN_CHOICES:
-        raise DataError(f"--turns {turn_mode!r}: expected one of {TURN_CHOICES}")
+    check_turn_mode(turn_mode)
     if turn_mode == "none":
         return np.zeros((routes.shape[0], routes.shape[1] - 1), dtype=np.int64)
     return np.stack([route_turns(graph.heading, r, turn_mode, threshold) for r in routes]).astype(np.int64)
@@ -96,8 +88,7 @@ def simulated_task_on_graph(graph: LocationGraph, alpha: float, turn_mode: str, 
     """
     if not (np.isfinite(alpha) and 0.5 <= alpha <= 1.0):
         raise DataError(f"--alpha {alpha}: expected a classifier accuracy in [0.5, 1]")
-    if turn_mode not in TURN_CHOICES:
-        raise DataError(f"--turns {turn_mode!r}: expected one of {TURN_CHOICES}")
+    check_turn_mode(turn_mode)
     if not observations:
         raise DataError("--observations: expected at least one observation model")
     opts = {"alpha": alpha, **(options or {})}

@@ -49,7 +49,9 @@ from evaluation.exits import script
 from evaluation.routes.validate_bsd import validate_bsd
 from evaluation.studies import bit_scores as bs
 from maps.atomic import write_json
+from maps.definition import MapDefinition
 from maps.errors import DataError
+from maps.geodesy import degree_scale, margin_degrees
 from maps.location_graph import BSD_BIT_NAMES
 from maps.osm import read_osm
 from maps.streetlearn import StreetLearnArea
@@ -67,7 +69,7 @@ Q_FIXED = 0.75
 # ------------------------------------------------------------------------ candidates
 @dataclass(frozen=True)
 class MapCandidate:
-    """One map definition: the keyword arguments of :func:`evaluation.dense.inputs.dense_map` it changes."""
+    """One candidate map definition: the fields of :class:`maps.definition.MapDefinition` the study varies."""
 
     network: str = "drive"
     extra_highways: tuple[str, ...] = ()
@@ -94,22 +96,11 @@ class MapCandidate:
         """How many fields differ from today's map (:data:`OLD`)."""
         return sum(getattr(self, f.name) != getattr(OLD, f.name) for f in dataclasses.fields(self))
 
-    def road_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`maps.osm.read_osm`."""
-        return {"network": self.network, "extra_highways": self.extra_highways, "sidewalks": self.sidewalks}
-
-    def build_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`maps.build.build_location_graph` (junctions and BSD options)."""
-        out: dict[str, Any] = {"junctions": self.junctions}
-        if self.junction_radius_m is not None:
-            out["junction_radius_m"] = float(self.junction_radius_m)
-        if self.ray_length_m is not None:
-            out["ray_length_m"] = float(self.ray_length_m)
-        return out
-
-    def dense_options(self) -> dict[str, Any]:
-        """Keyword arguments of :func:`evaluation.dense.inputs.dense_map`."""
-        return {**self.road_options(), **self.build_options()}
+    def definition(self, spacing_m: float, radius_m: float) -> MapDefinition:
+        """The map definition of this candidate at a spacing and BSD radius."""
+        return MapDefinition(spacing_m=spacing_m, radius_m=radius_m, network=self.network,
+                             extra_highways=self.extra_highways, sidewalks=self.sidewalks, junctions=self.junctions,
+                             junction_radius_m=self.junction_radius_m, ray_length_m=self.ray_length_m)
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form."""
@@ -193,15 +184,13 @@ def load_area(folder: str | Path, osm: str | Path, edge_margin_m: float, nets: S
     if box is None:
         inside = np.ones(len(ll), dtype=bool)
     else:
-        dlat = edge_margin_m / 111_320.0
-        dlon = dlat / np.cos(np.radians(ll[:, 0].mean()))
+        dlat, dlon = margin_degrees(edge_margin_m, float(ll[:, 0].mean()))
         inside = ((ll[:, 1] >= box[0] + dlon) & (ll[:, 1] <= box[2] - dlon) & (ll[:, 0] >= box[1] + dlat)
                   & (ll[:, 0] <= box[3] - dlat))
     if inside.sum() < 50:
         raise DataError(f"{area.name}: only {int(inside.sum())} panoramas lie {edge_margin_m:g} m inside {osm.name}; "
                         "expected an extract that covers the area")
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(ll[:, 0].mean()))])
-    xy = (ll[inside] * scale)[:, ::-1]  # metres (east, north) up to an offset: enough for square blocks
+    xy = (ll[inside] * degree_scale(float(ll[:, 0].mean())))[:, ::-1]  # metres (east, north) up to an offset: enough for square blocks
     return AreaData(area=area, osm=osm, inside=inside, folds=bs.spatial_folds(xy, n_folds, block_m), nets=nets,
                     fold_blocks_m=block_m)
 
@@ -214,7 +203,7 @@ def check_no_leakage(calib: AreaData, test: AreaData) -> None:
 def build(data: AreaData, cand: MapCandidate, spacing: float, radius: float, cache: Path | None) -> DenseMap:
     """The dense map of ``data``'s extract under ``cand`` (cached)."""
     assert data.area.latlon is not None
-    return dense_map(data.area.latlon, data.osm, spacing, radius, cache, progress=False, **cand.dense_options())
+    return dense_map(data.area.latlon, data.osm, cand.definition(spacing, radius), cache, progress=False)
 
 
 def matched_table(data: AreaData, dense: DenseMap) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -314,8 +303,9 @@ def likelihood_comparison(calib: AreaData, calib_dense: DenseMap, test: AreaData
 # ----------------------------------------------------------------------- the study
 def validate(data: AreaData, cand: MapCandidate, radius: float) -> dict[str, Any]:
     """``validate-bsd`` of the area under ``cand`` (our bits at the panoramas versus the published ones)."""
-    osm = read_osm(data.osm, **cand.road_options())
-    rep = validate_bsd(data.area.folder, osm, radius=radius, n_examples=0, **cand.build_options())
+    definition = cand.definition(MapDefinition().spacing_m, radius)  # validate-bsd samples at the panoramas
+    osm = read_osm(data.osm, **definition.osm_options())
+    rep = validate_bsd(data.area.folder, osm, radius=radius, n_examples=0, **definition.build_options())
     return {"n_locations": rep["n_locations"], "agreement": _r(rep["agreement"]),
             "all_bits_agreement": round(rep["all_bits_agreement"], 4), "confusion": rep["confusion"]}
 

@@ -15,12 +15,16 @@ from dataclasses import dataclass
 import numpy as np
 
 from maps.errors import DataError
+from observation_models.bsd import GAP_BINS, JUNCTION_BINS, ConfusionBSDModel, RawConfusionBSDModel, table_categories
+from observation_models.bsd import RAW_KEYS as BSD_RAW_KEYS
+from observation_models.bsd import accuracy_scale as bsd_accuracy_scale
+from observation_models.bsd import raw_bin as bsd_raw_bin
 
 N_BITS = 4
 EPS = 1e-6  # probabilities are clipped to [EPS, 1 - EPS] before the log
 
 # raw measurement behind each bit, in bit order [front junction, right gap, back junction, left gap]
-RAW_KEYS: tuple[str, ...] = ("dist_front_junction_m", "gap_run_max_right", "dist_back_junction_m", "gap_run_max_left")
+RAW_KEYS: tuple[str, ...] = BSD_RAW_KEYS
 
 
 def _check(map_bits: np.ndarray, observed: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,33 +53,26 @@ def fixed_q_p_one(map_bits: np.ndarray, q: float) -> np.ndarray:
 
 
 def fit_confusion(map_bits: np.ndarray, observed: np.ndarray, smoothing: float = 1.0) -> np.ndarray:
-    """(2, 4) ``P(obs 1 | map bit b)`` per bit, with a Laplace pseudo-count per cell.
+    """(2, 4) ``P(obs 1 | map bit b)`` per bit: :meth:`observation_models.bsd.ConfusionBSDModel.fit` as a table.
 
-    Row 0 is ``1 - TNR``, row 1 the TPR (as :class:`observation_models.bsd.ConfusionBSDModel`).
+    Row 0 is ``1 - TNR``, row 1 the TPR.
     """
     m, o = _check(map_bits, observed)
-    out = np.empty((2, N_BITS))
-    for b in (0, 1):
-        sel = m == b
-        out[b] = ((o * sel).sum(axis=0) + smoothing) / (sel.sum(axis=0) + 2.0 * smoothing)
-    return out
+    model = ConfusionBSDModel.fit(m, o, smoothing=smoothing)
+    return np.stack([1.0 - model.tnr, model.tpr])
 
 
 def accuracy_scale(p_one: np.ndarray, map_bits: np.ndarray, q: float) -> np.ndarray:
-    """(4,) factor ``s`` such that ``0.5 + s (p_one - 0.5)`` has mean accuracy ``q`` per bit on these map bits.
+    """(4,) factor ``s`` such that ``0.5 + s (p_one - 0.5)`` has mean accuracy ``q`` per bit on these map bits:
+    :func:`observation_models.bsd.accuracy_scale`, the factor the trial's scaled models use (capped where it
+    would push a probability past 0 or 1).
 
-    The accuracy of a model at an observation is its probability of the map
-    bit. Scaling keeps a fitted model's *shape* (which states are more or
-    less reliable) and sets its overall *level* to a given accuracy, e.g. the
+    Scaling keeps a fitted model's *shape* (which states are more or less
+    reliable) and sets its overall *level* to a given accuracy, e.g. the
     thesis' q = 0.75, for an area whose CNN may be less accurate than the
     calibration area's.
     """
-    p, m = np.asarray(p_one, dtype=np.float64), np.asarray(map_bits)
-    acc = np.where(m == 1, p, 1.0 - p).mean(axis=0)
-    if not 0.5 < q < 1.0 or np.any(acc <= 0.5):
-        raise DataError(f"accuracy_scale: expected 0.5 < q < 1 and a model better than chance, got q={q}, "
-                        f"accuracy {np.round(acc, 3).tolist()}")
-    return (q - 0.5) / (acc - 0.5)
+    return bsd_accuracy_scale(p_one, map_bits, q)
 
 
 def scale_p_one(p_one: np.ndarray, scale: np.ndarray) -> np.ndarray:
@@ -175,55 +172,31 @@ class RawBins:
 
 
 # the bins of observation_models.bsd (JUNCTION_BINS, GAP_BINS) at the time of the study
-LEAD_BINS = RawBins("observation_models.bsd bins", (5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0001),
-                    (1.5, 5.0, 10.0, 20.0, 30.0, 40.0, 44.5))
+LEAD_BINS = RawBins("observation_models.bsd bins", tuple(JUNCTION_BINS.tolist()), tuple(GAP_BINS.tolist()))
 
 
 def raw_bin(values: np.ndarray, edges: np.ndarray) -> np.ndarray:
-    """(n,) bin of each raw value (see :class:`RawBins`)."""
-    v = np.asarray(values, dtype=np.float64)
-    b = np.searchsorted(edges, np.nan_to_num(v, nan=np.inf))
-    return np.minimum(b, len(edges))
+    """(n,) bin of each raw value (see :class:`RawBins`; :func:`observation_models.bsd.raw_bin`)."""
+    return bsd_raw_bin(values, edges)
 
 
 def raw_categories(map_bits: np.ndarray, raw: np.ndarray, bins: RawBins) -> np.ndarray:
     """(n, 4) category ``map bit * n_bins + bin`` of each bit (``raw`` is (n, 4) in :data:`RAW_KEYS` order)."""
-    m = np.asarray(map_bits, dtype=np.int64)
-    raw = np.asarray(raw, dtype=np.float64)
-    if raw.shape != m.shape:
-        raise DataError(f"raw measurements {raw.shape}: expected the shape of the map bits {m.shape}")
-    cats = np.empty_like(m)
-    for k in range(N_BITS):
-        cats[:, k] = m[:, k] * bins.n_bins + raw_bin(raw[:, k], bins.edges(k))
-    return cats
+    return table_categories(map_bits, raw, bins.junction_edges, bins.gap_edges)[0]
 
 
 def fit_raw_confusion(map_bits: np.ndarray, raw: np.ndarray, observed: np.ndarray, bins: RawBins,
                       prior_strength: float = 10.0, smoothing: float = 1.0) -> np.ndarray:
-    """(4, 2 * n_bins) ``P(obs 1 | map bit, bin of the raw measurement)``, shrunk towards the plain confusion.
-
-    Each category's rate carries ``prior_strength`` pseudo-observations at the
-    bit's plain confusion rate (:func:`fit_confusion` with ``smoothing``), as
-    :meth:`observation_models.bsd.RawConfusionBSDModel.fit` does.
-    """
+    """(4, 2 * n_bins) ``P(obs 1 | map bit, bin of the raw measurement)``, shrunk towards the plain confusion:
+    :meth:`observation_models.bsd.RawConfusionBSDModel.fit_table` with the study's bins."""
     m, o = _check(map_bits, observed)
-    cats = raw_categories(m, raw, bins)
-    plain = fit_confusion(m, o, smoothing)
-    n_cat = 2 * bins.n_bins
-    p1 = np.empty((N_BITS, n_cat))
-    is_one = np.arange(n_cat) // bins.n_bins
-    for k in range(N_BITS):
-        base = plain[is_one, k]
-        ones = np.bincount(cats[:, k], weights=o[:, k], minlength=n_cat)
-        count = np.bincount(cats[:, k], minlength=n_cat)
-        p1[k] = (ones + prior_strength * base) / (count + prior_strength)
-    return p1
+    return RawConfusionBSDModel.fit_table(m, raw, o, prior_strength, smoothing, bins.junction_edges,
+                                          bins.gap_edges).p1
 
 
 def raw_p_one(p1: np.ndarray, map_bits: np.ndarray, raw: np.ndarray, bins: RawBins) -> np.ndarray:
-    """(n, 4) ``P(obs 1)`` under a fitted raw-conditioned table."""
-    cats = raw_categories(map_bits, raw, bins)
-    return p1[np.arange(N_BITS)[None, :], cats]
+    """(n, 4) ``P(obs 1)`` under a fitted raw-conditioned table (the library model's own lookup)."""
+    return RawConfusionBSDModel(p1, bins.junction_edges, bins.gap_edges).p_one_table(map_bits, raw)
 
 
 def cv_raw_log_likelihood(map_bits: np.ndarray, raw: np.ndarray, observed: np.ndarray, folds: np.ndarray,

@@ -35,11 +35,13 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.arguments import add_setting_arguments, settings_from_args
 from evaluation.exits import script
 from maps.atomic import write_json
 from maps.bsd import compute_bsd, junction_distances
+from maps.definition import MapDefinition
 from maps.errors import DataError
+from maps.geodesy import degree_scale
 from maps.osm import OsmMap, read_osm
 from maps.sampling import sample_locations
 from maps.streetlearn import StreetLearnArea
@@ -124,7 +126,7 @@ def junction_gaps(dataset: str, osm: str, radius: float = 30.0, observations: st
 
 def hotspots(latlon: np.ndarray, which: np.ndarray, cell_m: float = 200.0, top: int = 5) -> list[dict[str, Any]]:
     """The ``top`` square cells of ``cell_m`` metres holding the most ``which`` panoramas (and their share there)."""
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(latlon[:, 0].mean()))])
+    scale = degree_scale(float(latlon[:, 0].mean()))
     cell = np.floor(latlon * scale / cell_m).astype(np.int64)
     keys, inv = np.unique(cell, axis=0, return_inverse=True)
     inv = inv.ravel()
@@ -169,16 +171,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.junction_gaps", description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", required=True, help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
     p.add_argument("--osm", required=True, help="OpenStreetMap extract covering the area")
-    p.add_argument("--radius", type=float, default=30.0, help="BSD radius in metres (default 30)")
     p.add_argument("--observations", default="bsd:resnet18", help="CNN bits whose rate of 1s is shown per class")
     p.add_argument("--examples", type=int, default=5, help="examples listed per class")
     p.add_argument("--json", required=True, help="write the classification here")
-    add_map_definition_arguments(p)
+    add_setting_arguments(p, MapDefinition, MapDefinition(), exclude=("spacing_m", "two_way"))
     args = p.parse_args(argv)
-    if not np.isfinite(args.radius) or args.radius <= 0:
-        raise DataError(f"--radius {args.radius}: expected a positive distance in metres")
-    road, build = map_definition(args)
-    r = junction_gaps(args.dataset, args.osm, args.radius, args.observations, road, build, args.examples)
+    definition, _ = settings_from_args(args, MapDefinition())
+    r = junction_gaps(args.dataset, args.osm, definition.radius_m, args.observations, definition.osm_options(),
+                      definition.build_options(), args.examples)
     write_json(args.json, r)
     print(f"{r['dataset']} ({r['roads']}, junctions {r['junctions']}, radius {r['junction_radius_m']:g} m): "
           f"{r['n_panoramas']} panoramas")

@@ -6,7 +6,7 @@ filter itself (the virtual users of ``mapfilter experiment dense``: bits at
 ``--accuracy``, lr turns, 10 % odometry, simulated through the models): the best mode's mean
 position and the heading of its head state, every step counted as dominant
 (the filter's run does not expose its mode probability yet), the measured
-odometry. Scored with :func:`evaluation.dense.trial.score_estimates`: the filter's
+odometry. Scored with :func:`evaluation.dense.scores.score_estimates`: the filter's
 estimate, the smoothed estimate as it arrives (causal, comparable step for
 step) and each step's last refinement (delayed by up to ``lag`` observations).
 
@@ -31,17 +31,19 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.dense.trial import TrialSequence, score_estimates
+from evaluation.dense.scores import score_estimates
+from evaluation.dense.sequence import TrialSequence
 from evaluation.exits import script
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.atomic import write_json
+from maps.definition import MapDefinition
 
 LAGS = (1, 5, 10, 20)
 
 
 def _filtered(graph: Any, seqs: list[TrialSequence], bits_model: Any, max_distance_m: float) -> list[Any]:
     """The histogram filter of ``mapfilter trial`` (odometry, lr turns, jump) over the sequences."""
-    from evaluation.dense.trial import localise_sequence
+    from evaluation.dense.run import localise_sequence
     from mapfilter import HistogramFilter, OdometryMotion
     from observation_models.odometry import OdometryModel
     from observation_models.turns import TurnModel
@@ -77,7 +79,7 @@ def trial_runs(dataset: str, osm: str, q: float, n_routes: int, seed: int) -> tu
     area = StreetLearnArea(dataset)
     if area.latlon is None:
         raise DataError(f"{area.folder}: the study needs coords.csv")
-    dense = dense_map(area.latlon, osm, 2.0, 30.0, default_cache_dir(), progress=False)
+    dense = dense_map(area.latlon, osm, MapDefinition(spacing_m=2.0), default_cache_dir(), progress=False)
     routes = streetlearn_sequences(area, "bsd:resnet18", dense, [], [OdometryModel(0.1, 0.0), TurnModel("lr", 0.0, 60.0)],
                                    np.random.default_rng(seed), n_routes)
     seqs = routes.sequences

@@ -3,7 +3,7 @@
 The development (calibration) area is unionsquare5k, the routes inside the
 midtown extract, its bits' models fitted on wallstreet5k; wallstreet5k (the
 test area) is never run here. Every variant changes **one** thing from the
-chosen design (:data:`evaluation.dense.pipeline.CHOSEN`), so each row says
+chosen design (:data:`evaluation.dense.design.CHOSEN`), so each row says
 what that choice is worth there:
 
 1. the bits' observation model (q = 0.75, per-bit / raw-conditioned / joint
@@ -47,20 +47,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from evaluation.dense.inputs import default_cache_dir
-from evaluation.dense.pipeline import (
-    BEFORE,
-    CHOSEN,
-    TrialDesign,
-    TrialInputs,
-    TrialSetup,
-    headline,
-    prepare,
-    run_trial,
-    standard_error_pct,
-)
+from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
+from evaluation.dense.inputs import TrialInputs, default_cache_dir, prepare
+from evaluation.dense.run import run_trial
+from evaluation.dense.scores import headline, standard_error_pct
 from evaluation.exits import script
 from maps.atomic import write_json
+from maps.definition import MapDefinition
 from maps.errors import DataError
 
 TEST_AREAS = ("wallstreet5k",)  # never run here: the design is chosen without them
@@ -100,14 +93,15 @@ def variants(size: str = "full") -> list[Variant]:
         # 2. motion
         *[Variant(f"junction area {r:g} m", "motion", {"junction_area_m": r})
           for r in (0.0, 2.0, 3.0, 4.0, 6.0, 10.0) if r != CHOSEN.junction_area_m],
-        Variant("two-way travel", "motion", setup={"two_way": True}),
+        Variant("two-way travel", "motion", {"map": dataclasses.replace(CHOSEN.map, two_way=True)}),
         *[Variant(f"jump {p:g}", "motion", {"jump_probability": p}) for p in (1e-4, 1e-2)],
         Variant("filter odometry 0.10, 1 m", "motion", {"odometry_sigma_rel": 0.10, "odometry_sigma_min_m": 1.0}),
         Variant("filter odometry 0.20, 3 m", "motion", {"odometry_sigma_rel": 0.20, "odometry_sigma_min_m": 3.0}),
         *[Variant(f"turn eps {e:g}", "motion", {"turn_eps": e}) for e in (0.05, 0.3)],
         *[Variant(f"lr threshold {t:g} deg", "motion", setup={"turn_threshold_deg": t}) for t in (30.0, 45.0)],
         # 4. map definition
-        Variant("map: today's definition (drive, junctions within 30 m)", "map", setup={"map_options": {}}),
+        Variant("map: today's definition (drive, junctions within 30 m)", "map",
+                {"map": MapDefinition(spacing_m=CHOSEN.map.spacing_m, radius_m=CHOSEN.map.radius_m)}),
         # 5. estimate
         *[Variant(f"mode radius {r:g} m", "estimate", {"mode_radius_m": r}) for r in (4.0, 20.0)],
         # 6. heading sensors and the particle filter
@@ -139,9 +133,10 @@ def run_study(dataset: str, osm: str, calibrate_on: tuple[str, str], rows: Seque
     out_rows = []
     for v in tqdm(rows, desc="variants", unit="variant", disable=not progress):
         setup, design = v.build(base_setup, base)
-        key = _setup_key(setup)
+        key = _setup_key(setup) + repr(design.map)
         if key not in prepared:
-            prepared[key] = prepare(setup, dataset, osm, calibrate_on, cache_dir, progress=False)
+            prepared[key] = prepare(setup, dataset, osm, calibrate_on, cache_dir, progress=False,
+                                    map_definition=design.map)
         inputs = prepared[key]
         if inputs.area.name in TEST_AREAS:
             raise DataError(f"{inputs.area.name} is a test area: the design is chosen on the development area only")
@@ -149,7 +144,8 @@ def run_study(dataset: str, osm: str, calibrate_on: tuple[str, str], rows: Seque
         result = run_trial(inputs, design, v.method, particles, setup.seed, smooth=False, progress=False)
         row = headline(result.payload)
         n = result.payload["n_routes"]
-        out_rows.append({"name": v.name, "group": v.group, "method": v.method, "design_changes": v.design,
+        out_rows.append({"name": v.name, "group": v.group, "method": v.method,
+                         "design_changes": design.differences(base),
                          "setup_changes": {k: (dict(x) if isinstance(x, dict) else x) for k, x in v.setup.items()},
                          **row, "se_within_5m": standard_error_pct(row["within_5m"], n),
                          "median_along_near_m": result.payload["at_route_length"]["median_along_road_near_m"],

@@ -36,12 +36,15 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.dense.inputs import default_cache_dir, matched_states
-from evaluation.dense.pipeline import CHOSEN, TrialInputs, TrialSetup, headline, prepare, run_trial
-from evaluation.dense.trial import TrialSequence
+from evaluation.dense.design import CHOSEN, TrialSetup
+from evaluation.dense.inputs import TrialInputs, default_cache_dir, matched_states, prepare
+from evaluation.dense.run import run_trial
+from evaluation.dense.scores import headline
+from evaluation.dense.sequence import TrialSequence
 from evaluation.exits import script
 from mapfilter import OdometryMotion
 from maps.atomic import write_json
+from maps.geodesy import degree_scale
 
 
 def _route_pairs(inputs: TrialInputs) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -80,7 +83,7 @@ def lateral_offsets(inputs: TrialInputs) -> dict[str, Any]:
     ids = ids[match[ids] >= 0]
     s = match[ids]
     lat0 = float(np.mean(g.latlon[:, 0]))
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(lat0))])
+    scale = degree_scale(lat0)
     d = area.latlon[ids] * scale - g.latlon[s] * scale
     h = np.radians(g.heading[s])
     across = d[:, 1] * np.cos(h) - d[:, 0] * np.sin(h)

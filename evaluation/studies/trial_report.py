@@ -13,7 +13,7 @@ Areas (each one's bits' model fitted on the *other*):
   (the chosen design, bayes), calibrated on unionsquare5k.
 
 Nothing here is fitted or chosen: every row runs
-:data:`evaluation.dense.pipeline.CHOSEN` (or the labelled variant) exactly as
+:data:`evaluation.dense.design.CHOSEN` (or the labelled variant) exactly as
 ``mapfilter trial`` does.
 
 Run::
@@ -32,8 +32,10 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.dense.inputs import default_cache_dir
-from evaluation.dense.pipeline import BEFORE, CHOSEN, TrialDesign, TrialSetup, headline, prepare, run_trial
+from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
+from evaluation.dense.inputs import default_cache_dir, prepare
+from evaluation.dense.run import run_trial
+from evaluation.dense.scores import headline
 from evaluation.exits import script
 from maps.atomic import atomic_open, write_json
 

@@ -30,8 +30,8 @@ import torch
 from maps.errors import DataError
 from observation_models.images.backbones import Backbone
 from observation_models.images.ldd import CropEncoder, LDDConfig, LDDExtractor
-from observation_models.ldd_matching import LDDescriptor, similarity_matrix
 from observation_models.images.proposals import EdgeBoxProposer, check_image
+from observation_models.ldd_matching import LDDescriptor, similarity_matrix
 
 
 def _unit(x: np.ndarray) -> np.ndarray:

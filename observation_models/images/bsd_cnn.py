@@ -208,7 +208,7 @@ def _logits(net: BSDNet, images: Sequence[np.ndarray], tasks: np.ndarray, batch:
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def fit_temperature(logits: np.ndarray, labels: np.ndarray) -> float:
+def fit_logit_temperature(logits: np.ndarray, labels: np.ndarray) -> float:
     """Temperature minimising the negative log-likelihood of ``sigmoid(logits / T)`` (grid on log T)."""
     if len(logits) == 0 or len(np.unique(labels)) < 2:
         return 1.0
@@ -344,7 +344,7 @@ def train_bsd(samples: Sequence[BSDSample], out: str | os.PathLike[str], backbon
     temps = [1.0, 1.0]
     if len(val):
         lg = _logits(net, val_imgs, val_t)
-        temps = [fit_temperature(lg[val_t == t], val_y[val_t == t]) for t in (0, 1)]
+        temps = [fit_logit_temperature(lg[val_t == t], val_y[val_t == t]) for t in (0, 1)]
     net.temperature.copy_(torch.tensor(temps, dtype=torch.float32))
     metrics = evaluate_bsd(net, val, val_imgs) if len(val) else {}
     save_checkpoint(net, out, epoch=best_epoch, val_loss=best, metrics=metrics, history=history,

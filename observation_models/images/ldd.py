@@ -16,20 +16,21 @@ The descriptors and their matching live in :mod:`observation_models.ldd_matching
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
-import os
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from maps.errors import DataError
 from observation_models.images.backbones import Backbone
-from observation_models.images.proposals import (EdgeBoxProposer, boxes_in_sections, check_image, read_image,
-                                                 section_bounds, vanishing_point_x)
+from observation_models.images.proposals import (
+    EdgeBoxProposer,
+    boxes_in_sections,
+    check_image,
+    section_bounds,
+    vanishing_point_x,
+)
 from observation_models.ldd_matching import LDDescriptor
 
 LDD_25 = (10, 15, 10)
@@ -75,12 +76,6 @@ class LDDConfig:
     seed: int = 0
     max_boxes: int = 300
 
-    def key(self, backbone: Backbone, proposer: EdgeBoxProposer) -> str:
-        blob = json.dumps({"ldd": asdict(self), "backbone": backbone.config(),
-                           "edges": proposer.edge_model, "minarea": proposer.min_box_area,
-                           "ar": proposer.max_aspect_ratio}, sort_keys=True, default=str)
-        return hashlib.sha1(blob.encode()).hexdigest()[:12]
-
 
 
 class CropEncoder:
@@ -111,7 +106,7 @@ class CropEncoder:
 
 
 class LDDExtractor:
-    """Compute (and cache) LDD descriptors.
+    """Compute LDD descriptors (:func:`evaluation.ldd.place_recognition.describe_all` caches them per image).
 
     Parameters
     ----------
@@ -121,16 +116,13 @@ class LDDExtractor:
         :class:`LDDConfig`.
     proposer
         Edge Boxes proposer (default: gradient edges).
-    cache_dir
-        Folder for one ``.npz`` per image; ``None`` disables caching.
     """
 
-    def __init__(self, backbone: Backbone, config: LDDConfig = LDDConfig(), proposer: EdgeBoxProposer | None = None,
-                 cache_dir: str | os.PathLike[str] | None = None) -> None:
+    def __init__(self, backbone: Backbone, config: LDDConfig = LDDConfig(), proposer: EdgeBoxProposer | None = None
+                 ) -> None:
         self.config = config
         self.proposer = proposer or EdgeBoxProposer(max_boxes=config.max_boxes)
         self.encoder = CropEncoder(backbone, config.crop_size, config.dim, config.seed)
-        self.cache_dir = None if cache_dir is None else Path(cache_dir) / f"ldd-{config.key(backbone, self.proposer)}"
 
     def describe(self, image: np.ndarray, name: str = "image", batched: bool = True) -> LDDescriptor:
         """Descriptor of one BGR image.
@@ -155,22 +147,3 @@ class LDDExtractor:
         per_section = np.split(inverse, splits)
         return LDDescriptor([feats[i] for i in per_section], [boxes[p] for p in picks],
                             float(w / 2.0 if cx is None else bounds[1].mean()), (h, w), name)
-
-    def _cache_path(self, path: Path) -> Path | None:
-        if self.cache_dir is None:
-            return None
-        st = path.stat()
-        tag = hashlib.sha1(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:16]
-        return self.cache_dir / f"{path.stem}-{tag}.npz"
-
-    def describe_path(self, path: str | os.PathLike[str]) -> LDDescriptor:
-        """Descriptor of an image file, read from / written to the cache."""
-        path = Path(path)
-        image = read_image(path)
-        cached = self._cache_path(path)
-        if cached is not None and cached.is_file():
-            return LDDescriptor.load(cached)
-        desc = self.describe(image, name=str(path))
-        if cached is not None:
-            desc.save(cached)
-        return desc
