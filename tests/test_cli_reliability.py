@@ -150,7 +150,7 @@ CASES: list[tuple[str, list[str], str]] = [
     ("build-map", ["--osm", "{out}/none.osm", "--out", "{out}/m.npz"], "argument --osm: {out}/none.osm: not found"),
     ("build-map", ["--osm", "{corrupt_pbf}", "--out", "{out}/m.npz"], "not a readable OSM file"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--spacing", "nan"],
-     "argument --spacing: expected a positive number"),
+     "argument --spacing: expected metres in [0.1, 100]"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--radius", "-1"], "argument --radius"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--depth-jump", "0"], "argument --depth-jump"),
     ("build-map", ["--osm", "{cross}", "--out", "{out}/m.npz", "--bbox", "1,2,3"],

@@ -2,7 +2,7 @@
 
 A :class:`Condition` is one curve: accuracy α, turn mode, which BSD bits are
 used, method, number and length of routes, seed. :func:`run_condition` runs it
-from a map file, so it is a plain picklable job: :class:`Runner` fans the jobs
+from a map file, so it is a plain picklable job: :class:`evaluation.parallel.Runner` fans the jobs
 out over local processes (``concurrent.futures``) or, given ``--scheduler``,
 over a ``dask.distributed`` cluster (the map path must then be readable by
 the workers). Every condition with the same seed, length and number of routes
