@@ -46,6 +46,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.ldd_eval",
     "evaluation.commands.trial",
     "evaluation.commands.localise",
+    "evaluation.commands.import_bag",
 )
 
 

@@ -200,19 +200,10 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
 def matched_states(area: StreetLearnArea, dense: DenseMap, max_distance_m: float = OFF_ROAD_M,
                    max_heading_deg: float = 60.0, k: int = 32) -> np.ndarray:
     """(N,) the nearest dense state heading the panorama's way (within the limits) for each panorama; -1 if none."""
-    from scipy.spatial import cKDTree
+    from maps.matching import match_states  # the one matcher (mapfilter label-bsd uses it too)
 
-    graph = dense.graph
-    assert graph.latlon is not None and area.latlon is not None
-    lat0 = float(np.mean(graph.latlon[:, 0]))
-    scale = np.array([111_320.0, 111_320.0 * np.cos(np.radians(lat0))])
-    dist, idx = cKDTree(graph.latlon * scale).query(area.latlon * scale, k=min(k, graph.n_states))
-    valid = idx < graph.n_states
-    idx = np.where(valid, idx, 0)
-    dh = np.abs((graph.heading[idx] - area.graph.heading[:, None] + 180.0) % 360.0 - 180.0)
-    ok = valid & (dh < max_heading_deg) & (dist <= max_distance_m)
-    first = np.argmax(ok, axis=1)
-    return np.where(ok.any(axis=1), idx[np.arange(len(idx)), first], -1)
+    assert area.latlon is not None
+    return match_states(dense.graph, area.latlon, area.graph.heading, max_distance_m, max_heading_deg, k).state
 
 
 def oracle_bits(area: StreetLearnArea, dense: DenseMap, source: str) -> tuple[np.ndarray, int]:
