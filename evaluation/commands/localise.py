@@ -42,6 +42,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--output", default="-", help="where the JSON lines go (default -: stdout)")
     p.add_argument("--geojson", type=output_file, help="after the stream ends: the estimated track (GeoJSON)")
     p.add_argument("--html", type=output_file, help="after the stream ends: the offline viewer page of the run")
+    p.add_argument("--mcap", type=output_file, metavar="FILE",  # issue 19: evaluation/robots/mcap_output.py
+                   help="after the stream ends: the run for Foxglove / Rerun (MCAP, JSON)")
 
 
 def _motion(args: argparse.Namespace, transitions: list[Any]) -> Any:
@@ -68,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
     else:
         filt = ParticleFilter(graph, obs_models, args.particles, trans_models, motion, seed=args.seed)
     odo = next((k for k, m in enumerate(trans_models) if m.conditional), None)
-    keep = 300 if args.html or args.geojson else 0
+    keep = 300 if args.html or args.geojson or args.mcap else 0
     live = RecordingLocaliser(filt, graph, odometry_index=odo, keep_top=keep)
     with contextlib.ExitStack() as stack:
         fin: IO[str] = sys.stdin if args.input == "-" else stack.enter_context(open(args.input))
@@ -78,6 +80,10 @@ def run(args: argparse.Namespace) -> int:
     print(f"mapfilter localise: {done} observations, {refused} lines refused", file=sys.stderr)
     if (args.geojson or args.html) and live.records:
         _write_outputs(args, live, graph)
+    if args.mcap and live.records:
+        from evaluation.robots.mcap_output import localise_mcap
+
+        localise_mcap(args.mcap, live, graph, args.observations)
     return 0
 
 

@@ -144,6 +144,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--geojson", type=output_file, help="tracks (truth, estimate, smoothed, per-step error) of every "
                                                          "route and the posterior of the --html route (GeoJSON)")
     p.add_argument("--html", type=output_file, help="offline viewer page of one route (slider, posterior, bits)")
+    p.add_argument("--mcap", type=output_file, metavar="FILE",  # issue 19: evaluation/robots/mcap_output.py
+                   help="the --html-route route for Foxglove / Rerun: truth, estimate, smoothed, posterior, map, bits "
+                        "(MCAP, JSON)")
     p.add_argument("--html-route", type=int_in(0), default=0, metavar="INDEX",
                    help="which route the viewer page and the GeoJSON posterior show (default the first)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -196,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
     calibrate_on = tuple(args.calibrate_on) if args.calibrate_on else None  # checked for leakage even when unused
     if args.calibrate_on and not design.needs_calibration:
         print(f"note: --bits {design.bits} is not fitted; --calibrate-on {args.calibrate_on[0]} is not used")
-    keep = 300 if (args.html or args.geojson) else 0
+    keep = 300 if (args.html or args.geojson or args.mcap) else 0
     with runner:
         if args.dataset:
             inputs = prepare(setup, args.dataset, args.osm, calibrate_on, cache, progress=not args.quiet)
@@ -216,6 +219,10 @@ def run(args: argparse.Namespace) -> int:
         plot_trial(errors, travelled, payload, args.plot, smoothed_errors=smoothed)
     if args.geojson or args.html:
         _write_views(args, dense, runs, sequences, payload)
+    if args.mcap:
+        from evaluation.robots.mcap_output import trial_mcap
+
+        trial_mcap(args, dense, runs, sequences, payload)
     _print(payload)
     return 0
 
