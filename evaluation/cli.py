@@ -47,6 +47,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.trial",
     "evaluation.commands.localise",
     "evaluation.commands.import_bag",
+    "evaluation.commands.label_bsd",
 )
 
 

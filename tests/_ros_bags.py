@@ -233,12 +233,15 @@ def city_xy_to_latlon(xy: np.ndarray, lat0: float = 40.70, lon0: float = -74.00)
                             lon0 + np.degrees(xy[:, 0] / (R_EARTH * np.cos(np.radians(lat0))))])
 
 
-def city_path_xy(step_m: float = 8.0) -> tuple[np.ndarray, np.ndarray]:
-    """(xy, compass heading) every ``step_m`` along the hand-made city: east on Street 1, north up Avenue 2,
-    west on Street 3 (1.5 m right of the centrelines, where a walker would be)."""
-    legs = [((5.0, 98.5), (195.0, 98.5), 90.0), ((201.5, 105.0), (201.5, 295.0), 0.0),
-            ((195.0, 301.5), (105.0, 301.5), 270.0)]
+CITY_LEGS = [((5.0, 98.5), (195.0, 98.5), 90.0), ((201.5, 105.0), (201.5, 295.0), 0.0),
+             ((195.0, 301.5), (105.0, 301.5), 270.0)]  # east on Street 1, north up Avenue 2, west on Street 3
+
+
+def city_path_xy(step_m: float = 8.0, legs: list | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(xy, compass heading) every ``step_m`` along straight legs ((x0, y0), (x1, y1), heading) of the hand-made
+    city (default :data:`CITY_LEGS`, 1.5 m right of the centrelines, where a walker would be)."""
     pts, heading = [], []
+    legs = CITY_LEGS if legs is None else legs
     for (x0, y0), (x1, y1), h in legs:
         n = round(float(np.hypot(x1 - x0, y1 - y0)) / step_m) + 1
         f = np.linspace(0.0, 1.0, n)

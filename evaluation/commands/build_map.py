@@ -7,8 +7,8 @@ import time
 
 import numpy as np
 
-from evaluation.arguments import existing_file, output_figure, output_file, positive_float
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.arguments import existing_file, output_figure, output_file
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition, radius_m, spacing_m
 from maps.build import build_location_graph
 from maps.errors import DataError
 from maps.descriptors import pattern_labels
@@ -27,9 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                      help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
     src.add_argument("--place", help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
     p.add_argument("--bbox", type=_bbox, help="cut to W,S,E,N (degrees)")
-    p.add_argument("--spacing", type=positive_float, default=10.0,
+    p.add_argument("--spacing", type=spacing_m, default=10.0,
                    help="metres between locations along a road (default 10)")
-    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD search radius in metres (default 30)")
+    p.add_argument("--radius", type=radius_m, default=30.0, help="BSD search radius in metres (default 30)")
     add_map_definition_arguments(p)
     p.add_argument("--allow-uturns", action="store_true", help="allow U-turns at every node (default: dead ends only)")
     p.add_argument("--name", help="area name stored in the map (default: the file name)")

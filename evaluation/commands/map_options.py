@@ -18,6 +18,19 @@ from maps.errors import DataError
 from maps.osm import NETWORK_HIGHWAYS
 from maps.roads import JUNCTION_DEFINITIONS
 
+# Bounds of --spacing and --radius (issue 19): a typical city road between two junctions is about 100 m long, so a
+# spacing above 100 m cannot place a location on it by the spacing (every segment would get one, at its centre,
+# whatever the number), and a BSD radius above 100 m reaches past the next junction; a junction bit counts
+# junctions from 1 m (maps.bsd's min_junction_m) to the radius, so a radius below 1 m can never set one.
+MAX_SPACING_M = 100.0
+RADIUS_RANGE_M = (1.0, 100.0)
+spacing_m = float_in(0.0, MAX_SPACING_M, lo_open=True,
+                     what=f"a positive number of metres up to {MAX_SPACING_M:g} (a typical road between two junctions "
+                          f"is about {MAX_SPACING_M:g} m long; a wider spacing places no location on it)")
+radius_m = float_in(*RADIUS_RANGE_M,
+                    what=f"metres in [{RADIUS_RANGE_M[0]:g}, {RADIUS_RANGE_M[1]:g}] (junctions count from 1 m; beyond "
+                         f"{RADIUS_RANGE_M[1]:g} m the radius reaches past the next junction of a typical road)")
+
 
 def add_map_definition_arguments(p: argparse.ArgumentParser, network: bool = True) -> None:
     """Add ``--network``, ``--extra-highways``, ``--no-sidewalks``, ``--junctions``, ``--junction-turn``,

@@ -33,7 +33,7 @@ from evaluation.arguments import (
     seed,
     turn_threshold,
 )
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition, radius_m, spacing_m
 from evaluation.model_specs import load_models
 from evaluation.trial import format_scores
 from evaluation.trial_data import CALIBRATED_MAP_OPTIONS, default_cache_dir
@@ -71,8 +71,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     d = CHOSEN
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder (needs coords.csv)")
-    src.add_argument("--sequence", type=existing_file, action="append", metavar="FILE",
-                     help="a recorded route (CSV or JSON Lines, docs/sequences.md), repeatable")
+    src.add_argument("--sequence", type=existing_file, nargs="+", action="extend", metavar="FILE",
+                     help="recorded routes (CSV or JSON Lines, docs/sequences.md): several after one flag (a shell "
+                          "glob), or the flag repeated")
     p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering (part of) the area")
     p.add_argument("--bbox", default=None, metavar="W,S,E,N",
                    help="the dense map's extent (default: the dataset's panoramas or the sequences' GPS fixes)")
@@ -83,8 +84,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net>")
     p.add_argument("--oracle-bits", action="store_true",
                    help="ORACLE upper bound: replace the CNN bits by our map's bits at each panorama's matched state")
-    p.add_argument("--spacing", type=positive_float, default=2.0, help="metres between dense map locations")
-    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres")
+    p.add_argument("--spacing", type=spacing_m, default=2.0, help="metres between dense map locations")
+    p.add_argument("--radius", type=radius_m, default=30.0, help="BSD radius in metres")
     add_map_definition_arguments(p)
     # the map definition chosen on unionsquare5k by evaluation.studies.bit_agreement (CALIBRATED_MAP_OPTIONS)
     p.set_defaults(extra_highways=",".join(CALIBRATED_MAP_OPTIONS["extra_highways"]),

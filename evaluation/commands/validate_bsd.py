@@ -7,9 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.arguments import (existing_dir, existing_file, non_negative_float, non_negative_int, output_figure,
-                                  output_file, positive_float)
-from evaluation.commands.map_options import add_map_definition_arguments, map_definition
+from evaluation.arguments import (
+    existing_dir,
+    existing_file,
+    non_negative_float,
+    non_negative_int,
+    output_figure,
+    output_file,
+)
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition, radius_m
 from evaluation.validate_bsd import validate_bsd
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -25,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", type=existing_dir, required=True,
                    help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
     p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap file covering the area")
-    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres (default 30)")
+    p.add_argument("--radius", type=radius_m, default=30.0, help="BSD radius in metres (default 30)")
     p.add_argument("--margin", type=non_negative_float, default=None,
                    help="keep locations at least this far inside the extract (metres, default: the radius)")
     add_map_definition_arguments(p)

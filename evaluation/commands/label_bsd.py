@@ -1,0 +1,110 @@
+"""``mapfilter label-bsd``: training labels for ``train-bsd`` from the map, at each GPS fix of recorded routes.
+
+The labelling is :mod:`evaluation.robots.labels`'s; the map is the trial's
+dense map of the same definition (the same defaults), so a model trained on
+these labels learns the bits ``trial`` compares against.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+from evaluation.arguments import cache_dir, existing_file, output_dir, positive_float
+from evaluation.commands.map_options import add_map_definition_arguments, map_definition, radius_m, spacing_m
+from evaluation.robots.labels import LAYOUTS, MAX_ROAD_DISTANCE_M, label_fixes, summary, write_labels
+from evaluation.trial_data import CALIBRATED_MAP_OPTIONS, default_cache_dir
+from maps.atomic import write_json
+from maps.errors import DataError
+from maps.osm import parse_bbox
+
+NAME = "label-bsd"
+HELP = ("Label the views of recorded routes (images + GPS) with our map's BSD at each fix: the layout train-bsd "
+        "reads, a table of every fix's distance to the road, the fixes too far from a road dropped.")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Arguments of ``mapfilter label-bsd``."""
+    p.add_argument("--sequence", type=existing_file, nargs="+", action="extend", required=True, metavar="FILE",
+                   help="recorded routes with image columns and lat/lon (docs/sequences.md); several files after "
+                        "one flag, or the flag repeated")
+    p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering the routes")
+    p.add_argument("--out", type=output_dir, required=True, metavar="DIR",
+                   help="the training folder to write (labels.csv + images/, or the four class folders)")
+    p.add_argument("--layout", default="csv", choices=LAYOUTS,
+                   help="csv: labels.csv and images/ (default); folders: junctions/ non_junctions/ gaps/ non_gaps/")
+    p.add_argument("--max-road-distance", type=positive_float, default=MAX_ROAD_DISTANCE_M, metavar="M",
+                   help=f"drop fixes with no map state heading their way within M metres (default "
+                        f"{MAX_ROAD_DISTANCE_M:g})")
+    p.add_argument("--spacing", type=spacing_m, default=2.0, help="metres between dense map locations (default 2)")
+    p.add_argument("--radius", type=radius_m, default=30.0, help="BSD radius in metres (default 30)")
+    add_map_definition_arguments(p)
+    # the trial's map definition (evaluation.trial_data.CALIBRATED_MAP_OPTIONS): labels of the map trial uses
+    p.set_defaults(extra_highways=",".join(CALIBRATED_MAP_OPTIONS["extra_highways"]),
+                   junction_radius=CALIBRATED_MAP_OPTIONS["junction_radius_m"])
+    p.add_argument("--bbox", default=None, metavar="W,S,E,N", help="the map's extent (default: the fixes, 150 m "
+                                                                   "around)")
+    p.add_argument("--two-way", action="store_true", help="let every road be travelled both ways (a pedestrian)")
+    p.add_argument("--cache-dir", type=cache_dir, default=str(default_cache_dir()),
+                   help=f"dense-map cache (default {default_cache_dir()})")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Read the routes, build (or load) the map, label, write the layout, the table and the summary."""
+    import numpy as np
+
+    from evaluation.sequence_files import read_sequences
+    from evaluation.trial_data import dense_map
+
+    t0 = time.perf_counter()
+    osm_kwargs, build = map_definition(args)
+    bbox = parse_bbox(args.bbox) if args.bbox else None
+    seqs = read_sequences(args.sequence)
+    from evaluation.robots.labels import check_labelled_routes
+
+    check_labelled_routes(seqs)
+    fixes = np.concatenate([s.truth_latlon for s in seqs])
+    margin = 150.0
+    if bbox is not None:
+        w, s_, e, n = bbox
+        fixes, margin = np.array([[s_, w], [n, e]]), 0.0
+    options = {**{k: v for k, v in osm_kwargs.items() if k != "network"}, **build}
+    dense = dense_map(fixes, args.osm, args.spacing, args.radius, args.cache_dir, margin_m=margin,
+                      progress=not args.quiet, network=osm_kwargs["network"], two_way=args.two_way, **options)
+    labels = label_fixes(seqs, dense.graph, args.max_road_distance)
+    record = summary(labels, args.max_road_distance)
+    if not record["labelled"]:
+        raise DataError(f"--sequence: none of the {record['fixes']} fixes lies within --max-road-distance "
+                        f"{args.max_road_distance:g} m of a road heading its way on {Path(args.osm).name}")
+    out = Path(args.out)
+    n_views = write_labels(labels, out, args.layout)
+    record.update({"sequence_files": [str(p) for p in args.sequence], "osm": str(args.osm), "layout": args.layout,
+                   "map": {"n_states": dense.graph.n_states, "spacing_m": args.spacing, "radius_m": args.radius,
+                           "options": {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()},
+                           "two_way": args.two_way, "source": dense.graph.source},
+                   "views": n_views, "seconds": round(time.perf_counter() - t0, 2)})
+    write_json(out / "labels.json", record)
+    _print(record, args, n_views)
+    return 0
+
+
+def _print(record: dict, args: argparse.Namespace, n_views: int) -> None:
+    for name, source in record["heading"].items():
+        if source != "heading_deg column":
+            print(f"{name}: no heading_deg column: headings from the GPS track (the direction between fixes)")
+    drop = record["dropped"]
+    print(f"labelled {record['labelled']} of {record['fixes']} fixes ({n_views} views) -> {args.out} "
+          f"({args.layout} layout)")
+    if drop["count"]:
+        print(f"dropped {drop['count']} fixes: {drop['why']} (farthest {drop['max_road_distance_m']} m from a road)")
+    print("| distance to road | fixes | labelled | front = 1 | right = 1 | back = 1 | left = 1 |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for b in record["distance_bands"]:
+        band = f"{b['from_m']:g}–{b['to_m']:g} m" if b["to_m"] is not None else f">= {b['from_m']:g} m"
+        print(f"| {band} | {b['fixes']} | {b['labelled']} | {b['front_ones']} | {b['right_ones']} | "
+              f"{b['back_ones']} | {b['left_ones']} |")
+    c = record["views_per_class"]
+    print(f"views: {c['junctions']} junctions, {c['non_junctions']} non-junctions, {c['gaps']} gaps, "
+          f"{c['non_gaps']} non-gaps; table: {Path(args.out) / 'fixes.csv'}")
