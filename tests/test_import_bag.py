@@ -311,3 +311,68 @@ def test_trial_scores_the_imported_file_as_the_original(tmp_path):
     a, b = (json.loads((tmp_path / n).read_text()) for n in ("a.json", "b.json"))
     for key in ("within_5m", "within_25m", "median_error_m", "distance_to_localise_m", "at_route_length"):
         assert a[key] == b[key], key
+
+
+@pytest.mark.slow
+def test_streetlearn_routes_through_bags_reproduce_their_sequence_files(streetlearn_dir, osm_dir, tmp_path):
+    """Issue 19's goal on real routes: StreetLearn routes → sequence files → bags (NavSatFix and IMU at 5× the bits'
+    rate, odometry at 10× along a curved path; ROS 2 sqlite3 and MCAP storage, and ROS 1) → import-bag: the same
+    bits, truth within 1e-7°, distance within 0.05 % + 1 mm, heading within 1e-4°, and identical trial scores."""
+    from evaluation.sequence_files import streetlearn_to_sequences
+    from maps.streetlearn import StreetLearnArea
+
+    area = StreetLearnArea(streetlearn_dir / "wallstreet5k")
+    files = streetlearn_to_sequences(area, "bsd:resnet18", tmp_path / "seq", routes=range(4))
+    imported: dict[str, list[Path]] = {s: [] for s in STORAGES}
+    for f in files:
+        seq = read_sequence(f)
+        for storage in STORAGES:
+            bag = write_bag(bag_path(tmp_path / "bags", storage, f"{f.stem}-{storage}"), seq, storage)
+            out = tmp_path / storage / f"{f.stem}.csv"
+            assert main(["import-bag", str(bag), "--out", str(out), *ALL_TOPICS]) == 0
+            assert_reproduces(read_sequence(out), seq)
+            imported[storage].append(out)
+    ll = area.latlon[area.test_routes[:4]].reshape(-1, 2)
+    bbox = f"{ll[:, 1].min() - 0.002},{ll[:, 0].min() - 0.002},{ll[:, 1].max() + 0.002},{ll[:, 0].max() + 0.002}"
+    common = ["--osm", str(osm_dir / "manhattan_lower_financial_district.osm.pbf"), f"--bbox={bbox}", "--q", "0.75",
+              "--cache-dir", str(tmp_path / "cache"), "--quiet"]
+    scores = {}
+    for name, group in (("original", files), ("sqlite3", imported["sqlite3"]), ("mcap", imported["mcap"])):
+        assert main(["trial", "--sequence", *map(str, group), *common, "--json", str(tmp_path / f"{name}.json")]) == 0
+        scores[name] = json.loads((tmp_path / f"{name}.json").read_text())
+    for key in ("within_5m", "within_25m", "median_error_m", "distance_to_localise_m", "at_route_length", "smoothed"):
+        assert scores["original"][key] == scores["sqlite3"][key] == scores["mcap"][key], key
+
+
+def test_an_imported_route_feeds_localise(bags, route, tmp_path, capsys):
+    """import-bag → evaluation.robots.stream → localise: the live filter runs on the recording, row by row."""
+    import subprocess
+    import sys
+
+    from evaluation.robots.stream import main as stream_main
+    from maps.geodesy import haversine_m
+    from maps.synthetic import synthetic_city
+
+    out = tmp_path / "walk.jsonl"
+    assert main(["import-bag", str(bags["mcap"]), "--out", str(out), *ALL_TOPICS]) == 0
+    capsys.readouterr()
+    assert stream_main([str(out)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    first, second = json.loads(lines[0]), json.loads(lines[1])
+    assert len(lines) == route.n_steps and set(first) == {"time", "observation"}
+    assert second["observation"] == route.bits[1].tolist() and len(second["between"]) == 2
+    synthetic_city(seed=2, spacing=2.0).save(tmp_path / "city.npz")
+    res = subprocess.run([sys.executable, "-m", "mapfilter", "localise", "--map", str(tmp_path / "city.npz"),
+                          "--observations", 'bsd:{"q": 0.9}', "--transitions", "odometry", "--transitions",
+                          'turns:{"mode": "lr", "eps": 0.05, "threshold": 60}'],
+                         input="\n".join(lines) + "\n", capture_output=True, text=True, timeout=300, check=False,
+                         cwd=Path(__file__).resolve().parents[1])
+    assert res.returncode == 0, res.stderr
+    est = [json.loads(x) for x in res.stdout.splitlines()]
+    assert len(est) == route.n_steps and est[-1]["time"] == pytest.approx(route.time_s[-1] + 1.7e9)
+    assert haversine_m(np.array([est[-1]["lat"], est[-1]["lon"]]), route.truth_latlon[-1]) < 10.0
+    views = RecordedSequence(time_s=np.zeros(1), image_paths=[(out, out, out, out)])
+    from evaluation.sequence_files import write_sequence
+
+    assert stream_main([str(write_sequence(tmp_path / "views.csv", views))]) == 2
+    assert "localise needs bits" in capsys.readouterr().err
