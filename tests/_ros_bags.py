@@ -184,6 +184,7 @@ def _write(path: Path, storage: str, ts: Any, ser: Any, out: list[tuple[int, str
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Writer2
 
+    path.parent.mkdir(parents=True, exist_ok=True)
     if storage == "ros1":
         writer: Any = Writer1(path)
     else:

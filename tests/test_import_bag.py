@@ -72,6 +72,20 @@ def test_import_reproduces_the_route(bags, route, tmp_path, capsys, storage, suf
     assert back.distance_m[0] == 0.0
 
 
+def test_stamps_bag_uses_the_recording_times(bags, route, tmp_path, capsys):
+    """--stamps bag: every stream on the recorder's clock (here a few microseconds after the header stamps)."""
+    out = tmp_path / "walk.csv"
+    assert main(["import-bag", str(bags["sqlite3"]), "--out", str(out), *ALL_TOPICS, "--stamps", "bag"]) == 0
+    printed = capsys.readouterr().out
+    assert "stamps: the times the bag recorded" in printed
+    # the recorder logged the first fix 2 µs after the first bits message: that row cannot be interpolated
+    assert "dropped 1 of 30 rows outside the time span of --fix-topic" in printed
+    back = read_sequence(out)
+    assert np.array_equal(back.bits, route.bits[1:]) and back.distance_m[0] == 0.0
+    assert np.abs(back.truth_latlon - route.truth_latlon[1:]).max() <= 1e-7
+    np.testing.assert_allclose(back.distance_m[1:], route.distance_m[2:], rtol=5e-4, atol=1e-3)
+
+
 def test_distance_is_the_odometry_path_not_the_straight_line(route):
     """The odometry path between two rows curves: its chord is shorter than the distance travelled."""
     times, xy, _ = odometry_path(route)

@@ -183,9 +183,14 @@ def _refused(argv: list[str], capsys, folder: Path, fragment: str) -> None:
     (["--radius", "0.5"], "argument --radius: expected metres in [1, 100]"),
     (["--bbox", "1,2,3"], "--bbox"),
     (["--max-road-distance", "0.001"], "none of the"),
+    (["--osm", "{root}/none.osm"], "argument --osm: {root}/none.osm: not found"),
+    (["--sequence", "{root}/none.csv"], "argument --sequence: {root}/none.csv: not found"),
+    (["--cache-dir", "{osm}"], "--cache-dir {osm}: is a file; expected a folder"),
 ])
 def test_bad_flags(city, tmp_path, capsys, extra, fragment):
-    _refused(_label(city, tmp_path / "out", *extra), capsys, tmp_path, fragment)
+    fill = {"root": str(tmp_path), "osm": str(city["osm"])}
+    _refused(_label(city, tmp_path / "out", *[e.format(**fill) for e in extra]), capsys, tmp_path,
+             fragment.format(**fill))
 
 
 def test_bad_sequences(city, tmp_path, capsys):
