@@ -48,6 +48,8 @@ COMMAND_MODULES: tuple[str, ...] = (
     "evaluation.commands.ldd_eval",
     "evaluation.commands.trial",
     "evaluation.commands.localise",
+    "evaluation.commands.import_bag",
+    "evaluation.commands.label_bsd",
 )
 
 

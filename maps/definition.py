@@ -27,8 +27,9 @@ from maps.roads import JUNCTION_DEFINITIONS
 #: the bounds of --spacing: locations every 10-15 m (1-2 m for dense maps); beyond MAX a typical road segment
 #: between two junctions (50-250 m in a city) gets one location, and below MIN the map is mostly states
 MIN_SPACING_M, MAX_SPACING_M = 0.1, 100.0
-#: the bounds of --radius: the thesis' 30 m; beyond MAX every bit is 1 wherever streets are short
-MAX_RADIUS_M = 200.0
+#: the bounds of --radius: junctions count from 1 m (maps.bsd's min_junction_m), so below MIN no junction bit can be
+#: set; beyond MAX the radius reaches past the next junction of a typical road
+MIN_RADIUS_M, MAX_RADIUS_M = 1.0, 100.0
 
 _BSD_KEYS = ("junction_radius_m", "junction_search_m", "ray_length_m", "depth_jump_m")
 
@@ -58,8 +59,10 @@ class MapDefinition:
                                expected=f"metres in [{MIN_SPACING_M:g}, {MAX_SPACING_M:g}] (locations every 10-15 m, "
                                         "1-2 m for dense maps; beyond 100 m a typical road segment gets one location)")
     radius_m: float = setting(30.0, "--radius", "BSD search radius in metres",
-                              check=lambda v: 0 < v <= MAX_RADIUS_M,
-                              expected=f"metres in (0, {MAX_RADIUS_M:g}] (the thesis' radius is 30 m)")
+                              check=lambda v: MIN_RADIUS_M <= v <= MAX_RADIUS_M,
+                              expected=f"metres in [{MIN_RADIUS_M:g}, {MAX_RADIUS_M:g}] (junctions count from 1 m; "
+                                       f"beyond {MAX_RADIUS_M:g} m the radius reaches past the next junction of a "
+                                       "typical road)")
     network: str = setting("drive", "--network", "which roads", choices=sorted(NETWORK_HIGHWAYS))
     extra_highways: tuple[str, ...] = setting((), "--extra-highways",
                                               "further OSM highway classes read as roads, comma-separated "

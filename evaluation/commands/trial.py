@@ -56,8 +56,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     the outputs."""
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder (needs coords.csv)")
-    src.add_argument("--sequence", type=existing_file, action="append", metavar="FILE",
-                     help="a recorded route (CSV or JSON Lines, docs/sequences.md), repeatable")
+    src.add_argument("--sequence", type=existing_file, nargs="+", action="extend", metavar="FILE",
+                     help="recorded routes (CSV or JSON Lines, docs/sequences.md): several after one flag (a shell "
+                          "glob), or the flag repeated")
     p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering (part of) the area")
     p.add_argument("--bbox", default=None, metavar="W,S,E,N",
                    help="the dense map's extent (default: the dataset's panoramas or the sequences' GPS fixes)")
@@ -105,6 +106,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--geojson", type=output_file, help="tracks (truth, estimate, smoothed, per-step error) of every "
                                                          "route and the posterior of the --html route (GeoJSON)")
     p.add_argument("--html", type=output_file, help="offline viewer page of one route (slider, posterior, bits)")
+    p.add_argument("--mcap", type=output_file, metavar="FILE",  # issue 19: evaluation/robots/mcap_output.py
+                   help="the --html-route route for Foxglove / Rerun: truth, estimate, smoothed, posterior, map, bits "
+                        "(MCAP, JSON)")
     p.add_argument("--html-route", type=int_in(0), default=0, metavar="INDEX",
                    help="which route the viewer page and the GeoJSON posterior show (default the first)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -161,7 +165,7 @@ def run(args: argparse.Namespace) -> int:
     calibrate_on = tuple(args.calibrate_on) if args.calibrate_on else None  # checked for leakage even when unused
     if args.calibrate_on and not design.needs_calibration:
         print(f"note: --bits {design.bits} is not fitted; --calibrate-on {args.calibrate_on[0]} is not used")
-    keep = 300 if (args.html or args.geojson) else 0
+    keep = 300 if (args.html or args.geojson or args.mcap) else 0
     with runner:
         if args.dataset:
             inputs = prepare(setup, args.dataset, args.osm, calibrate_on, cache, progress=not args.quiet,
@@ -189,6 +193,10 @@ def run(args: argparse.Namespace) -> int:
     if args.geojson or args.html:
         write_trial_views(dense.graph, runs, sequences, payload, args.html_route, geojson=args.geojson,
                           html=args.html)
+    if args.mcap:
+        from evaluation.robots.mcap_output import trial_mcap
+
+        trial_mcap(args, dense, runs, sequences, payload, design.map)
     _print(payload)
     return 0
 
