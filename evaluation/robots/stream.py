@@ -19,14 +19,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from collections.abc import Iterator, Sequence
 
 import numpy as np
 
+from evaluation.arguments import turn_threshold
 from evaluation.dense.recorded import RecordedSensors, recorded_to_trial
 from evaluation.dense.sequence_files import RecordedSequence, read_sequence
+from evaluation.exits import script
 from maps.errors import DataError
+from maps.turns import TURN_MODES, default_turn_threshold
 
 
 def stream_lines(seq: RecordedSequence, sensors: RecordedSensors) -> Iterator[str]:
@@ -54,26 +56,21 @@ def stream_lines(seq: RecordedSequence, sensors: RecordedSensors) -> Iterator[st
         yield json.dumps(row, allow_nan=False)
 
 
+@script("python -m evaluation.robots.stream")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.robots.stream FILE [--turns lr|binary|none] [--compass] [--heading-change]``."""
     p = argparse.ArgumentParser(prog="python -m evaluation.robots.stream",
                                 description="Write a sequence file as mapfilter localise's JSON Lines input.")
     p.add_argument("sequence", help="a sequence file (docs/sequences.md) with bits")
-    p.add_argument("--turns", default="lr", choices=("none", "binary", "lr"), help="turn codes between rows")
-    p.add_argument("--turn-threshold", type=float, default=None, help="degrees (default 30 binary, 60 lr)")
+    p.add_argument("--turns", default="lr", choices=TURN_MODES, help="turn codes between rows")
+    p.add_argument("--turn-threshold", type=turn_threshold, default=None, help="degrees (default 30 binary, 60 lr)")
     p.add_argument("--compass", action="store_true", help="observation: [bits, heading_deg]")
     p.add_argument("--heading-change", action="store_true", help="append the change of heading to between")
     args = p.parse_args(argv)
-    threshold = args.turn_threshold if args.turn_threshold is not None else (30.0 if args.turns == "binary" else 60.0)
-    try:
-        if not 0.0 < threshold < 180.0:
-            raise DataError(f"--turn-threshold {threshold:g}: expected degrees in (0, 180)")
-        sensors = RecordedSensors(args.turns, threshold, compass=args.compass, heading_change=args.heading_change)
-        for line in stream_lines(read_sequence(args.sequence), sensors):
-            print(line)
-    except DataError as exc:
-        print(f"{p.prog}: error: {exc}", file=sys.stderr)
-        return 2
+    threshold = default_turn_threshold(args.turns, True) if args.turn_threshold is None else args.turn_threshold
+    sensors = RecordedSensors(args.turns, threshold, compass=args.compass, heading_change=args.heading_change)
+    for line in stream_lines(read_sequence(args.sequence), sensors):
+        print(line)
     return 0
 
 
