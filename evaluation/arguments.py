@@ -8,9 +8,14 @@ and exits with code 2 before the command starts. The same callables parse the
 ``--option KEY=VALUE`` values of methods (:func:`evaluation.routes.methods.parse_method_options`).
 
 Path types mark their value for the output plan (:mod:`evaluation.outputs`):
-``existing_file`` / ``existing_dir`` are inputs (outputs may not overwrite them),
-``output_file`` / ``output_figure`` / ``output_dir`` / ``cache_dir`` are outputs,
-checked (writable, no folder where a file is expected, ...) before any work.
+``existing_file`` / ``existing_dir`` / ``existing_path`` / ``input_stream`` are
+inputs (outputs may not overwrite them), ``output_file`` / ``output_figure`` /
+``output_dir`` / ``cache_dir`` / ``output_stream`` are outputs, checked
+(writable, no folder where a file is expected, not over an input, ...) before
+any work. Every option that takes a value has one of these types, or a type
+that says it is no path (``text``, ``model_spec``, the number types, choices):
+``tests/test_outputs_cover_every_option.py`` walks the parsers and fails for an
+option that could name a file unseen by the plan.
 """
 
 from __future__ import annotations
@@ -21,15 +26,19 @@ import os
 from collections.abc import Callable
 from typing import Any
 
-from evaluation.outputs import CacheFolder, InputPath, OutputFigure, OutputFile, OutputFolder
+from evaluation.outputs import CacheFolder, InputPath, OutputFigure, OutputFile, OutputFolder, OutputStream
 
 
 class ArgType:
     """A parsing function with a human description of what it accepts (``.expected``)."""
 
-    def __init__(self, parse: Callable[[str], Any], expected: str, name: str) -> None:
+    #: the :mod:`evaluation.outputs` marker class of a path type's values, None for a value that is no path
+    path_kind: type | None = None
+
+    def __init__(self, parse: Callable[[str], Any], expected: str, name: str, path_kind: type | None = None) -> None:
         self._parse = parse
         self.expected = expected
+        self.path_kind = path_kind
         self.__name__ = name  # argparse names the type in its fallback message
 
     def __call__(self, text: str) -> Any:
@@ -141,9 +150,12 @@ def _existing(text: str, want_dir: bool | None) -> InputPath:
     return InputPath(text)
 
 
-existing_file = ArgType(lambda t: _existing(t, False), "an existing file", "file")
-existing_dir = ArgType(lambda t: _existing(t, True), "an existing folder", "folder")
-existing_path = ArgType(lambda t: _existing(t, None), "an existing file or folder", "path")
+existing_file = ArgType(lambda t: _existing(t, False), "an existing file", "file", InputPath)
+existing_dir = ArgType(lambda t: _existing(t, True), "an existing folder", "folder", InputPath)
+existing_path = ArgType(lambda t: _existing(t, None), "an existing file or folder", "path", InputPath)
+#: a file read as a stream, or ``-`` for standard input
+input_stream = ArgType(lambda t: t if t == "-" else _existing(t, False), "an existing file, or - for standard input",
+                       "input", InputPath)
 
 
 def _nonempty(cls: type) -> Callable[[str], Any]:
@@ -155,10 +167,32 @@ def _nonempty(cls: type) -> Callable[[str], Any]:
     return parse
 
 
-output_file = ArgType(_nonempty(OutputFile), "a file name to write", "output file")
-output_figure = ArgType(_nonempty(OutputFigure), "an image file name to write (.png, .pdf, .svg ...)", "figure")
-output_dir = ArgType(_nonempty(OutputFolder), "a folder to write into", "output folder")
-cache_dir = ArgType(_nonempty(CacheFolder), "a cache folder", "cache folder")
+output_file = ArgType(_nonempty(OutputFile), "a file name to write", "output file", OutputFile)
+output_figure = ArgType(_nonempty(OutputFigure), "an image file name to write (.png, .pdf, .svg ...)", "figure",
+                        OutputFigure)
+output_dir = ArgType(_nonempty(OutputFolder), "a folder to write into", "output folder", OutputFolder)
+cache_dir = ArgType(_nonempty(CacheFolder), "a cache folder", "cache folder", CacheFolder)
+#: a file written line by line as the command runs, or ``-`` for standard output
+output_stream = ArgType(lambda t: t if t == "-" else _nonempty(OutputStream)(t),
+                        "a file name to write, or - for standard output", "output stream", OutputStream)
+
+
+def _text(text: str) -> str:
+    if not text.strip():
+        raise ValueError("empty")
+    return text
+
+
+#: free text that names no file or folder (an address, a name, a comma-separated list, KEY=VALUE)
+text = ArgType(_text, "a non-empty value", "text")
+#: a model spec: a registered name or module:Class[:json-kwargs] (loaded by evaluation.sensors, not a path)
+model_spec = ArgType(_text, "a model: a registered name or module:Class[:json-kwargs]", "model")
+
+
+def not_a_path(parse: Callable[[str], Any]) -> Callable[[str], Any]:
+    """Mark an argparse type function whose values are checked and name no file (e.g. a method name)."""
+    parse.path_kind = None  # type: ignore[attr-defined]
+    return parse
 
 
 def deprecated_alias(new_flag: str) -> type[argparse.Action]:

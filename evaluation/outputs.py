@@ -29,6 +29,15 @@ of :mod:`evaluation.arguments` (``output_file``, ``output_figure``,
 from an argument (``report.json`` → ``report_table.md``) are declared in the
 command's ``run`` with :func:`declare_file` or
 :func:`declare_cache`, before the work.
+
+Inputs are declared too (``existing_file``, ``existing_dir``, ``input_stream``
+...), and nothing a user gave is ever overwritten: an output that is an input
+(also through a symbolic or a hard link: the same device and inode), an output
+file that would replace an existing file inside an input folder, and a staged
+write that lands on an input (a derived output, a file inside an output
+folder) are refused. A *stream* (:class:`OutputStream`, ``localise --output``)
+is checked like a file but written straight through, line by line, for a
+reader that follows it.
 """
 
 from __future__ import annotations
@@ -92,9 +101,32 @@ class CacheFolder(PlannedPath):
     kind = "cache"
 
 
+class OutputStream(PlannedPath):
+    """A file written line by line while the command runs (a live stream), straight through, not staged."""
+
+    kind = "stream"
+
+
 # ----------------------------------------------------------------------------- checks
 def _norm(path: str | os.PathLike[str]) -> Path:
     return Path(os.path.abspath(os.fspath(path)))
+
+
+def same_file(a: str | os.PathLike[str], b: str | os.PathLike[str]) -> bool:
+    """Whether two paths name one file or folder: equal after resolving symbolic links, or, when both exist,
+    the same device and inode (hard links)."""
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samestat(os.stat(a), os.stat(b))
+    except OSError:  # one of them does not exist (yet): only the resolved paths can tell
+        return False
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    """Whether ``path`` lies inside ``folder`` (after resolving symbolic links)."""
+    real, top = Path(os.path.realpath(path)), Path(os.path.realpath(folder))
+    return top in real.parents
 
 
 def _strerror(exc: OSError) -> str:
@@ -136,7 +168,7 @@ def check_output(path: str | os.PathLike[str], option: str, kind: str = "file") 
     p = _norm(path)
     if not os.fspath(path):
         raise DataError(f"{option}: expected a path, got an empty string")
-    if kind in ("file", "figure"):
+    if kind in ("file", "figure", "stream"):
         if p.is_dir():
             raise DataError(f"{option} {p}: is a folder; expected a file name")
         if p.exists() and not p.is_file():
@@ -169,7 +201,7 @@ class _Entry:
 
     @property
     def is_output(self) -> bool:
-        return self.kind in ("file", "figure", "folder")
+        return self.kind in ("file", "figure", "folder", "stream")
 
 
 # ----------------------------------------------------------------------------- the plan
@@ -219,6 +251,10 @@ class OutputPlan:
         """Declare a cache folder: written straight through (each file atomically), kept on failure."""
         return self._add(_Entry("cache", check_output(path, option, "cache"), option))
 
+    def stream(self, path: str | os.PathLike[str], option: str) -> Path:
+        """Declare a file the command writes line by line as it runs (not staged: a reader follows it)."""
+        return self._add(_Entry("stream", check_output(path, option, "stream"), option))
+
     def declare_args(self, args: argparse.Namespace) -> None:
         """Declare every :class:`PlannedPath` among the parsed arguments (lists of them too)."""
         for dest, value in sorted(vars(args).items()):
@@ -233,6 +269,8 @@ class OutputPlan:
                     self.folder(v, option)
                 elif v.kind == "cache":
                     self.cache(v, option)
+                elif v.kind == "stream":
+                    self.stream(v, option)
                 else:
                     self.file(v, option, figure=v.kind == "figure")
 
@@ -242,7 +280,9 @@ class OutputPlan:
         for other in self._entries:
             self._check_pair(entry, other)
         self._entries.append(entry)
-        if entry.is_output:
+        if entry.kind == "stream":  # written in place as it runs: only its folder is made (removed if left empty)
+            self._make_dirs(entry.path.parent, entry.option, entry.path)
+        elif entry.is_output:
             self._stage(entry)
         return entry.path
 
@@ -250,19 +290,24 @@ class OutputPlan:
     def _check_pair(a: _Entry, b: _Entry) -> None:
         if not (a.is_output or b.is_output):
             return
-        same = a.path == b.path or os.path.realpath(a.path) == os.path.realpath(b.path)
-        if same:
+        if a.path == b.path or same_file(a.path, b.path):
             if a.kind == b.kind and a.option == b.option:
                 raise DataError(f"{a.option} {a.path}: given twice; give each output its own path")
             if "input" in (a.kind, b.kind):
                 out, inp = (a, b) if a.kind != "input" else (b, a)
-                raise DataError(f"{out.option} {out.path}: would overwrite the input {inp.option}; "
+                how = "" if out.path == inp.path else f" ({inp.path}, through a link)"
+                raise DataError(f"{out.option} {out.path}: would overwrite the input {inp.option}{how}; "
                                 "write the output elsewhere")
             raise DataError(f"{b.option} and {a.option} both name {a.path}; give each output its own path")
         for inner, outer in ((a, b), (b, a)):
-            if outer.kind in ("file", "figure") and outer.path in inner.path.parents:
+            if outer.kind in ("file", "figure", "stream") and outer.path in inner.path.parents:
                 raise DataError(f"{inner.option} {inner.path}: lies inside {outer.path}, which {outer.option} "
                                 "writes as a file")
+        for out, inp in ((a, b), (b, a)):
+            if out.kind in ("file", "figure", "stream") and inp.kind == "input" and inp.path.is_dir() \
+                    and out.path.exists() and _inside(out.path, inp.path):
+                raise DataError(f"{out.option} {out.path}: would overwrite a file of the input {inp.option} "
+                                f"{inp.path}; write the output elsewhere")
 
     # ---------------------------------------------------------------- staging
     def _make_dirs(self, folder: Path, option: str, target: Path) -> None:
@@ -289,18 +334,23 @@ class OutputPlan:
         t = _norm(target)
         best: _Entry | None = None
         for e in self._entries:
-            if e.kind in ("file", "figure") and e.path == t:
+            if e.kind in ("file", "figure", "stream") and e.path == t:
                 best = e
                 break
             if e.kind in ("folder", "cache") and e.path in t.parents:
                 if best is None or len(e.path.parts) > len(best.path.parts):
                     best = e
+        if best is not None and best.kind in ("folder", "cache"):  # a file nobody named: not over an input
+            for e in self._entries:
+                if e.kind == "input" and (e.path == t or same_file(e.path, t)):
+                    raise DataError(f"{best.option} {best.path}: would overwrite the input {e.option} {e.path} "
+                                    "(a file it writes there); write the output elsewhere")
         if best is None:
             if self.strict:
                 declared = ", ".join(f"{e.option} {e.path}" for e in self._entries if e.kind != "input") or "none"
                 raise UndeclaredOutput(f"write to {t}, which the command did not declare (declared: {declared})")
             return Path(target)
-        if best.kind == "cache":
+        if best.kind in ("cache", "stream"):
             return Path(target)
         assert best.staging is not None
         if best.kind == "folder":
@@ -383,6 +433,12 @@ def declare_file(path: str | os.PathLike[str], option: str, figure: bool = False
     """Declare an output file in the open plan (outside a plan: only check it)."""
     plan = current_plan()
     return plan.file(path, option, figure) if plan else check_output(path, option, "figure" if figure else "file")
+
+
+def declare_input(path: str | os.PathLike[str], option: str) -> Path:
+    """Declare an input in the open plan, one the arguments name only indirectly (outside a plan: nothing)."""
+    plan = current_plan()
+    return plan.input(path, option) if plan else _norm(path)
 
 
 def declare_cache(path: str | os.PathLike[str], option: str) -> Path:

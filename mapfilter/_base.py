@@ -60,6 +60,12 @@ class FilterBase:
     def transition_models(self) -> list[Any]:
         return self.setup.trans.models
 
+    @property
+    def longest_move_m(self) -> float:
+        """The longest path length of a move the motion model makes in one step, metres (NaN if unknown)."""
+        length = np.asarray(self.setup.chain.moves.length_m, dtype=np.float64)
+        return float(np.nanmax(length)) if length.size and not np.isnan(length).all() else float("nan")
+
     def run(self, observations: Iterable[Any], between: Iterable[Any] | None = None) -> Iterator[Belief]:
         """Iterate :meth:`step` over a route (from the current belief); ``between[m-1]`` precedes ``observations[m]``."""
         between_list = None if between is None else list(between)

@@ -5,6 +5,12 @@ number of transition models. This module turns them into the arrays the
 kernels take, and checks everything a user's model returns: a wrong shape,
 NaN or +inf is a :class:`~maps.errors.DataError` naming the model and the
 offending value. Composition goes through the model protocols only.
+
+What a model is given one step at a time is checked by the model itself
+(:meth:`ObservationModel.check_observation`, :meth:`TransitionModel.check`)
+before the belief changes, and anything a model raises on a value (a user's
+``ValueError``, ``TypeError`` ...) is a :class:`~maps.errors.DataError` naming
+the model and the value: a refused step leaves the filter as it was.
 """
 
 from __future__ import annotations
@@ -67,6 +73,39 @@ def model_name(model: Any) -> str:
     return type(model).__name__
 
 
+def _shown(value: Any, limit: int = 60) -> str:
+    """A value as a short text for a message (JSON-like, cut at ``limit`` characters)."""
+    try:
+        text = repr(np.asarray(value).tolist()) if isinstance(value, np.ndarray) else repr(value)
+    except Exception:  # noqa: BLE001 - a value whose repr fails is still named by its type
+        text = f"<{type(value).__name__}>"
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def refusal(what: str, k: int, n: int, model: Any, method: str, value: Any, exc: Exception) -> DataError:
+    """The one-line error for a value that model ``k`` of ``n`` refused (or raised on) in ``method``.
+
+    ``what`` is ``observation`` or ``between``; a :class:`DataError` keeps its
+    message, any other exception is named with its type (a user's model may
+    raise anything).
+    """
+    where = f"{what} {k + 1} of {n}" if n > 1 else what
+    if isinstance(exc, DataError):
+        return DataError(f"{where} ({model_name(model)}): {exc}")
+    detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return DataError(f"{where} ({model_name(model)}): {model_name(model)}.{method} refused {_shown(value)} ({detail})")
+
+
+def call_model(what: str, k: int, n: int, model: Any, method: str, value: Any, *args: Any) -> Any:
+    """``model.<method>(value, *args)``, with any exception turned into :func:`refusal`'s one line."""
+    try:
+        return getattr(model, method)(value, *args)
+    except RecursionError as exc:  # a deeply nested value: refused like any other
+        raise refusal(what, k, n, model, method, value, exc) from None
+    except Exception as exc:  # noqa: BLE001 - a user's model may raise anything on a value it cannot take
+        raise refusal(what, k, n, model, method, value, exc) from exc
+
+
 def checked(values: Any, shape: tuple[int, ...], model: Any, method: str) -> np.ndarray:
     """``values`` as float64 of ``shape``; a DataError naming the model for a wrong shape, NaN or +inf."""
     try:
@@ -80,11 +119,17 @@ def checked(values: Any, shape: tuple[int, ...], model: Any, method: str) -> np.
         return arr
     _, i_nan, i_inf = check_log_likelihood(flat)
     if i_nan >= 0:
-        raise DataError(f"{model_name(model)}.{method}: returned NaN at index {np.unravel_index(i_nan, shape)}")
+        raise DataError(f"{model_name(model)}.{method}: returned NaN at index {_index(i_nan, shape)}")
     if i_inf >= 0:
-        raise DataError(f"{model_name(model)}.{method}: returned +inf at index {np.unravel_index(i_inf, shape)} "
+        raise DataError(f"{model_name(model)}.{method}: returned +inf at index {_index(i_inf, shape)} "
                         "(a log-likelihood is at most finite; -inf marks an impossible state)")
     return arr
+
+
+def _index(flat: int, shape: tuple[int, ...]) -> str:
+    """A flat index as the array index it is, in plain integers: ``3`` or ``(2, 5)``."""
+    idx = tuple(int(i) for i in np.unravel_index(flat, shape))
+    return str(idx[0]) if len(idx) == 1 else str(idx)
 
 
 def scaled_exp(log_values: np.ndarray) -> tuple[np.ndarray, float]:
@@ -146,18 +191,42 @@ class ObservationSetup:
     def all_tabulated(self) -> bool:
         return bool(self.models) and all(t is not None for t in self.tables)
 
+    def check(self, observation: Any) -> list[Any]:
+        """One checked observation per model (None where nothing was observed), by each model's
+        :meth:`~observation_models.base.ObservationModel.check_observation`; a refusal names the model."""
+        n = len(self.models)
+        return [None if v is None else call_model("observation", k, n, m, "check_observation", v)
+                for k, (m, v) in enumerate(zip(self.models, per_model(observation, n, "observation")))]
+
+    def code(self, k: int, observation: Any) -> int:
+        """The outcome code of a checked observation of tabulated model ``k`` (a refusal names the model)."""
+        m, n_codes = self.models[k], np.shape(self.tables[k])[1]
+        code = call_model("observation", k, len(self.models), m, "encode", observation)
+        try:
+            c = int(np.asarray(code).reshape(-1)[0])
+        except (TypeError, ValueError, IndexError) as exc:
+            raise refusal("observation", k, len(self.models), m, "encode", observation, exc) from exc
+        if not 0 <= c < n_codes:
+            raise refusal("observation", k, len(self.models), m, "encode", observation,
+                          DataError(f"outcome code {c} outside the table's 0 .. {n_codes - 1}"))
+        return c
+
     def log_likelihood(self, observation: Any) -> np.ndarray:
-        """(N,) summed log-likelihood of one step's observation(s) (zeros when nothing is observed)."""
+        """(N,) summed log-likelihood of one step's observation(s) (zeros when nothing is observed).
+
+        Each observation is first checked by its model; anything a model
+        raises is a :class:`DataError` naming it.
+        """
         n = self.graph.n_states
         total = None
-        for m, k, obs in zip(self.models, range(len(self.models)), per_model(observation, len(self.models),
-                                                                            "observation")):
+        for k, (m, obs) in enumerate(zip(self.models, self.check(observation))):
             if obs is None:
                 continue
             if self.tables[k] is not None:
-                ll = self.table_t(k)[int(np.asarray(m.encode(obs)).reshape(-1)[0])]
+                ll = self.table_t(k)[self.code(k, obs)]
             else:
-                ll = checked(m.log_likelihood(obs, self.graph), (n,), m, "log_likelihood")
+                ll = checked(call_model("observation", k, len(self.models), m, "log_likelihood", obs, self.graph),
+                             (n,), m, "log_likelihood")
             total = ll if total is None else total + ll
         return np.zeros(n) if total is None else total
 
@@ -252,9 +321,11 @@ class TransitionSetup:
             self.pull[g] = self.fwd[g][order] if self.coded[g] else order.astype(np.int32)
 
     def measurements(self, between: Any) -> list[Any]:
-        """One checked measurement per model (None where not measured)."""
-        vals = per_model(between, len(self.models), "between")
-        return [None if v is None else m.check(v) for m, v in zip(self.models, vals)]
+        """One checked measurement per model (None where not measured); a refusal names the model."""
+        n = len(self.models)
+        vals = per_model(between, n, "between")
+        return [None if v is None else call_model("between", k, n, m, "check", v)
+                for k, (m, v) in enumerate(zip(self.models, vals))]
 
     def log_tables(self, measured: Sequence[Any]) -> dict[str, np.ndarray]:
         """Per group, the log weight of each code (coded groups) or of each transition (others)."""
@@ -266,7 +337,8 @@ class TransitionSetup:
                 for k in ks:
                     m = self.models[k]
                     part = (np.zeros(self.n_codes[k]) if measured[k] is None else
-                            checked(m.code_log_likelihood(measured[k], self.n_codes[k]), (self.n_codes[k],), m,
+                            checked(call_model("between", k, len(self.models), m, "code_log_likelihood",
+                                               measured[k], self.n_codes[k]), (self.n_codes[k],), m,
                                     "code_log_likelihood"))
                     tab = np.add.outer(tab, part).reshape(-1)
                 out[g] = tab
@@ -276,7 +348,8 @@ class TransitionSetup:
                     if measured[k] is None:
                         continue
                     m = self.models[k]
-                    tab = tab + checked(m.log_likelihood(measured[k], moves), (len(moves),), m, "log_likelihood")
+                    tab = tab + checked(call_model("between", k, len(self.models), m, "log_likelihood", measured[k],
+                                                   moves), (len(moves),), m, "log_likelihood")
                 out[g] = tab
         return out
 

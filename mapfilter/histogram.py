@@ -217,8 +217,7 @@ class HistogramFilter(FilterBase):
         """
         s = self.setup
         if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
-            m = s.obs.models[0]
-            code = int(np.asarray(m.encode(observation)).reshape(-1)[0])
+            code = s.obs.code(0, s.obs.check(observation)[0])
             lik_t, row_hi, means = self._tabulated_likelihood(0)
             return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code])
         ll = s.obs.log_likelihood(observation)

@@ -120,8 +120,7 @@ class ParticleFilter(FilterBase):
         """(N,) likelihood over graph states, maximum 1: a tabulated model's row, else exp of the summed models."""
         s = self.setup
         if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
-            m = s.obs.models[0]
-            return self._tabulated_likelihood(0)[0][int(np.asarray(m.encode(observation)).reshape(-1)[0])]
+            return self._tabulated_likelihood(0)[0][s.obs.code(0, s.obs.check(observation)[0])]
         return scaled_exp(s.obs.log_likelihood(observation))[0]
 
     def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,

@@ -200,7 +200,10 @@ class LocationGraph:
             try:
                 data = np.load(fh, allow_pickle=False)
             except Exception as exc:  # zipfile/OSError/ValueError: all mean "not our file"
-                raise DataError(f"{path}: not a readable .npz file ({exc})") from exc
+                # numpy's own text suggests loading with allow_pickle (running code from the file): never say that
+                why = "no .npz archive" if "pickle" in str(exc) else f"{type(exc).__name__}: {exc}"
+                raise DataError(f"{path}: not a readable .npz file: not a map written by mapfilter build-map "
+                                f"({why})") from exc
             if not isinstance(data, np.lib.npyio.NpzFile):
                 raise DataError(f"{path}: a single .npy array, not a LocationGraph .npz archive")
             try:

@@ -17,6 +17,14 @@ is observed *at* it. One protocol on each side of that step:
   continuous heading change (visual odometry, IMU yaw) and the odometry
   distance are transition models.
 
+Both check what they are given, one value at a time, before a filter's belief
+changes: :meth:`ObservationModel.check_observation` and
+:meth:`TransitionModel.check` return the value in canonical form or raise a
+:class:`~maps.errors.DataError` saying what was expected (a live stream's
+lines are checked this way; no command keeps a list of models). A model that
+does not override them is checked by its own ``log_likelihood``: whatever it
+raises on a value refuses that value.
+
 Both may expose a discrete fast path — integer codes plus a small log table
 — so numba kernels gather log-likelihoods instead of calling back into
 Python: :meth:`ObservationModel.table` / :meth:`~ObservationModel.encode`, and
@@ -52,6 +60,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.turns import heading_change
+from observation_models.values import real
 
 
 class _Batched:
@@ -78,13 +87,24 @@ class ObservationModel(_Batched, ABC):
     """Abstract observation model ``p(observation | state)``.
 
     Subclasses implement :meth:`log_likelihood` and :meth:`simulate` and set
-    :attr:`consumes`. Discrete models may also implement :meth:`table` and
-    :meth:`encode` (the numba fast path); :meth:`log_likelihood_many` and
-    :meth:`simulate_many` batch.
+    :attr:`consumes`; they may override :meth:`check_observation`. Discrete
+    models may also implement :meth:`table` and :meth:`encode` (the numba fast
+    path); :meth:`log_likelihood_many` and :meth:`simulate_many` batch.
     """
 
     #: What one observation is, e.g. ``"bsd bits (4,) uint8"``.
     consumes: str = "observation"
+
+    def check_observation(self, observation: Any) -> Any:
+        """Validate one observation; return it in the form :meth:`log_likelihood` takes.
+
+        Raise :class:`DataError` saying what was expected (e.g. ``compass:
+        expected compass degrees in [0, 360), got 720``). The default accepts
+        the value as it is: :meth:`log_likelihood` is then its check, and
+        whatever it raises on a value refuses that value (the filters name
+        the model).
+        """
+        return observation
 
     @abstractmethod
     def log_likelihood(self, observation: Any, graph: LocationGraph) -> np.ndarray:
@@ -184,7 +204,12 @@ class TransitionModel(_Batched, ABC):
         """One measurement along each of the (true) ``moves``: an (M, ...) array."""
 
     def check(self, measurement: Any) -> Any:
-        """Validate one measurement (raise :class:`DataError`); returns it in canonical form."""
+        """Validate one measurement (raise :class:`DataError`); returns it in canonical form.
+
+        The counterpart of :meth:`ObservationModel.check_observation`: the
+        default accepts the value, and :meth:`log_likelihood` (or
+        :meth:`code_log_likelihood`) is its check.
+        """
         return measurement
 
     def check_many(self, measurements: Any) -> np.ndarray:
@@ -222,10 +247,12 @@ class Tempered(ObservationModel):
     """
 
     def __init__(self, model: ObservationModel, temperature: float) -> None:
-        if not (0.0 < temperature <= 1.0) or not np.isfinite(temperature):
-            raise DataError(f"temperature: expected a value in (0, 1], got {temperature}")
+        temperature = real(temperature, "temperature", "a value in (0, 1]", lambda v: 0.0 < v <= 1.0)
         self.model, self.temperature = model, float(temperature)
         self.consumes = model.consumes
+
+    def check_observation(self, observation: Any) -> Any:
+        return self.model.check_observation(observation)
 
     def log_likelihood(self, observation: Any, graph: LocationGraph) -> np.ndarray:
         return self.temperature * self.model.log_likelihood(observation, graph)

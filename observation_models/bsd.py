@@ -20,12 +20,15 @@ of the CNN on an unseen area is unknown, the calibration area's is not it.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.values import numeric_array, real, shown
 
 
 class _BitTableModel(ObservationModel):
@@ -55,6 +58,13 @@ class _BitTableModel(ObservationModel):
 
     def encode(self, observations: np.ndarray) -> np.ndarray:
         return bsd_codes(observations)
+
+    def check_observation(self, observation: Any) -> np.ndarray:
+        """Four bits 0/1 (a list or array; not ``true``/``false``, not text) as a (4,) uint8 array."""
+        arr = numeric_array(observation, "bsd bits", "4 bits 0/1 [front, right, back, left]")
+        if arr.shape != (N_BSD_BITS,):
+            raise DataError(f"bsd bits: expected 4 bits 0/1 [front, right, back, left], got {shown(observation)}")
+        return check_bsd(arr, "bsd bits")
 
     def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
         obs = check_bsd(observation)
@@ -98,9 +108,7 @@ class BSDModel(_BitTableModel):
     """
 
     def __init__(self, q: float = 0.8) -> None:
-        if not (0.5 <= float(q) <= 1.0):
-            raise DataError(f"q: expected a classifier accuracy in [0.5, 1], got {q}")
-        self.q = float(q)
+        self.q = real(q, "q", "a classifier accuracy in [0.5, 1]", lambda v: 0.5 <= v <= 1.0)
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:
         return np.where(graph.bsd == 1, self.q, 1.0 - self.q)
@@ -122,6 +130,10 @@ class ConfusionBSDModel(_BitTableModel):
     """
 
     def __init__(self, tpr: np.ndarray, tnr: np.ndarray) -> None:
+        for name, v in (("tpr", tpr), ("tnr", tnr)):
+            arr = numeric_array(v, name, "4 probabilities in [0, 1] (one per bit)")
+            if arr.shape not in ((), (N_BSD_BITS,)):
+                raise DataError(f"{name}: expected 4 probabilities in [0, 1] (one per bit), got {shown(v)}")
         self.tpr = np.broadcast_to(np.asarray(tpr, dtype=np.float64), (N_BSD_BITS,)).copy()
         self.tnr = np.broadcast_to(np.asarray(tnr, dtype=np.float64), (N_BSD_BITS,)).copy()
         for name, v in (("tpr", self.tpr), ("tnr", self.tnr)):
@@ -231,7 +243,7 @@ class RawConfusionBSDModel(_BitTableModel):
 
     def __init__(self, p1: np.ndarray, junction_edges: np.ndarray = JUNCTION_BINS,
                  gap_edges: np.ndarray = GAP_BINS) -> None:
-        p1 = np.asarray(p1, dtype=np.float64)
+        p1 = numeric_array(p1, "p1", "(4, C) probabilities").astype(np.float64)
         if p1.ndim != 2 or p1.shape[0] != N_BSD_BITS or not np.all((p1 >= 0) & (p1 <= 1)):
             raise DataError(f"p1: expected (4, C) probabilities, got shape {p1.shape}")
         self.p1 = p1
@@ -378,7 +390,7 @@ class JointBSDModel(_BitTableModel):
     """
 
     def __init__(self, confusion: np.ndarray, label: str = "") -> None:
-        c = np.asarray(confusion, dtype=np.float64)
+        c = numeric_array(confusion, "JointBSDModel", "a (16, 16) matrix of probabilities").astype(np.float64)
         if c.shape != (16, 16) or not np.all(np.isfinite(c)) or np.any(c < 0) or \
                 not np.allclose(c.sum(axis=1), 1.0, atol=1e-9):
             raise DataError(f"JointBSDModel: expected a (16, 16) matrix of probabilities whose rows sum to 1, "

@@ -14,6 +14,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.values import numeric_array, real
 
 
 class EmbeddingModel(ObservationModel):
@@ -38,12 +39,10 @@ class EmbeddingModel(ObservationModel):
     consumes = "embedding y (D,) float"
 
     def __init__(self, map_embeddings: np.ndarray, scale: float) -> None:
-        x = np.asarray(map_embeddings, dtype=np.float64)
+        x = numeric_array(map_embeddings, "map_embeddings", "a finite (N, D) array").astype(np.float64)
         if x.ndim != 2 or not np.all(np.isfinite(x)):
             raise DataError(f"map_embeddings: expected a finite (N, D) array, got shape {x.shape}")
-        if not (np.isfinite(scale) and scale > 0):
-            raise DataError(f"scale: expected a positive distance, got {scale}")
-        self.x, self.scale = x, float(scale)
+        self.x, self.scale = x, real(scale, "scale", "a positive distance", lambda v: v > 0)
         self._x2 = np.einsum("nd,nd->n", x, x)
 
     @staticmethod
@@ -51,6 +50,13 @@ class EmbeddingModel(ObservationModel):
         """Mean distance between each query and its own map embedding (labelled training area)."""
         d = np.linalg.norm(np.asarray(query, float) - np.asarray(map_embeddings, float), axis=1)
         return float(max(d.mean(), 1e-9))
+
+    def check_observation(self, observation: np.ndarray) -> np.ndarray:
+        """One embedding: D finite numbers."""
+        y = self._check(numeric_array(observation, "embedding observation", f"{self.x.shape[1]} numbers"))
+        if y.ndim != 1:
+            raise DataError(f"embedding observation: expected shape ({self.x.shape[1]},), got {y.shape}")
+        return y
 
     def _check(self, y: np.ndarray) -> np.ndarray:
         y = np.asarray(y, dtype=np.float64)

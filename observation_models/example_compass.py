@@ -12,6 +12,7 @@ from scipy.special import i0e
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.values import real
 
 
 class Compass(ObservationModel):
@@ -20,9 +21,11 @@ class Compass(ObservationModel):
     consumes = "heading (float): compass degrees, 0 = north, 90 = east"
 
     def __init__(self, sigma_deg: float = 15.0) -> None:
-        if not (np.isfinite(sigma_deg) and sigma_deg > 0):
-            raise DataError(f"compass sigma: expected degrees > 0, got {sigma_deg}")
-        self.sigma_deg, self.kappa = float(sigma_deg), 1.0 / np.radians(sigma_deg) ** 2
+        sigma_deg = real(sigma_deg, "compass sigma_deg", "degrees > 0", lambda v: v > 0)
+        self.sigma_deg, self.kappa = sigma_deg, 1.0 / np.radians(sigma_deg) ** 2
+
+    def check_observation(self, observation: float) -> float:
+        return real(observation, "compass", "compass degrees in [0, 360)", lambda v: 0.0 <= v < 360.0)
 
     def log_likelihood(self, observation: float, graph: LocationGraph) -> np.ndarray:
         if not np.isfinite(observation):

@@ -41,6 +41,13 @@ class FusedModel(ObservationModel):
                             f"got {len(observation)}")
         return observation
 
+    def check_observation(self, observation: Any) -> list[Any]:
+        """One observation per component, each checked by its component."""
+        if not isinstance(observation, (list, tuple)):
+            raise DataError(f"FusedModel: expected a list of {len(self.models)} observations (one per component), "
+                            f"got {type(observation).__name__}")
+        return [m.check_observation(o) for m, o in zip(self.models, self._split(observation))]
+
     def log_likelihood(self, observation: Any, graph: LocationGraph) -> np.ndarray:
         parts = self._split(observation)
         return np.sum([m.log_likelihood(o, graph) for m, o in zip(self.models, parts)], axis=0)
@@ -108,6 +115,12 @@ class MixtureModel(ObservationModel):
         safe = np.where(np.isfinite(hi), hi, 0.0)
         with np.errstate(divide="ignore"):
             return safe + np.log(np.exp(stacked - safe).sum(axis=0))
+
+    def check_observation(self, observation: Any) -> Any:
+        """The observation every component sees, checked by each."""
+        for m in self.models[1:]:
+            m.check_observation(observation)
+        return self.models[0].check_observation(observation)
 
     def log_likelihood(self, observation: Any, graph: LocationGraph) -> np.ndarray:
         return self._mix([m.log_likelihood(observation, graph) for m in self.models])

@@ -21,6 +21,7 @@ from scipy.special import i0e
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
+from observation_models.values import real
 
 BIN_DEG = 0.25  # move codes: the map's heading change in quarter degrees (error <= 0.125°)
 N_BINS = int(round(360.0 / BIN_DEG)) + 1
@@ -52,24 +53,16 @@ class HeadingChangeModel(TransitionModel):
     consumes = "heading change (float, degrees, positive = right) since the previous observation"
 
     def __init__(self, sigma_deg: float = 10.0, outlier_weight: float = 0.0) -> None:
-        if not (np.isfinite(sigma_deg) and sigma_deg > 0):
-            raise DataError(f"heading-change sigma: expected degrees > 0, got {sigma_deg}")
-        if not (np.isfinite(outlier_weight) and 0.0 <= outlier_weight < 1.0):
-            raise DataError(f"heading-change outlier_weight: expected a weight in [0, 1), got {outlier_weight}")
-        self.sigma_deg = float(sigma_deg)
-        self.outlier_weight = float(outlier_weight)
+        self.sigma_deg = real(sigma_deg, "heading-change sigma", "degrees > 0", lambda v: v > 0)
+        self.outlier_weight = real(outlier_weight, "heading-change outlier_weight", "a weight in [0, 1)",
+                                   lambda v: 0.0 <= v < 1.0)
         self.kappa = 1.0 / np.radians(self.sigma_deg) ** 2
         # log of the normaliser 2π I0(κ), with I0(κ) = i0e(κ) e^κ (no overflow for small σ)
         self._log_norm = float(np.log(2 * np.pi * i0e(self.kappa)) + self.kappa)
 
     def check(self, measurement: Any) -> float:
-        try:
-            value = float(measurement)
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"heading change: expected degrees, got {measurement!r}") from exc
-        if not np.isfinite(value):
-            raise DataError(f"heading change: expected finite degrees, got {value}")
-        return value
+        """A signed change of heading in degrees, in [-180, 180]."""
+        return real(measurement, "heading change", "degrees in [-180, 180]", lambda v: -180.0 <= v <= 180.0)
 
     def check_many(self, measurements: Any) -> np.ndarray:
         arr = np.asarray(measurements, dtype=np.float64) if np.asarray(measurements).dtype.kind in "biuf" else None

@@ -100,6 +100,11 @@ class LDDModel(ObservationModel):
             self._memo.popitem(last=False)
         return sims
 
+    def check_observation(self, observation: LDDescriptor) -> LDDescriptor:
+        if not isinstance(observation, LDDescriptor):
+            raise DataError(f"LDDModel: expected an LDDescriptor, got {type(observation).__name__}")
+        return observation
+
     def log_likelihood(self, observation: LDDescriptor, graph: LocationGraph) -> np.ndarray:
         if graph.n_states < self.n_states or self.states.max() >= graph.n_states:
             raise DataError(f"LDDModel: references cover {self.n_states} states, graph has {graph.n_states}")

@@ -23,6 +23,7 @@ import numpy as np
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
+from observation_models.values import real
 
 BINS_PER_M = 64.0  # move codes: path length in 1/64 m (about 2 % error at 4σ, far less near the peak)
 
@@ -50,25 +51,18 @@ class OdometryModel(TransitionModel):
     conditional = True
 
     def __init__(self, sigma_rel: float = 0.15, sigma_min_m: float = 2.0, cutoff_sigmas: float = 4.0) -> None:
-        for name, v in (("sigma_rel", sigma_rel), ("sigma_min_m", sigma_min_m)):
-            if not (np.isfinite(v) and v >= 0):
-                raise DataError(f"odometry {name}: expected a finite value >= 0, got {v}")
-        if not (np.isfinite(cutoff_sigmas) and cutoff_sigmas > 0):
-            raise DataError(f"odometry cutoff_sigmas: expected a value > 0, got {cutoff_sigmas}")
-        self.sigma_rel, self.sigma_min_m, self.cutoff_sigmas = float(sigma_rel), float(sigma_min_m), float(cutoff_sigmas)
+        sigma_rel, sigma_min_m = (real(v, f"odometry {name}", "a finite value >= 0", lambda x: x >= 0)
+                                  for name, v in (("sigma_rel", sigma_rel), ("sigma_min_m", sigma_min_m)))
+        cutoff_sigmas = real(cutoff_sigmas, "odometry cutoff_sigmas", "a value > 0", lambda x: x > 0)
+        self.sigma_rel, self.sigma_min_m, self.cutoff_sigmas = sigma_rel, sigma_min_m, cutoff_sigmas
 
     def sigma(self, distance: float) -> float:
         """Standard deviation of the travelled distance for a measured ``distance``."""
         return max(self.sigma_rel * float(distance), self.sigma_min_m)
 
     def check(self, measurement: Any) -> float:
-        try:
-            value = float(measurement)
-        except (TypeError, ValueError) as exc:
-            raise DataError(f"odometry: expected a distance in metres, got {measurement!r}") from exc
-        if not (np.isfinite(value) and value >= 0):
-            raise DataError(f"odometry: expected a finite distance >= 0, got {value}")
-        return value
+        """The distance travelled: a finite number of metres >= 0."""
+        return real(measurement, "odometry", "a finite distance >= 0 metres", lambda v: v >= 0)
 
     def check_many(self, measurements: Any) -> np.ndarray:
         arr = np.asarray(measurements)
@@ -103,7 +97,7 @@ class OdometryModel(TransitionModel):
         longest = (n_codes - 1) / BINS_PER_M
         if d > longest:
             raise DataError(f"odometry: {d:.1f} m exceeds the longest move of the motion model ({longest:.1f} m); "
-                            "give the motion a larger max_distance_m")
+                            "give the motion a larger max_distance_m (the commands' --max-distance)")
         return self._log_weight(d, np.arange(n_codes) / BINS_PER_M)
 
     def code_log_likelihood_many(self, measurements: np.ndarray, n_codes: int) -> np.ndarray:
@@ -111,7 +105,7 @@ class OdometryModel(TransitionModel):
         longest = (n_codes - 1) / BINS_PER_M
         if d.size and d.max() > longest:
             raise DataError(f"odometry: {d.max():.1f} m exceeds the longest move of the motion model "
-                            f"({longest:.1f} m); give the motion a larger max_distance_m")
+                            f"({longest:.1f} m); give the motion a larger max_distance_m (the commands' --max-distance)")
         return self._log_weight(d[:, None], (np.arange(n_codes) / BINS_PER_M)[None, :])
 
     def simulate(self, moves: Moves, rng: np.random.Generator) -> np.ndarray:

@@ -7,11 +7,14 @@ module needs numpy only.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from maps.errors import DataError
 from maps.location_graph import N_BSD_BITS, LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.values import is_real, probability, real, shown
 
 
 class SoftBSDModel(ObservationModel):
@@ -38,9 +41,18 @@ class SoftBSDModel(ObservationModel):
     consumes = "bsd probabilities (4,) float in [0, 1], NaN = missing view"
 
     def __init__(self, eps: float = 0.02, tpr: float = 0.9, tnr: float = 0.9, confidence: float = 3.0) -> None:
-        if not 0.0 < eps < 0.5:
-            raise DataError(f"eps: expected a value in (0, 0.5), got {eps}")
-        self.eps, self.tpr, self.tnr, self.confidence = float(eps), float(tpr), float(tnr), float(confidence)
+        self.eps = real(eps, "eps", "a value in (0, 0.5)", lambda v: 0.0 < v < 0.5)
+        self.tpr, self.tnr = probability(tpr, "tpr"), probability(tnr, "tnr")
+        self.confidence = real(confidence, "confidence", "a value > 0", lambda v: v > 0)
+
+    def check_observation(self, observation: Any) -> np.ndarray:
+        """Four probabilities in [0, 1]; ``null`` / NaN for a missing view."""
+        values = observation.tolist() if isinstance(observation, np.ndarray) else observation
+        if not isinstance(values, (list, tuple)) or len(values) != N_BSD_BITS or \
+                not all(v is None or (is_real(v) and (np.isnan(v) or 0.0 <= v <= 1.0)) for v in values):
+            raise DataError(f"soft bsd: expected {N_BSD_BITS} probabilities in [0, 1] (null: view missing), "
+                            f"got {shown(observation)}")
+        return np.array([np.nan if v is None else float(v) for v in values])
 
     def log_likelihood(self, observation: np.ndarray, graph: LocationGraph) -> np.ndarray:
         p = np.asarray(observation, dtype=np.float64).reshape(-1)

@@ -17,6 +17,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.turns import PUBLISHED_THRESHOLD_DEG, TURN_CLASSES, classify_turns
 from observation_models.base import Moves, TransitionModel
+from observation_models.values import is_real, real, shown
 
 
 class TurnModel(TransitionModel):
@@ -43,13 +44,11 @@ class TurnModel(TransitionModel):
     consumes = "turn code (int): binary 0 none / 1 turn, or lr 0 none / 1 left / 2 right"
 
     def __init__(self, mode: str = "binary", eps: float = 0.0, threshold: float = PUBLISHED_THRESHOLD_DEG) -> None:
-        if mode not in TURN_CLASSES:
-            raise DataError(f"turn mode: expected one of {sorted(TURN_CLASSES)}, got {mode!r}")
-        if not (0.0 <= float(eps) < 1.0):
-            raise DataError(f"turn eps: expected an error rate in [0, 1), got {eps}")
-        if not np.isfinite(threshold) or not 0 <= threshold < 180:
-            raise DataError(f"turn threshold: expected degrees in [0, 180), got {threshold}")
-        self.mode, self.eps, self.threshold = mode, float(eps), float(threshold)
+        if not isinstance(mode, str) or mode not in TURN_CLASSES:
+            raise DataError(f"turn mode: expected one of {sorted(TURN_CLASSES)}, got {shown(mode)}")
+        eps = real(eps, "turn eps", "an error rate in [0, 1)", lambda v: 0.0 <= v < 1.0)
+        threshold = real(threshold, "turn threshold", "degrees in [0, 180)", lambda v: 0.0 <= v < 180.0)
+        self.mode, self.eps, self.threshold = mode, eps, threshold
         self.n_classes = TURN_CLASSES[mode]
         c = self.n_classes
         p = np.full((c, c), self.eps / (c - 1))
@@ -67,7 +66,13 @@ class TurnModel(TransitionModel):
         return classify_turns(np.asarray(heading_change_deg), self.mode, self.threshold).astype(np.int64)
 
     def check(self, measurement: Any) -> np.ndarray:
-        """Validate observed turn code(s); raise :class:`DataError` otherwise."""
+        """Validate one observed turn code (an integer, not ``true``/``false``); raise :class:`DataError` otherwise."""
+        if not is_real(measurement):
+            raise DataError(f"turn: expected an integer code 0..{self.n_classes - 1} for mode {self.mode!r}, "
+                            f"got {shown(measurement)}")
+        return self._codes(measurement)
+
+    def _codes(self, measurement: Any) -> np.ndarray:
         arr = np.asarray(measurement)
         if arr.dtype.kind not in "biuf":
             raise DataError(f"turn: expected integer codes, got {arr.dtype}")
@@ -79,7 +84,7 @@ class TurnModel(TransitionModel):
         return arr.astype(np.int64)
 
     def check_many(self, measurements: Any) -> np.ndarray:
-        return self.check(measurements)
+        return self._codes(measurements)
 
     def move_codes(self, moves: Moves) -> np.ndarray:
         return self.codes_of(moves.heading_change_deg)

@@ -159,3 +159,106 @@ def test_transition_model_protocol_is_checked(city):
     with pytest.raises(DataError, match="not a observation_models.base.ObservationModel"):
         HistogramFilter(city, NotAModel())
     assert issubclass(TurnModel, TransitionModel)
+
+
+# ----------------------------------------------------------------------------- issue 21: plug-ins fail as input
+@pytest.mark.parametrize("source, spec, message", [
+    ("1 / 0\n", "boom:Thing", "cannot import module 'boom' for spec 'boom:Thing': ZeroDivisionError: division by zero"),
+    ("def broken(:\n", "boom:Thing", "cannot import module 'boom' for spec 'boom:Thing': SyntaxError: invalid syntax"),
+    ("import nosuch_dependency_xyz\n", "boom:Thing", "ModuleNotFoundError: No module named 'nosuch_dependency_xyz'"),
+    ("raise SystemError('half installed')\n", "boom:Thing", "SystemError: half installed"),
+    (("from observation_models.base import ObservationModel\n"
+      "class Thing(ObservationModel):\n"
+      "    def __init__(self, level: int = 1):\n"
+      "        if level > 3:\n            raise ValueError(f'level {level} is too high')\n"
+      "    def log_likelihood(self, observation, graph):\n        return 0\n"
+      "    def simulate(self, state, graph, rng):\n        return 0\n"),
+     'boom:Thing:{"level": 7}', "boom:Thing:{\"level\": 7}': Thing refused its arguments: ValueError: level 7 is too high"),
+    (("from observation_models.base import ObservationModel\n"
+      "class Thing(ObservationModel):\n"
+      "    def __init__(self, level: int = 1, name: str = 'x', scale: float = 1.0):\n        pass\n"
+      "    def log_likelihood(self, observation, graph):\n        return 0\n"
+      "    def simulate(self, state, graph, rng):\n        return 0\n"),
+     'boom:Thing:{"level": "high"}', 'level: expected an integer, got "high"'),
+])
+def test_a_plug_in_that_cannot_load_is_one_line_naming_the_spec(tmp_path, monkeypatch, source, spec, message):
+    """Issue 21 cases 7 and 9: whatever a plug-in raises while it loads is bad input naming the spec, not our bug."""
+    (tmp_path / "boom.py").write_text(source)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    monkeypatch.delitem(__import__("sys").modules, "boom", raising=False)
+    with pytest.raises(DataError) as info:
+        load_model(spec, ObservationModel)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+SHIPPED_BAD = [
+    ('bsd:{"q": "high"}', 'q: expected a number, got "high"'), ('bsd:{"q": NaN}', "q: expected a classifier accuracy"),
+    ('bsd:{"q": true}', "q: expected a number, got true"), ('bsd:{"q": 0.2}', "q: expected a classifier accuracy"),
+    ('compass:{"sigma_deg": 0}', "sigma_deg: expected degrees > 0"), ('compass:{"sigma_deg": "10"}', "sigma_deg"),
+    ('junction-detector:{"hit_rate": 2}', "hit_rate: expected a probability in [0, 1], got 2"),
+    ('junction-detector:{"hit_rate": NaN}', "hit_rate: expected a probability in [0, 1], got nan"),
+    ('junction-detector:{"false_alarm": -0.1}', "false_alarm: expected a probability in [0, 1]"),
+    ('soft-bsd:{"eps": 0.7}', "eps: expected a value in (0, 0.5)"), ('soft-bsd:{"tpr": 1.5}', "tpr: expected a prob"),
+    ('soft-bsd:{"confidence": -1}', "confidence: expected a value > 0"),
+]
+SHIPPED_BAD_TRANSITIONS = [
+    ('turns:{"mode": "sideways"}', "turn mode: expected one of"), ('turns:{"mode": ["lr"]}', "mode: expected text"),
+    ('turns:{"eps": 1}', "turn eps: expected an error rate in [0, 1)"), ('turns:{"threshold": "30"}', "threshold"),
+    ('heading-change:{"sigma_deg": Infinity}', "heading-change sigma: expected degrees > 0"),
+    ('heading-change:{"outlier_weight": 1}', "outlier_weight: expected a weight in [0, 1)"),
+    ('odometry:{"sigma_rel": -0.1}', "odometry sigma_rel: expected a finite value >= 0"),
+    ('odometry:{"cutoff_sigmas": 0}', "odometry cutoff_sigmas: expected a value > 0"),
+]
+
+
+@pytest.mark.parametrize("spec, message", SHIPPED_BAD + SHIPPED_BAD_TRANSITIONS)
+def test_every_shipped_model_checks_its_parameters_when_built(spec, message):
+    """Issue 21 cases 8 and 10: range-checked at load (exit 2 naming the spec and the parameter), not per line."""
+    protocol = ObservationModel if (spec, message) in SHIPPED_BAD else TransitionModel
+    with pytest.raises(DataError) as info:
+        load_model(spec, protocol)
+    assert message in str(info.value) and spec in str(info.value), str(info.value)
+
+
+@pytest.mark.parametrize("model, good, bad", [
+    (BSDModel(0.8), [1, 0, 0, 1], [[1, 0, 0], [1, 0, 0, 2], [True, False, True, False], "1001", None, {"a": 1}]),
+    (Compass(15.0), 359.5, [360, -90, 720, "north", [1, 2], True, float("nan")]),
+    (JunctionDetector(0.9, 0.1), 1, [2, 0.5, True, "1", [1]]),
+])
+def test_shipped_models_check_each_observation(model, good, bad):
+    model.check_observation(good)
+    for value in bad:
+        with pytest.raises(DataError):
+            model.check_observation(value)
+
+
+@pytest.mark.parametrize("model, good, bad", [
+    (OdometryModel(0.1, 1.0), 10.5, [-1, "10", True, [10.0], float("inf")]),
+    (TurnModel("lr", 0.0, 60), 2, [3, 1.5, True, "1", [1]]),
+    (HeadingChangeModel(10.0), -179.0, [181, "x", False, float("nan")]),
+])
+def test_shipped_transition_models_check_each_measurement(model, good, bad):
+    model.check(good)
+    for value in bad:
+        with pytest.raises(DataError):
+            model.check(value)
+
+
+def test_a_model_raising_on_a_value_is_named_and_the_filter_is_unchanged(city):
+    """What a user's model raises in a step is a DataError naming it, raised before the belief moves."""
+    class Fussy(ObservationModel):
+        def log_likelihood(self, observation, graph):
+            if observation < 0:
+                raise TypeError("negative observations are not my kind")
+            return np.zeros(graph.n_states) - observation * (graph.bsd[:, 0] == 1)
+
+        def simulate(self, state, graph, rng):
+            return 0
+
+    filt, ref = HistogramFilter(city, Fussy(), motion=NoUTurn()), HistogramFilter(city, Fussy(), motion=NoUTurn())
+    for f in (filt, ref):
+        f.step(1.0)
+    with pytest.raises(DataError, match=r"observation \(Fussy\): Fussy.log_likelihood refused -1 \(TypeError"):
+        filt.step(-1)
+    assert filt.t == ref.t == 1
+    np.testing.assert_array_equal(filt.step(2.0).probabilities, ref.step(2.0).probabilities)

@@ -256,13 +256,14 @@ def _trial(city, *extra: str) -> list[str]:
 
 def test_trial_records_the_design_the_calibration_and_the_oracle(trial_city, tmp_path, capsys):
     from evaluation.cli import main
-    from evaluation.dense.design import CHOSEN, CHOSEN_ON
+    from evaluation.dense.design import CHOSEN, CHOSEN_ELSEWHERE
 
     out = tmp_path / "t.json"
     assert main(_trial(trial_city, "--calibrate-on", str(trial_city["calib"]), str(trial_city["osm"]),
                        "--json", str(out))) == 0
     p = json.loads(out.read_text())
-    assert p["design"] == CHOSEN.as_dict() and p["design_chosen_on"] == CHOSEN_ON
+    # the fixture area is not a StreetLearn area the design was chosen or tested on (issue 21)
+    assert p["design"] == CHOSEN.as_dict() and p["design_chosen_on"] == CHOSEN_ELSEWHERE
     assert p["bits_model"]["fitted_on"]["area"] == "calib" and p["bits_model"]["fallback"] is None
     assert p["bits_model"]["model"] == CHOSEN.bits and "JointBSDModel" in p["bits_model"]["repr"]
     assert p["map_definition"]["options"] == {"extra_highways": ["pedestrian"], "junction_radius_m": 35.0}

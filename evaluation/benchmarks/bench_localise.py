@@ -55,16 +55,15 @@ def main(argv: list[str] | None = None) -> int:
                            [OdometryModel(0.15, 2.0), TurnModel("lr", 0.05, 60.0)],
                            OdometryMotion(max_distance_m=60.0, jump_probability=1e-3))
     live = LiveLocaliser(filt, dense.graph, odometry_index=0)
-    run_stream(live, lines[:3], io.StringIO(), io.StringIO(), 1, 2)  # compile the kernels
+    run_stream(live, lines[:3], io.StringIO(), io.StringIO())  # compile the kernels
     per_route = routes.sequences[0].length
     out = io.StringIO()
     t0 = time.perf_counter()
     latencies = []
     for r in range(len(routes.sequences)):
-        live.filt.reset()
-        live._run = 0
+        live.reset()
         buf = io.StringIO()
-        run_stream(live, lines[r * per_route:(r + 1) * per_route], buf, io.StringIO(), 1, 2)
+        run_stream(live, lines[r * per_route:(r + 1) * per_route], buf, io.StringIO())
         latencies += [json.loads(x)["latency_ms"] for x in buf.getvalue().splitlines()]
         out.write(buf.getvalue())
     wall = time.perf_counter() - t0

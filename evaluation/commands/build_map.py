@@ -7,7 +7,15 @@ import time
 
 import numpy as np
 
-from evaluation.arguments import add_setting_arguments, existing_file, output_figure, output_file, settings_from_args
+from evaluation.arguments import (
+    add_setting_arguments,
+    existing_file,
+    not_a_path,
+    output_figure,
+    output_file,
+    settings_from_args,
+    text,
+)
 from maps.build import build_location_graph
 from maps.definition import MapDefinition
 from maps.descriptors import pattern_labels
@@ -25,11 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--osm", type=existing_file,
                      help="OpenStreetMap file: .osm.pbf (pyosmium), .osm or .osm.bz2 (osmnx)")
-    src.add_argument("--place", help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
+    src.add_argument("--place", type=text, help='place name to download with osmnx, e.g. "Fitzrovia, London" (needs internet)')
     p.add_argument("--bbox", type=_bbox, help="cut to W,S,E,N (degrees)")
     add_setting_arguments(p.add_argument_group("map definition"), MapDefinition, MapDefinition())
     p.add_argument("--allow-uturns", action="store_true", help="allow U-turns at every node (default: dead ends only)")
-    p.add_argument("--name", help="area name stored in the map (default: the file name)")
+    p.add_argument("--name", type=text, help="area name stored in the map (default: the file name)")
     p.add_argument("--out", type=output_file, required=True, help="output map .npz")
     p.add_argument("--plot", type=output_figure,
                    help="write the map coloured by BSD pattern and the pattern histogram here (PNG)")
@@ -40,6 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+@not_a_path
 def _bbox(text: str) -> str:
     """Argparse type of ``--bbox``: checked here, parsed again by :func:`maps.osm.parse_bbox` in :func:`run`."""
     try:

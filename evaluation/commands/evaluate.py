@@ -12,10 +12,12 @@ from evaluation.arguments import (
     existing_file,
     float_in,
     int_in,
+    model_spec,
     output_figure,
     output_file,
     positive_int,
     seed,
+    text,
     turn_threshold,
 )
 from evaluation.calibration.leakage import refuse_leakage
@@ -38,12 +40,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--dataset", type=existing_dir,
                      help="StreetLearn area folder (published test routes and observations)")
     src.add_argument("--map", type=existing_file, help="built map .npz: virtual users with simulated observations")
-    p.add_argument("--observations", action="append", default=None, metavar="SPEC",
+    p.add_argument("--observations", action="append", type=model_spec, default=None, metavar="SPEC",
                    help="with --dataset: the source, bsd:<net> | bsd:all | es:<scale> | mes:<variant> | "
                         "fused:<a>+<b> (default bsd:resnet18); with --map: the virtual users' observation model, "
                         "a registered name (bsd, compass, ...) or module:Class[:json-kwargs], repeatable "
                         "(default bsd: the map bits at accuracy --alpha)")
-    p.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+    p.add_argument("--transitions", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="with --map: a transition model of the virtual users besides the turns (heading-change, "
                         "odometry, module:Class[:json-kwargs]), repeatable")
     p.add_argument("--method", type=method_name, default="hamming",
@@ -64,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "fit shipped with mapfilter that saw none of the evaluated panoramas)")
     p.add_argument("--calibration", dest="calibration", type=existing_dir, action=deprecated_alias("--calibrate-on"),
                    help=argparse.SUPPRESS)
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+    p.add_argument("--scheduler", type=text, default=None, metavar="ADDRESS",
                    help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers, with the "
                         "same results as here")
     p.add_argument("--json", type=output_file, help="write the scores here")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from evaluation.arguments import cache_dir, existing_dir, existing_file, output_figure, output_file, positive_int
+from evaluation.arguments import cache_dir, existing_dir, existing_file, output_figure, output_file, positive_int, text
 from evaluation.ldd.place_recognition import (
     ALL_METHODS,
     DEFAULT_METHODS,
@@ -29,7 +29,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=output_file, required=True,
                    help="write the report here (similarity matrices go beside it)")
     p.add_argument("--plot", type=output_figure, help="write the precision-recall curves here (PNG)")
-    p.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), metavar="METHOD",
+    p.add_argument("--methods", nargs="+", type=text, default=list(DEFAULT_METHODS), metavar="METHOD",
                    help=f"methods to run (default: all of {' '.join(DEFAULT_METHODS)}; also vLDD-25, vLDD-50)")
     p.add_argument("--backbone", default="efficientnet-lite0", choices=("efficientnet-lite0", "alexnet"),
                    help="CNN for LDD, CLM and CWI (alexnet needs --weights)")
@@ -41,13 +41,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--filter-plot", type=output_figure,
                    help="also run the histogram filter with LDDModel along the query sequence "
                         "and plot top-1 against frames here (PNG); the numbers go into the JSON under 'filter'")
-    p.add_argument("--filter-method", default="LDD-25", help="descriptor for the filter run (default LDD-25)")
+    p.add_argument("--filter-method", type=text, default="LDD-25", help="descriptor for the filter run (default LDD-25)")
     p.add_argument("--filter-frames", type=positive_int, default=20,
                    help="longest route for the filter run (default 20)")
     p.add_argument("--ldd-rule", default="best-pair", choices=("best-pair", "greedy-mean"),
                    help="LDD section matching: best cosine pair per section (default, the seed's) or the mean of a "
                    "one-to-one matching of all landmarks")
-    p.add_argument("--device", help="torch device (default: cuda when present, else cpu)")
+    p.add_argument("--device", type=text, help="torch device (default: cuda when present, else cpu)")
 
 
 def run(args: argparse.Namespace) -> int:

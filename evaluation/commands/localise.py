@@ -1,16 +1,35 @@
-"""``mapfilter localise``: live localisation on a built map, JSON Lines in, one JSON line out per observation."""
+"""``mapfilter localise``: live localisation on a built map, JSON Lines in, one JSON line out per observation.
+
+Every line is checked and a bad one refused with its line number; the stream
+goes on (:mod:`evaluation.dense.live`). The end is one summary line: exit 0
+when any observation was localised, 2 when none was (an empty stream, or
+every line refused). A reader that closes the output (``localise | head -1``)
+ends the stream quietly.
+"""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import sys
 from pathlib import Path
 from typing import IO, Any
 
-from evaluation.arguments import existing_file, output_file, positive_float, positive_int, probability, seed
-from evaluation.dense.live import RecordingLocaliser, run_stream
-from evaluation.sensors import load_models
+from evaluation.arguments import (
+    existing_file,
+    float_in,
+    input_stream,
+    model_spec,
+    output_file,
+    output_stream,
+    positive_float,
+    positive_int,
+    seed,
+)
+from evaluation.dense.live import RecordingLocaliser, StreamCounts, run_stream
+from evaluation.exits import EXIT_OK
+from evaluation.sensors import load_models, warnings_named_once
 from mapfilter import HistogramFilter, NoUTurn, OdometryMotion, ParticleFilter, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -19,29 +38,33 @@ from observation_models.base import ObservationModel, TransitionModel
 NAME = "localise"
 HELP = ("Localise live: observations as JSON Lines on stdin (or --input), one JSON line out per observation "
         "(estimate, state, heading, mode probability, entropy, localised, smoothed estimate).")
-
-
+PROG = "mapfilter localise"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter localise``."""
     p.add_argument("--map", type=existing_file, required=True, help="built map .npz (build-map; 1-2 m for odometry)")
-    p.add_argument("--observations", action="append", required=True, metavar="SPEC",
+    p.add_argument("--observations", action="append", type=model_spec, required=True, metavar="SPEC",
                    help="observation model, in the order of the input's observation list: a registered name "
                         "(bsd, compass, ...) or module:Class[:json-kwargs], repeatable")
-    p.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+    p.add_argument("--transitions", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="transition model, in the order of the input's between list (odometry, turns, "
                         "heading-change, module:Class[:json-kwargs]), repeatable")
     p.add_argument("--motion", default=None, choices=("uniform", "no-uturn", "odometry"),
                    help="motion model (default: odometry when an odometry model is given, else no-uturn)")
     p.add_argument("--max-distance", type=positive_float, default=40.0,
                    help="odometry motion: the longest move between two observations, metres (default 40)")
-    p.add_argument("--jump", type=probability, default=1e-3, help="jump probability per step (default 1e-3)")
+    p.add_argument("--jump", type=float_in(0.0, 1.0, hi_open=True, what="a probability in [0, 1)"), default=1e-3,
+                   help="jump probability per step, in [0, 1) (default 1e-3)")
     p.add_argument("--method", default="bayes", choices=("bayes", "particle"))
     p.add_argument("--particles", type=positive_int, default=20_000)
     p.add_argument("--seed", type=seed, default=0)
-    p.add_argument("--input", default="-", help="JSON Lines file of observations (default -: stdin)")
-    p.add_argument("--output", default="-", help="where the JSON lines go (default -: stdout)")
+    p.add_argument("--input", type=input_stream, default="-", help="JSON Lines file of observations (default -: stdin)")
+    p.add_argument("--output", type=output_stream, default="-",
+                   help="where the JSON lines go, written line by line as they come (default -: stdout)")
     p.add_argument("--geojson", type=output_file, help="after the stream ends: the estimated track (GeoJSON)")
     p.add_argument("--html", type=output_file, help="after the stream ends: the offline viewer page of the run")
+    p.add_argument("--html-max-steps", type=positive_int, default=None, metavar="N",
+                   help="the viewer page shows at most N evenly spaced observations (default all; a long run's "
+                        "posterior makes a large page)")
 
 
 def _motion(args: argparse.Namespace, transitions: list[Any]) -> Any:
@@ -53,14 +76,37 @@ def _motion(args: argparse.Namespace, transitions: list[Any]) -> Any:
     return (NoUTurn if kind == "no-uturn" else UniformSuccessors)(jump_probability=args.jump)
 
 
+class _LazyLines:
+    """A file opened at the first line written to it: a stream that localises nothing leaves no file."""
+
+    def __init__(self, path: str) -> None:
+        self.path, self._fh = path, None  # type: ignore[var-annotated]
+
+    def write(self, text: str) -> int:
+        if self._fh is None:
+            self._fh = open(self.path, "w", encoding="utf-8")  # noqa: SIM115 - closed by close()
+        return self._fh.write(text)
+
+    def flush(self) -> None:
+        if self._fh is not None:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null, so the interpreter's last flush cannot fail again."""
+    with contextlib.suppress(OSError, ValueError):
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+
+
 def run(args: argparse.Namespace) -> int:
     """Read the stream, write one line per observation; a malformed line is an error line, and the stream goes on."""
     obs_models = load_models(args.observations, ObservationModel)
     trans_models = load_models(args.transitions, TransitionModel)
-    if args.input != "-" and not Path(args.input).is_file():
-        raise DataError(f"--input {args.input}: file not found")
-    if args.output != "-" and (Path(args.output).is_dir() or not Path(args.output).resolve().parent.is_dir()):
-        raise DataError(f"--output {args.output}: expected a file in an existing folder (the lines are streamed)")
     graph = LocationGraph.load(args.map)
     motion = _motion(args, trans_models)
     if args.method == "bayes":
@@ -70,12 +116,38 @@ def run(args: argparse.Namespace) -> int:
     odo = next((k for k, m in enumerate(trans_models) if m.conditional), None)
     keep = 300 if args.html or args.geojson else 0
     live = RecordingLocaliser(filt, graph, odometry_index=odo, keep_top=keep)
+    source = "stdin" if args.input == "-" else str(args.input)
     with contextlib.ExitStack() as stack:
-        fin: IO[str] = sys.stdin if args.input == "-" else stack.enter_context(open(args.input))
-        fout: IO[str] = sys.stdout if args.output == "-" else stack.enter_context(open(args.output, "w"))
-        done, refused = run_stream(live, fin, fout, sys.stderr, len(obs_models), len(trans_models),
-                                   source="stdin" if args.input == "-" else args.input)
-    print(f"mapfilter localise: {done} observations, {refused} lines refused", file=sys.stderr)
-    if (args.geojson or args.html) and live.records:
-        live.write_outputs(geojson=args.geojson, html=args.html, observations=", ".join(args.observations))
-    return 0
+        fin = sys.stdin.buffer if args.input == "-" else stack.enter_context(open(args.input, "rb"))
+        fout: IO[str] | _LazyLines = sys.stdout if args.output == "-" else _LazyLines(str(args.output))
+        if isinstance(fout, _LazyLines):
+            stack.callback(fout.close)
+        with warnings_named_once(PROG, [*obs_models, *trans_models]):
+            counts = run_stream(live, fin, fout, sys.stderr, source=source, prog=PROG)  # type: ignore[arg-type]
+    if counts.closed:
+        _quiet_stdout()
+    return _finish(args, live, counts, source)
+
+
+def _finish(args: argparse.Namespace, live: RecordingLocaliser, counts: StreamCounts, source: str) -> int:
+    """The outputs written after the stream, and the one summary line; the exit code."""
+    wanted = [flag for flag, value in (("--html", args.html), ("--geojson", args.geojson)) if value]
+    if counts.localised == 0 and not counts.closed:
+        what = f"every line of the stream was refused ({counts.refused})" if counts.refused else "the stream was empty"
+        left = f"; nothing written to {' and '.join(wanted)}" if wanted else ""
+        raise DataError(f"{source}: no observation localised: {what}{left}")
+    size = live.write_outputs(geojson=args.geojson, html=args.html, observations=", ".join(args.observations),
+                              html_max_steps=args.html_max_steps) if wanted and live.records else None
+    if counts.closed:  # the reader went away: end quietly
+        return EXIT_OK
+    refused = f", {counts.refused} line{'s' if counts.refused != 1 else ''} refused"
+    page = ""
+    if size is not None:
+        n = len(live.records)
+        shown = f"{min(n, args.html_max_steps)} of {n}" if args.html_max_steps and args.html_max_steps < n else str(n)
+        page = f"; viewer page {Path(args.html).name}: {size / 1e6:.1f} MB, {shown} observations"
+        if size > 20e6 and not args.html_max_steps:
+            page += " (--html-max-steps N makes it smaller)"
+    print(f"{PROG}: {counts.localised} observation{'s' if counts.localised != 1 else ''} localised{refused}{page}",
+          file=sys.stderr)
+    return EXIT_OK

@@ -7,7 +7,7 @@ import csv
 
 import numpy as np
 
-from evaluation.arguments import existing_dir, existing_file, open_probability, output_file
+from evaluation.arguments import existing_dir, existing_file, open_probability, output_file, text
 from maps.atomic import atomic_open
 from maps.errors import DataError
 from maps.location_graph import BSD_BIT_NAMES
@@ -24,7 +24,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="CSV: location_id, the 4 bits (-1 = view missing), 4 probabilities")
     p.add_argument("--threshold", type=open_probability, default=0.5,
                    help="probability above which a bit is 1 (default 0.5)")
-    p.add_argument("--device", help="torch device (default: cuda when present, else cpu)")
+    p.add_argument("--device", type=text, help="torch device (default: cuda when present, else cpu)")
 
 
 def run(args: argparse.Namespace) -> int:

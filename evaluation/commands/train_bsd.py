@@ -14,6 +14,7 @@ from evaluation.arguments import (
     positive_float,
     positive_int,
     seed,
+    text,
 )
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -43,7 +44,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--fine-tune", type=non_negative_int, default=2,
                    help="last backbone stages trained with the heads (default 2)")
     p.add_argument("--seed", type=seed, default=0)
-    p.add_argument("--device", help="torch device (default: cuda when present, else cpu)")
+    p.add_argument("--device", type=text, help="torch device (default: cuda when present, else cpu)")
     p.add_argument("--json", type=output_file, help="write the validation metrics and training log here")
 
 

@@ -23,6 +23,7 @@ from evaluation.arguments import (
     existing_file,
     existing_path,
     int_in,
+    model_spec,
     non_negative_float,
     output_figure,
     output_file,
@@ -30,6 +31,7 @@ from evaluation.arguments import (
     positive_int,
     seed,
     settings_from_args,
+    text,
     turn_threshold,
 )
 from evaluation.dense.design import CHOSEN, METHODS, TrialDesign, TrialSetup, design_origin
@@ -59,13 +61,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     src.add_argument("--sequence", type=existing_file, action="append", metavar="FILE",
                      help="a recorded route (CSV or JSON Lines, docs/sequences.md), repeatable")
     p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering (part of) the area")
-    p.add_argument("--bbox", default=None, metavar="W,S,E,N",
+    p.add_argument("--bbox", type=text, default=None, metavar="W,S,E,N",
                    help="the dense map's extent (default: the dataset's panoramas or the sequences' GPS fixes)")
     p.add_argument("--bsd-model", type=existing_file, default=None,
                    help="--sequence rows with images: the trained BSD model (train-bsd) that turns views into bits")
     p.add_argument("--distance-from-gps", type=non_negative_float, default=None, metavar="NOISE",
                    help="--sequence without a distance column: the distance between GPS fixes x (1 + NOISE N(0,1))")
-    p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net>")
+    p.add_argument("--observations", type=text, default="bsd:resnet18", help="bsd:<net>")
     p.add_argument("--oracle-bits", action="store_true",
                    help="ORACLE upper bound: replace the CNN bits by our map's bits at each panorama's matched state")
     p.add_argument("--method", default="bayes", choices=METHODS)
@@ -80,7 +82,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                                             "--design / --set; defaults: the chosen design, docs/trials.md)")
     design.add_argument("--design", type=existing_file, default=None, metavar="FILE.json",
                         help="start from the design block of a trial's JSON (or a file holding only that block)")
-    design.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="set_design",
+    design.add_argument("--set", action="append", type=text, default=[], metavar="KEY=VALUE", dest="set_design",
                         help="change one design field (dotted for the map: map.spacing_m=4), repeatable; recorded")
     add_setting_arguments(design, TrialDesign, CHOSEN)
     design.add_argument("--filter-odometry", nargs=2, type=non_negative_float, metavar=("SIGMA_REL", "SIGMA_MIN_M"),
@@ -90,10 +92,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--heading-change", type=positive_float, default=None, metavar="SIGMA_DEG",
                    help="add a SIMULATED heading-change sensor: the change of the panoramas' headings between "
                         "observations plus noise of SIGMA degrees")
-    p.add_argument("--sensor", action="append", default=[], metavar="SPEC",
+    p.add_argument("--sensor", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="add a simulated observation model (registered name or module:Class[:json]), repeatable")
-    p.add_argument("--between-sensor", action="append", default=[], metavar="SPEC",
+    p.add_argument("--between-sensor", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="add a simulated transition model (registered name or module:Class[:json]), repeatable")
+    p.add_argument("--max-distance", type=positive_float, default=None, metavar="M",
+                   help="the longest move between two observations, metres: the motion's reach, and a longer "
+                        "measured step is refused (default: the longest measured step decides)")
     p.add_argument("--particles", type=positive_int, default=20_000)
     p.add_argument("--no-smoothing", action="store_true", help="skip the gtsam metric smoother (faster)")
     p.add_argument("--routes", type=positive_int, default=None, help="first N published test routes (default all)")
@@ -107,7 +112,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--html", type=output_file, help="offline viewer page of one route (slider, posterior, bits)")
     p.add_argument("--html-route", type=int_in(0), default=0, metavar="INDEX",
                    help="which route the viewer page and the GeoJSON posterior show (default the first)")
-    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+    p.add_argument("--html-max-steps", type=positive_int, default=None, metavar="N",
+                   help="the viewer page shows at most N evenly spaced observations (default all; a long "
+                        "recording's posterior makes a large page)")
+    p.add_argument("--scheduler", type=text, default=None, metavar="ADDRESS",
                    help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -143,7 +151,7 @@ def setup_from_args(args: argparse.Namespace) -> TrialSetup:
                        compass_deg=args.compass, heading_change_deg=args.heading_change, oracle_bits=args.oracle_bits,
                        n_routes=args.routes, seed=args.seed, user_observation_models=tuple(users_obs),
                        user_transition_models=tuple(users_between),
-                       bbox=parse_bbox(args.bbox) if args.bbox else None)
+                       bbox=parse_bbox(args.bbox) if args.bbox else None, max_distance_m=args.max_distance)
     setup.check()
     return setup
 
@@ -169,6 +177,8 @@ def run(args: argparse.Namespace) -> int:
             if args.html_route >= len(inputs.routes.sequences):
                 n = len(inputs.routes.sequences)
                 raise DataError(f"--html-route {args.html_route}: expected 0 … {n - 1} ({n} routes)")
+            if setup.max_distance_m is not None:
+                _check_route_steps(inputs.routes.sequences, inputs.routes.route_ids, setup.max_distance_m)
             result = run_trial(inputs, design, args.method, args.particles, args.seed, smooth=not args.no_smoothing,
                                progress=not args.quiet, runner=runner, keep_top=keep, keep_index=args.html_route)
             payload, runs, dense, sequences = result.payload, result.runs, inputs.dense, inputs.routes.sequences
@@ -181,16 +191,35 @@ def run(args: argparse.Namespace) -> int:
                 smooth=not args.no_smoothing, keep_top=keep, keep_index=args.html_route, progress=not args.quiet)
     payload["design_source"] = design_source
     if design_source["file"] is not None:
-        payload["design_chosen_on"] = design_origin(design, design_source["file"])
+        payload["design_chosen_on"] = design_origin(design, design_source["file"],
+                                                    area=payload["dataset"] if args.dataset else None)
     payload["seconds_total"] = round(time.perf_counter() - t_start, 2)
     write_json(args.json, payload)
     if args.plot and errors is not None:
         plot_trial(errors, travelled, payload, args.plot, smoothed_errors=smoothed)
+    size = None
     if args.geojson or args.html:
-        write_trial_views(dense.graph, runs, sequences, payload, args.html_route, geojson=args.geojson,
-                          html=args.html)
+        size = write_trial_views(dense.graph, runs, sequences, payload, args.html_route, geojson=args.geojson,
+                                 html=args.html, html_max_steps=args.html_max_steps)
     _print(payload)
+    if size is not None:
+        n = sequences[args.html_route].length
+        m = args.html_max_steps
+        shown = f"{m} of {n}" if m is not None and m < n else str(n)
+        hint = " (--html-max-steps N makes it smaller)" if size > 20e6 and m is None else ""
+        print(f"  viewer page {args.html}: {size / 1e6:.1f} MB, {shown} observations{hint}")
     return 0
+
+
+def _check_route_steps(sequences: Any, route_ids: Any, limit: float) -> None:
+    """Refuse a published route whose measured step is longer than ``--max-distance``."""
+    for seq, rid in zip(sequences, route_ids):
+        steps = [float(v) for v in seq.between[0]]
+        far = [k for k, v in enumerate(steps) if v > limit]
+        if far:
+            k = far[0]
+            raise DataError(f"route {rid}, observation {k + 2}: a measured step of {steps[k]:.1f} m is longer than "
+                            f"--max-distance {limit:g} m")
 
 
 def _check_source_flags(args: argparse.Namespace, setup: TrialSetup) -> None:
@@ -223,6 +252,8 @@ def _print(p: dict) -> None:
     print(f"bits model: {bits['repr']}{where}; map: {p['map_definition']['options']}"
           f"{' two-way' if p['map_definition']['two_way'] else ''}; motion: {p['filter']['motion']}")
     print(f"design: {p['design_chosen_on']}")
+    for note in p.get("notes", []):
+        print(f"note: {note}")
     skipped = p.get("routes_skipped_outside_extract")
     print(f"{p['dataset']} on {Path(p['osm']).name} · {p['method']} · {p['spacing_m']:g} m map "
           f"({p['map']['n_states']} states) · turns {p['turns']} · {p['n_routes']} routes"

@@ -217,7 +217,8 @@ PAGE = r"""<!DOCTYPE html>
     }
   }
   function drawPanel() {
-    $("step-label").textContent = "observation " + (step + 1) + " / " + N;
+    $("step-label").textContent = "observation " + (D.observations ? D.observations[step] : step + 1) + " / " +
+      (D.n_observations || N) + (D.observations ? " (" + N + " shown)" : "");
     $("time-label").textContent = D.time && D.time[step] !== null ? "t = " + D.time[step].toFixed(1) + " s" : "";
     $("error-now").textContent = D.error ? fmt(D.error[step]) : "no truth";
     $("smoothed-error-now").textContent = D.smoothed_error ? fmt(D.smoothed_error[step]) : "–";

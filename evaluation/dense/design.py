@@ -183,10 +183,23 @@ CHOSEN, CHOSEN_ON = _load_chosen()
 BEFORE = dataclasses.replace(CHOSEN, bits="q", junction_area_m=0.0, turn_eps=0.05, heading_change_outlier=0.0)
 
 
-def design_origin(design: TrialDesign, source: str | None = None) -> str:
-    """Where ``design`` comes from, in words: the chosen design, or what differs from it."""
+#: the StreetLearn areas the chosen design was developed and tested on (its record names them)
+STREETLEARN_AREAS = ("unionsquare5k", "wallstreet5k")
+#: what the trial says of the chosen design on any other area (a user's recording, another city)
+CHOSEN_ELSEWHERE = "design chosen on the StreetLearn development area; see docs/trials.md"
+
+
+def design_origin(design: TrialDesign, source: str | None = None, area: str | None = None) -> str:
+    """Where ``design`` comes from, in words: the chosen design, or what differs from it.
+
+    ``area`` is the evaluated StreetLearn area's name (None: a recording or
+    another area): on the StreetLearn development and test areas the chosen
+    design's record (which names them) is given, elsewhere
+    :data:`CHOSEN_ELSEWHERE`, since those names mean nothing there.
+    """
     if design == CHOSEN:
-        return CHOSEN_ON if source is None else f"{CHOSEN_ON}; read from {source}"
+        origin = CHOSEN_ON if area in STREETLEARN_AREAS else CHOSEN_ELSEWHERE
+        return origin if source is None else f"{origin}; read from {source}"
     where = "" if source is None else f" (read from {source})"
     return f"user-modified{where}: differs from the chosen design in {design.differences(CHOSEN)}"
 
@@ -197,7 +210,10 @@ class TrialSetup:
 
     ``oracle_bits`` swaps the CNN bits for our map's bits at the matched states
     (an ORACLE); ``bbox`` fixes the dense map's extent (W, S, E, N) instead of
-    the panoramas' or the GPS fixes' extent with a margin.
+    the panoramas' or the GPS fixes' extent with a margin; ``max_distance_m``
+    bounds the motion's reach (the longest move between two observations;
+    None: the longest measured step decides) and a longer measured step is
+    refused.
     """
 
     observations: str = "bsd:resnet18"
@@ -212,6 +228,7 @@ class TrialSetup:
     user_observation_models: tuple[ObservationModel, ...] = ()
     user_transition_models: tuple[Any, ...] = ()
     bbox: tuple[float, float, float, float] | None = None
+    max_distance_m: float | None = None
 
     @property
     def threshold(self) -> float:
@@ -226,6 +243,8 @@ class TrialSetup:
         for flag, v in (("--compass", self.compass_deg), ("--heading-change", self.heading_change_deg)):
             if v is not None and not (np.isfinite(v) and v > 0):
                 raise DataError(f"{flag} {v}: expected a noise level in degrees > 0")
+        if self.max_distance_m is not None and not (np.isfinite(self.max_distance_m) and self.max_distance_m > 0):
+            raise DataError(f"--max-distance {self.max_distance_m}: expected a distance > 0 metres")
         check_turn_mode(self.turns)
 
 

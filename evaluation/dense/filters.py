@@ -120,9 +120,12 @@ def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup
             between.append(runs)
             record["error_runs"] = {"model": repr(runs), "fitted_on": calibration.area,
                                     "pairs": int(len(calibration.pair_states))}
-    # the reach from the filter's own odometry model (not the simulated sensor's noise, which it cannot know)
-    motion = OdometryMotion(max_distance_m=odometry_reach(sequences, between[0], design.map.spacing_m),
-                            jump_probability=design.jump_probability, junction_area_m=design.junction_area_m)
+    # the reach from the filter's own odometry model (not the simulated sensor's noise, which it cannot know),
+    # unless the setup bounds it (--max-distance: then no measured step is longer, checked by the caller)
+    reach = (odometry_reach(sequences, between[0], design.map.spacing_m) if setup.max_distance_m is None
+             else setup.max_distance_m)
+    motion = OdometryMotion(max_distance_m=reach, jump_probability=design.jump_probability,
+                            junction_area_m=design.junction_area_m)
     models = [bits, *other_models]
     if method == "bayes":
         filt = HistogramFilter(graph, models, between, motion)

@@ -56,7 +56,8 @@ def _bbox_of(latlon: np.ndarray, margin_m: float) -> tuple[float, float, float, 
             float(latlon[:, 1].max() + dlon), float(latlon[:, 0].max() + dlat))
 
 
-def _inside(latlon: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+def inside_box(latlon: np.ndarray, box: tuple[float, float, float, float]) -> np.ndarray:
+    """(K,) whether each lat/lon lies inside the box (W, S, E, N), edges included."""
     w, s, e, n = box
     return (latlon[:, 1] >= w) & (latlon[:, 1] <= e) & (latlon[:, 0] >= s) & (latlon[:, 0] <= n)
 
@@ -99,7 +100,7 @@ def dense_map(latlon: np.ndarray, osm_path: str | Path, definition: MapDefinitio
     if extent is None:
         extent = want
     box = (max(want[0], extent[0]), max(want[1], extent[1]), min(want[2], extent[2]), min(want[3], extent[3]))
-    if box[0] >= box[2] or box[1] >= box[3] or not _inside(latlon, extent).any():
+    if box[0] >= box[2] or box[1] >= box[3] or not inside_box(latlon, extent).any():
         raise DataError(f"{osm_path}: the extract {extent} does not overlap the dataset's locations {want}")
     st = osm_path.stat()
     key = json.dumps([_CACHE_VERSION, str(osm_path.resolve()), st.st_size, int(st.st_mtime), [round(v, 6) for v in box],
@@ -173,7 +174,7 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
     worst = 0.0
     for r, route in enumerate(routes):
         ll = latlon[route]
-        if not _inside(ll, dense.extent).all():
+        if not inside_box(ll, dense.extent).all():
             skipped += 1
             continue
         dist, _ = tree.query(ll * scale)

@@ -19,9 +19,22 @@ sit in a robot's pipe)::
 
 *localised* means the best mode (the states within ``mode_radius_m`` of the
 most probable one) has held at least ``localised_mass`` of the posterior for
-``hold`` observations in a row. A malformed line gives one error line on
-stderr naming the line and what is wrong; the stream goes on. A stream that
-ends is a clean end.
+``hold`` observations in a row.
+
+**Any line may be bad; the stream survives it.** A line is checked as
+strictly as a sequence file (:mod:`evaluation.dense.sequence_files`): UTF-8
+JSON (nested at most as deep as Python's parser goes), an object with known
+keys, ``time`` a finite number of seconds that never goes backwards, and each
+value checked by its own model (:meth:`~observation_models.base.ObservationModel.check_observation`,
+:meth:`~observation_models.base.TransitionModel.check`: a compass of 720 or
+``"north"``, a distance ``true`` or ``"10"`` are refused; no list of models is
+kept here). A refused line is one error line on stderr naming the line and
+the field or the model, and whatever a model raises on a value (a user's
+``ValueError``, ``TypeError`` ...) is refused the same way. A refused line
+changes nothing: the next good line gives the estimate it would have given
+without it (``tests/test_fuzz_stream.py`` checks this on arbitrary bytes and
+JSON values). :func:`run_stream` returns the counts; the command prints one
+summary line and exits 0 when any observation was localised, 2 when none was.
 """
 
 from __future__ import annotations
@@ -40,35 +53,68 @@ from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, list):
-        return [_jsonable(v) for v in value]
-    return value
+KEYS = ("time", "observation", "between")
 
 
-def parse_line(text: str, n_observation_models: int, n_transition_models: int
-               ) -> tuple[float | None, Any, Any]:
-    """(time, observation, between) of one input line; DataError naming what is wrong."""
+def _one_line(text: str) -> str:
+    """A message on one line (a user's exception text may hold line breaks)."""
+    return " ".join(part.strip() for part in str(text).splitlines() if part.strip())
+
+
+def decode_line(raw: bytes | str) -> str:
+    """One input line as text: UTF-8 (a byte-order mark is dropped); DataError otherwise."""
+    if isinstance(raw, str):
+        return raw.lstrip("\ufeff")
     try:
-        obj = json.loads(text)
+        return raw.decode("utf-8").lstrip("\ufeff")
+    except UnicodeDecodeError as exc:
+        raise DataError(f"not UTF-8 text ({exc.reason} at byte {exc.start + 1})") from None
+
+
+def parse_line(text: bytes | str, n_observation_models: int, n_transition_models: int
+               ) -> tuple[float | None, Any, Any]:
+    """(time, observation, between) of one input line; DataError naming what is wrong.
+
+    Only the line's form is checked here (JSON, keys, time, one value per
+    model); each value is checked by its model when the filter steps.
+    """
+    line = decode_line(text)
+    try:
+        obj = json.loads(line)
     except json.JSONDecodeError as exc:
-        raise DataError(f"not JSON ({exc.msg} at column {exc.colno})") from exc
+        raise DataError(f"not JSON ({exc.msg} at column {exc.colno})") from None
+    except RecursionError:
+        raise DataError("not JSON this parser can read: nested too deeply") from None
+    except (ValueError, MemoryError) as exc:  # e.g. an integer of more than 4300 digits
+        raise DataError(f"not JSON this parser can read ({_one_line(str(exc))[:80]})") from None
     if not isinstance(obj, dict):
-        raise DataError(f"expected a JSON object, got {type(obj).__name__}")
-    unknown = sorted(set(obj) - {"time", "observation", "between"})
+        raise DataError(f"expected a JSON object, got {_json_type(obj)}")
+    unknown = sorted(set(obj) - set(KEYS))
     if unknown:
-        raise DataError(f"unknown key(s) {unknown}; expected time, observation, between")
+        raise DataError(f"unknown key(s) {[k[:40] for k in unknown[:5]]}; expected {', '.join(KEYS)}")
     if "observation" not in obj:
         raise DataError("missing 'observation'")
     t = obj.get("time")
     if t is not None:
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
-            raise DataError(f"'time': expected a finite number of seconds, got {t!r}")
+            raise DataError(f"'time': expected a finite number of seconds, got {_short(t)}")
         t = float(t)
     obs = _per_model(obj["observation"], n_observation_models, "observation")
     between = _per_model(obj.get("between"), n_transition_models, "between") if n_transition_models else None
     return t, obs, between
+
+
+def _json_type(value: Any) -> str:
+    return {dict: "an object", list: "a list", str: "a string", bool: "true/false", type(None): "null"}.get(
+        type(value), "a number")
+
+
+def _short(value: Any, limit: int = 60) -> str:
+    try:
+        text = json.dumps(value)
+    except (ValueError, TypeError, RecursionError):
+        text = repr(value)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _per_model(value: Any, n: int, key: str) -> Any:
@@ -76,7 +122,7 @@ def _per_model(value: Any, n: int, key: str) -> Any:
         return value
     if not isinstance(value, list) or len(value) != n:
         raise DataError(f"'{key}': expected a list of {n} values (one per model, null where not measured), "
-                        f"got {json.dumps(value)[:60]}")
+                        f"got {_short(value)}")
     return value
 
 
@@ -107,20 +153,37 @@ class LiveLocaliser:
     _run: int = field(default=0, init=False)
     _smoother: FixedLagSmoother | None = field(default=None, init=False)
     _frame: LocalFrame | None = field(default=None, init=False)
+    _last_time: float | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         if self.graph.latlon is None:
             raise DataError(f"{self.graph.name}: live localisation needs a map with lat/lon")
+        self.reset()
+
+    def reset(self) -> None:
+        """Start a new stream: the filter from its prior, no time seen, the smoother empty."""
+        assert self.graph.latlon is not None
+        self._run, self._last_time, self._smoother = 0, None, None
         if self.odometry_index is not None:
             self._frame = LocalFrame(tuple(np.mean(self.graph.latlon, axis=0)))
             self._smoother = FixedLagSmoother(lag=self.smoother_lag, origin_latlon=self._frame.origin_latlon)
         self.filt.reset()
 
     def feed(self, time_s: float | None, observation: Any, between: Any) -> dict[str, Any]:
-        """Absorb one observation; the output record of this step."""
+        """Absorb one observation; the output record of this step.
+
+        Raises
+        ------
+        DataError
+            A time before the last one, or a value a model refuses; nothing changed.
+        """
         t0 = time.perf_counter()
+        if time_s is not None and self._last_time is not None and time_s < self._last_time:
+            raise DataError(f"'time': time goes backwards ({time_s:g} after {self._last_time:g})")
         first = self.filt.t == 0
-        belief = self.filt.step(observation, None if first else between)
+        belief = self.filt.step(observation, None if first else between)  # checks every value before it moves
+        if time_s is not None:
+            self._last_time = time_s
         self.last_belief = belief
         latlon = belief.mode_position(self.mode_radius_m)
         _, mass = belief.mode(self.mode_radius_m)
@@ -145,26 +208,56 @@ class LiveLocaliser:
         out["latency_ms"] = round(1e3 * (time.perf_counter() - t0), 3)
         return out
 
+    def feed_line(self, text: bytes | str) -> dict[str, Any]:
+        """Parse one input line and absorb it (:func:`parse_line`, :meth:`feed`); DataError when refused."""
+        t, obs, between = parse_line(text, len(self.filt.observation_models), len(self.filt.transition_models))
+        return self.feed(t, obs, between)
 
-def run_stream(localiser: LiveLocaliser, lines: Iterable[str], out: IO[str], err: IO[str],
-               n_observation_models: int, n_transition_models: int, source: str = "stdin") -> tuple[int, int]:
-    """Feed every line to the localiser; returns (observations absorbed, lines refused)."""
-    done = refused = 0
-    for lineno, text in enumerate(lines, start=1):
-        if not text.strip():
+
+@dataclass
+class StreamCounts:
+    """What a stream held: observations localised, lines refused, and whether the reader closed the output."""
+
+    localised: int = 0
+    refused: int = 0
+    closed: bool = False
+
+
+def run_stream(localiser: LiveLocaliser, lines: Iterable[bytes | str], out: IO[str], err: IO[str],
+               source: str = "stdin", prog: str = "mapfilter localise") -> StreamCounts:
+    """Feed every line to the localiser, one JSON line out per observation; a refused line is one line on ``err``.
+
+    No line stops the stream: a :class:`DataError` (the line, a value a model
+    refuses), a ``RecursionError`` or ``MemoryError`` of an absurd line, and
+    any other exception (named as a bug) are reported with the line number
+    and the stream goes on. When the reader of ``out`` goes away (a broken
+    pipe: ``localise | head -1``) the stream ends quietly (``closed``).
+    """
+    counts = StreamCounts()
+    for lineno, raw in enumerate(lines, start=1):
+        if not raw.strip():
             continue
         try:
-            t, obs, between = parse_line(text, n_observation_models, n_transition_models)
-            record = localiser.feed(t, obs, between)
+            record = localiser.feed_line(raw)
         except DataError as exc:
-            refused += 1
-            err.write(f"mapfilter localise: {source}: line {lineno}: {exc}\n")
-            err.flush()
+            why = _one_line(str(exc))
+        except (RecursionError, MemoryError) as exc:
+            why = f"the line is too large or too deeply nested to read ({type(exc).__name__})"
+        except Exception as exc:  # noqa: BLE001 - a live stream must outlive one bad line, even our bug's
+            why = f"internal error: {type(exc).__name__}: {_one_line(str(exc))} (a bug; the stream goes on)"
+        else:
+            try:
+                out.write(json.dumps(record) + "\n")
+                out.flush()
+            except BrokenPipeError:
+                counts.closed = True
+                return counts
+            counts.localised += 1
             continue
-        out.write(json.dumps(record) + "\n")
-        out.flush()
-        done += 1
-    return done, refused
+        counts.refused += 1
+        err.write(f"{prog}: {source}: line {lineno}: {why}\n")
+        err.flush()
+    return counts
 
 
 class RecordingLocaliser(LiveLocaliser):
@@ -186,8 +279,9 @@ class RecordingLocaliser(LiveLocaliser):
         return out
 
     def write_outputs(self, geojson: str | os.PathLike[str] | None = None, html: str | os.PathLike[str] | None = None,
-                      observations: str = "") -> None:
-        """After the stream: the estimated track as GeoJSON, and the viewer page of the run."""
+                      observations: str = "", html_max_steps: int | None = None) -> int | None:
+        """After the stream: the estimated track as GeoJSON, and the viewer page of the run (at most
+        ``html_max_steps`` observations shown); returns the page's size in bytes (None: no page)."""
         from evaluation.dense.run import TrialRun
         from evaluation.dense.views import track_features, write_route_outputs
         from maps.geojson import write_geojson
@@ -202,15 +296,17 @@ class RecordingLocaliser(LiveLocaliser):
         if geojson:
             n = len(recs)
             write_geojson(geojson, track_features([run], [None], {0: list(range(0, n, max(1, n // 8)))}, graph))
-        if html:
+        if not html:
+            return None
+        bits = None
+        try:  # the first observation model's observations, shown beside the map's bits when they are BSD bits
+            first = [o if len(live.filt.observation_models) == 1 else o[0] for o in live.observed]
+            arr = np.asarray(first, dtype=np.float64)
+            bits = arr.astype(np.uint8) if arr.shape == (len(recs), 4) and np.isin(arr, (0, 1)).all() else None
+        except (TypeError, ValueError):  # a sensor that gave nothing (null) at some step, or no bits at all
             bits = None
-            try:  # the first observation model's observations, shown beside the map's bits when they are BSD bits
-                first = [o if len(live.filt.observation_models) == 1 else o[0] for o in live.observed]
-                arr = np.asarray(first, dtype=np.float64)
-                bits = arr.astype(np.uint8) if arr.shape == (len(recs), 4) and np.isin(arr, (0, 1)).all() else None
-            except (TypeError, ValueError):
-                bits = None
-            times = [r["time"] for r in recs]
-            write_route_outputs(html, run, None, graph, None, f"{graph.name} · live run",
-                                {"observations": observations, "steps": str(len(recs))},
-                                observed_bits=bits, time_s=None if None in times else np.array(times, dtype=float))
+        times = [r["time"] for r in recs]
+        return write_route_outputs(html, run, None, graph, None, f"{graph.name} · live run",
+                                   {"observations": observations, "steps": str(len(recs))}, observed_bits=bits,
+                                   time_s=None if None in times else np.array(times, dtype=float),
+                                   max_steps=html_max_steps)

@@ -7,6 +7,12 @@ heading between rows) and the distance column (odometry). Only when asked
 (``gps_odometry_noise``) does the distance between consecutive GPS fixes,
 with multiplicative noise, stand in for a missing distance column — and the
 JSON says so. The truth, when the file has lat/lon, is used for scoring only.
+
+What a recording cannot mean is refused before the filter runs, naming the
+file, row and column: the same file given twice, a step longer than
+``--max-distance`` (or, without it, than any move on the map), and a file
+whose GPS fixes lie mostly outside the map's extent (a few outside are
+counted and said). A ``--bsd-model`` that no file needs is said too.
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import numpy as np
 
 from evaluation.dense.design import TrialDesign, TrialSetup
 from evaluation.dense.filters import build_filter, with_error_runs
-from evaluation.dense.inputs import calibration_area, map_around
+from evaluation.dense.inputs import DenseMap, calibration_area, inside_box, map_around
 from evaluation.dense.run import filter_record, localise_routes
 from evaluation.dense.scores import score_runs
 from evaluation.dense.sequence import TrialSequence
@@ -125,6 +131,58 @@ def recorded_to_trial(seq: RecordedSequence, sensors: RecordedSensors, rng: np.r
                          name=seq.name, truth_heading_deg=heading), notes
 
 
+def refuse_duplicates(paths: Sequence[str | os.PathLike[str]]) -> None:
+    """Refuse a sequence file given twice (also through a link): it would count as two routes."""
+    from evaluation.outputs import same_file
+
+    for i, a in enumerate(paths):
+        for b in paths[:i]:
+            if same_file(a, b):
+                raise DataError(f"--sequence {a}: given twice (also as {b}); give each recording once")
+
+
+def check_steps(recs: Sequence[RecordedSequence], sequences: Sequence[TrialSequence], limit: float,
+                why: str) -> None:
+    """Refuse a measured step (``between[0]``) longer than ``limit`` metres, naming the file, row and column.
+
+    ``why`` says what the limit is (``--max-distance`` or the map's longest move) and is appended to the message.
+    """
+    for rec, seq in zip(recs, sequences):
+        steps = np.asarray(seq.between[0], dtype=np.float64)
+        bad = np.flatnonzero(steps > limit)
+        if bad.size:
+            k = int(bad[0])
+            column = "distance_m" if rec.distance_m is not None else "lat"  # else: the distance between GPS fixes
+            where = rec.path if rec.path is not None else rec.name
+            raise DataError(f"{where}: row {k + 2}, column {column!r}: a step of {steps[k]:g} m {why}")
+
+
+def check_fixes_inside(recs: Sequence[RecordedSequence], dense: DenseMap,
+                       bbox: tuple[float, float, float, float] | None) -> dict[str, int]:
+    """{route: GPS fixes outside the map's extent}; a file with most of its fixes outside is refused.
+
+    A fix outside the extract (or the ``bbox`` the map was cut to) cannot be
+    on the map: scoring against it gives errors of the distance to the
+    extract, not of the filter.
+    """
+    w, s, e, n = dense.extent
+    if bbox is not None:
+        w, s, e, n = max(w, bbox[0]), max(s, bbox[1]), min(e, bbox[2]), min(n, bbox[3])
+    box = (w, s, e, n)
+    outside: dict[str, int] = {}
+    for rec in recs:
+        if rec.truth_latlon is None:
+            continue
+        count = int((~inside_box(rec.truth_latlon, box)).sum())
+        if 2 * count > rec.n_steps:
+            raise DataError(f"{rec.path or rec.name}: {count} of {rec.n_steps} GPS fixes (lat, lon) lie outside the "
+                            f"map's extent (W,S,E,N = {', '.join(f'{v:.5f}' for v in box)}); give the extract "
+                            "that covers the recording (--osm), or check the file's lat/lon")
+        if count:
+            outside[rec.name] = count
+    return outside
+
+
 def recorded_extent(seqs: Sequence[RecordedSequence]) -> np.ndarray | None:
     """(K, 2) every ground-truth position of the recordings (for the map's extent), or None when none has any."""
     fixes = [s.truth_latlon for s in seqs if s.truth_latlon is not None]
@@ -147,6 +205,7 @@ class RecordedTrial:
             keep_index: int = 0, progress: bool = True) -> tuple[dict[str, Any], list, Any, list, tuple]:
         """Localise every recorded route with ``design``: (payload, runs, dense map, sequences, (errors, travelled,
         smoothed errors) or Nones when a route has no ground truth)."""
+        refuse_duplicates(self.paths)
         recs = read_sequences(self.paths)
         sensors = RecordedSensors(setup.turns, setup.threshold, compass=bool(setup.compass_deg),
                                   heading_change=bool(setup.heading_change_deg),
@@ -159,12 +218,25 @@ class RecordedTrial:
             notes += [f"{rec.name}: {n}" for n in note]
         if keep_index >= len(sequences):
             raise DataError(f"--html-route {keep_index}: expected 0 … {len(sequences) - 1} ({len(sequences)} routes)")
+        said: list[str] = []  # printed by the command, kept in the JSON
+        if self.bsd_model is not None and all(r.bits is not None for r in recs):
+            said.append(f"--bsd-model {self.bsd_model} is not used: every sequence gives its bits")
+        if setup.max_distance_m is not None:  # refused before the map is built
+            check_steps(recs, sequences, setup.max_distance_m,
+                        f"is longer than --max-distance {setup.max_distance_m:g} m")
         calibration = (None if calibrate_on is None
                        else calibration_area(calibrate_on[0], calibrate_on[1], setup, design.map, cache, progress))
         dense = map_around(recorded_extent(recs), self.osm, design.map, setup.bbox, cache, progress)
+        outside = check_fixes_inside(recs, dense, setup.bbox)
+        said += [f"{name}: {count} GPS fixes outside the map's extent (scored as they are)"
+                 for name, count in outside.items()]
         other = [Compass(setup.compass_deg)] if setup.compass_deg else []
         filt, models = build_filter(dense.graph, sequences, setup, design, calibration, other, method, particles,
                                     setup.seed)
+        if setup.max_distance_m is None:
+            longest = filt.longest_move_m
+            check_steps(recs, sequences, longest, f"is longer than any move on the map ({longest:.1f} m); check "
+                        "the column's unit, or give --max-distance M to bound the steps")
         n_trans = len(sequences[0].between) if sequences else 0
         sequences = with_error_runs(sequences, models)
         runs, filtering, smoothing = localise_routes(filt, sequences, dense.graph, setup, design, n_trans, smooth,
@@ -188,5 +260,7 @@ class RecordedTrial:
                         else None, "odometry": "the recorded distance column" if self.gps_odometry_noise is None
                         else "distance column, or GPS fixes where it is missing", "derived": notes},
             "sequence_files": [str(p) for p in self.paths],
+            "gps_fixes_outside_map": outside,
+            "notes": said,
         })
         return payload, runs, dense, sequences, arrays

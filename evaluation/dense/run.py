@@ -199,15 +199,18 @@ class TrialResult:
 
 
 def filter_record(setup: TrialSetup, design: TrialDesign, models: Mapping[str, Any], dense: DenseMap,
-                  runs: Sequence[TrialRun], filtering_s: float, smoothing_s: float, smoothed: bool) -> dict[str, Any]:
-    """The payload's record of what ran: turns, the bits' calibration, the design, the map, the filter, times."""
+                  runs: Sequence[TrialRun], filtering_s: float, smoothing_s: float, smoothed: bool,
+                  area: str | None = None) -> dict[str, Any]:
+    """The payload's record of what ran: turns, the bits' calibration, the design, the map, the filter, times.
+
+    ``area``: the StreetLearn area evaluated (None: recorded routes), for where the design was chosen."""
     bits = models["bits"]
     return {
         "turns": setup.turns, "turn_threshold_deg": setup.threshold,
         "calibration": bits["fallback"] or (f"{design.bits} fitted on {bits['fitted_on']['area']}"
                                             if bits["fitted_on"] else f"q={design.q:g} for every bit"),
         "design": design.as_dict(),
-        "design_chosen_on": design_origin(design),
+        "design_chosen_on": design_origin(design, area=area),
         "bits_model": bits, "map_definition": map_record(design),
         "filter": {k: models[k] for k in ("observation_models", "transition_models", "motion")},
         "map": {"n_states": dense.graph.n_states, "n_edges": dense.graph.n_edges,
@@ -247,7 +250,7 @@ def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "
         "dataset": inputs.area.name, "osm": str(inputs.osm), "method": method, "spacing_m": design.map.spacing_m,
         "n_routes": len(seqs), **scores, "observations": setup.observations,
         "odometry_noise": setup.odometry_noise, "tpr": bits.get("tpr"), "tnr": bits.get("tnr"),
-        **filter_record(setup, design, models, inputs.dense, runs, filtering, smoothing, smooth),
+        **filter_record(setup, design, models, inputs.dense, runs, filtering, smoothing, smooth, inputs.area.name),
         "oracle_bits": ({"on": True, "note": "ORACLE: the CNN bits are replaced by our map's bits at each panorama's "
                                              "matched dense state; an upper bound, not a result",
                          "panoramas_without_match_kept_cnn_bits": inputs.oracle_unmatched}

@@ -151,6 +151,10 @@ def _jsonl_rows(text: str, err: _Where) -> tuple[list[str], list[tuple[int, dict
             obj = json.loads(line)
         except json.JSONDecodeError as exc:
             raise err(row, None, f"not a JSON object ({exc.msg} at character {exc.pos + 1})") from None
+        except RecursionError:
+            raise err(row, None, "not a JSON object this reader can read: nested too deeply") from None
+        except ValueError as exc:  # e.g. an integer of more than 4300 digits
+            raise err(row, None, f"not a JSON object this reader can read ({str(exc)[:80]})") from None
         if not isinstance(obj, dict):
             raise err(row, None, f"expected a JSON object, got {type(obj).__name__}")
         for group, key in ((BIT_COLUMNS, "bits"), (IMAGE_COLUMNS, "images")):
@@ -162,6 +166,10 @@ def _jsonl_rows(text: str, err: _Where) -> tuple[list[str], list[tuple[int, dict
         if header is None:
             header = keys
         else:
+            if row == 2 and "distance_m" in obj and "distance_m" not in header:
+                # the first row's distance may be left out (there is no previous row to measure from)
+                header.append("distance_m")
+                rows[0][1]["distance_m"] = None
             missing = [c for c in header if c not in obj]
             if missing:
                 raise err(row, missing[0], "missing (the first row has it)")

@@ -15,11 +15,16 @@ turns a full posterior over the map's states into the capped point list.
 Size: coordinates are stored as integer micro-degrees from an origin (about
 0.1 m), at most ``max_posterior`` points per step (default 300, the heaviest),
 the base map cropped to the route and its posterior plus ``crop_margin_m``
-and simplified to ``simplify_m`` metres.
+and simplified to ``simplify_m`` metres. The posterior dominates a long run
+(about 3.4 kB per step: a 10,000-row recording makes a 34 MB page), so
+``max_steps`` thins the page to that many evenly spaced observations
+(:func:`thinned`; the first and the last always kept, the slider names each
+shown step by its observation number).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Mapping, Sequence
@@ -66,6 +71,8 @@ class TrialView:
         Page title (e.g. the route name).
     info
         Short key → value lines shown under the title (method, observations, calibration …).
+    observation_index, n_observations
+        For a thinned view (:func:`thinned`): the 0-based observation each step shows, and how many the run had.
     """
 
     estimate_latlon: np.ndarray
@@ -81,6 +88,8 @@ class TrialView:
     time_s: np.ndarray | None = None
     title: str = "trial"
     info: Mapping[str, Any] = field(default_factory=dict)
+    observation_index: np.ndarray | None = None
+    n_observations: int | None = None
 
     @property
     def n_steps(self) -> int:
@@ -129,6 +138,32 @@ class TrialView:
 
 def _latlon(value: Any, name: str, n: int | None = None) -> np.ndarray:
     return check_latlon(value, f"TrialView.{name}", n)
+
+
+_PER_STEP = ("estimate_latlon", "map_bits", "observed_bits", "truth_latlon", "smoothed_latlon", "error_m",
+             "smoothed_error_m", "heading_deg", "time_s")
+
+
+def thinned(view: TrialView, max_steps: int) -> TrialView:
+    """The view with at most ``max_steps`` evenly spaced observations (the first and the last kept).
+
+    Every per-step field is taken at the kept steps, so the tracks, errors
+    and posterior stay aligned; the view records which observations it shows.
+    """
+    if max_steps < 1:
+        raise DataError(f"max_steps {max_steps}: expected at least 1 step")
+    n = view.n_steps
+    if n <= max_steps:
+        return view
+    keep = np.unique(np.round(np.linspace(0, n - 1, max_steps)).astype(np.int64))
+    changes: dict[str, Any] = {name: None if getattr(view, name) is None else np.asarray(getattr(view, name))[keep]
+                               for name in _PER_STEP}
+    for name in ("posterior_latlon", "posterior_weight"):
+        value = getattr(view, name)
+        changes[name] = None if value is None else [value[int(i)] for i in keep]
+    shown = keep if view.observation_index is None else np.asarray(view.observation_index)[keep]
+    return dataclasses.replace(view, **changes, observation_index=shown,
+                               n_observations=view.n_observations or n)
 
 # ------------------------------------------------------------------------- encoding
 def _quantise(latlon: np.ndarray, origin: np.ndarray) -> list[int | None]:
@@ -219,6 +254,9 @@ def page_data(view: TrialView, basemap: Basemap | None, max_posterior: int = 300
         "map_bits": _bits(view.map_bits),
         "posterior": posterior,
         "posterior_mass": mass,
+        "observations": None if view.observation_index is None else
+        [int(i) + 1 for i in np.asarray(view.observation_index)],
+        "n_observations": view.n_observations or view.n_steps,
     }
 
 
@@ -231,8 +269,9 @@ def render_trial_html(view: TrialView, basemap: Basemap | None = None, **options
 
 
 def write_trial_html(target: str | os.PathLike[str], view: TrialView, basemap: Basemap | None = None,
-                     max_posterior: int = 300, crop_margin_m: float = 150.0, simplify_m: float = 1.0) -> None:
-    """Write the viewer page of one route, atomically.
+                     max_posterior: int = 300, crop_margin_m: float = 150.0, simplify_m: float = 1.0,
+                     max_steps: int | None = None) -> int:
+    """Write the viewer page of one route, atomically; returns its size in bytes.
 
     Parameters
     ----------
@@ -249,13 +288,18 @@ def write_trial_html(target: str | os.PathLike[str], view: TrialView, basemap: B
         Map features farther than this from every shown point are left out.
     simplify_m
         Road and building outlines are simplified to this tolerance (0: not at all).
+    max_steps
+        Show at most this many evenly spaced observations (:func:`thinned`); None: every one.
 
     Raises
     ------
     DataError
         On a misshaped view (naming the field) or bad options.
     """
+    if max_steps is not None:
+        view = thinned(view, max_steps)
     page = render_trial_html(view, basemap, max_posterior=max_posterior, crop_margin_m=crop_margin_m,
                              simplify_m=simplify_m)
     with atomic_open(target) as fh:
         fh.write(page)
+    return len(page.encode("utf-8"))

@@ -71,20 +71,23 @@ def track_features(runs: Sequence[TrialRun], sequences: Sequence[TrialSequence |
 def write_route_outputs(html: str | os.PathLike[str] | None, run: TrialRun, sequence: TrialSequence | None,
                         graph: LocationGraph, basemap: Basemap | None, title: str,
                         info: Mapping[str, Any] | None = None, observed_bits: np.ndarray | None = None,
-                        time_s: np.ndarray | None = None) -> None:
-    """Write the viewer page of one route (when ``html`` is given)."""
+                        time_s: np.ndarray | None = None, max_steps: int | None = None) -> int | None:
+    """Write the viewer page of one route (when ``html`` is given), at most ``max_steps`` observations shown;
+    returns the page's size in bytes."""
     from evaluation.dense.viewer import write_trial_html
 
     if html is None:
-        return
+        return None
     view = trial_view(run, sequence, graph, title, info, observed_bits, time_s)
-    write_trial_html(html, view, basemap if basemap is not None else Basemap.from_graph(graph))
+    return write_trial_html(html, view, basemap if basemap is not None else Basemap.from_graph(graph),
+                            max_steps=max_steps)
 
 
 def write_trial_views(graph: LocationGraph, runs: Sequence[TrialRun], sequences: Sequence[TrialSequence],
                       payload: Mapping[str, Any], route: int, geojson: str | os.PathLike[str] | None = None,
-                      html: str | os.PathLike[str] | None = None) -> None:
-    """A trial's GeoJSON (every route's tracks, the posterior of ``route`` at 8 steps) and viewer page of ``route``."""
+                      html: str | os.PathLike[str] | None = None, html_max_steps: int | None = None) -> int | None:
+    """A trial's GeoJSON (every route's tracks, the posterior of ``route`` at 8 steps) and viewer page of ``route``
+    (at most ``html_max_steps`` observations shown); returns the page's size in bytes (None: no page)."""
     from maps.geojson import write_geojson
 
     if geojson:
@@ -93,6 +96,8 @@ def write_trial_views(graph: LocationGraph, runs: Sequence[TrialRun], sequences:
     if html:
         info = {"method": payload["method"], "observations": payload["observations"],
                 "calibration": payload["calibration"], "map": f"{graph.n_states} states"}
-        write_route_outputs(html, runs[route], sequences[route], graph, Basemap.from_graph(graph),
-                            f"{payload['dataset']} · route {sequences[route].name or route}", info,
-                            observed_bits=np.asarray(sequences[route].observations[0]))
+        return write_route_outputs(html, runs[route], sequences[route], graph, Basemap.from_graph(graph),
+                                   f"{payload['dataset']} · route {sequences[route].name or route}", info,
+                                   observed_bits=np.asarray(sequences[route].observations[0]),
+                                   max_steps=html_max_steps)
+    return None

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import text
 from evaluation.experiments.runner import (
     Condition,
     add_common_arguments,
@@ -27,7 +28,7 @@ HELP = "Fig. 5.15: % localised vs route length for classifier accuracies α = 0.
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common_arguments(p, alpha=False)
-    p.add_argument("--alphas", default="0.5,0.6,0.7,0.8,0.9,1.0", help="comma-separated accuracies")
+    p.add_argument("--alphas", type=text, default="0.5,0.6,0.7,0.8,0.9,1.0", help="comma-separated accuracies")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

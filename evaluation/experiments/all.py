@@ -21,6 +21,7 @@ from evaluation.arguments import (
     positive_float,
     positive_int,
     seed,
+    text,
 )
 from evaluation.experiments.runner import check_alpha
 from evaluation.outputs import declare_cache
@@ -46,17 +47,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--osm-dir", type=existing_dir, required=True,
                    help="folder with the OSM extracts (e.g. ../shared/data/osm)")
     p.add_argument("--out", type=output_dir, required=True, help="output folder (city maps are cached in OUT/maps)")
-    p.add_argument("--cities", default=",".join(CITIES), help=f"comma-separated, from {','.join(CITIES)}")
-    p.add_argument("--experiments", default="accuracy-sweep,features,turns,routes,hotspots,compare",
+    p.add_argument("--cities", type=text, default=",".join(CITIES), help=f"comma-separated, from {','.join(CITIES)}")
+    p.add_argument("--experiments", type=text, default="accuracy-sweep,features,turns,routes,hotspots,compare",
                    help="which experiments to run")
     p.add_argument("--spacing", type=positive_float, default=10.0, help="metres between map locations (default 10)")
     p.add_argument("--alpha", type=classifier_accuracy, default=0.75)
     p.add_argument("--routes", type=positive_int, default=200)
     p.add_argument("--length", type=int_in(2), default=40)
-    p.add_argument("--route-counts", default="100,200,300,400,500", help="test-route counts of the routes experiment")
+    p.add_argument("--route-counts", type=text, default="100,200,300,400,500", help="test-route counts of the routes experiment")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1))
-    p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address")
+    p.add_argument("--scheduler", type=text, default=None, help="dask.distributed scheduler address")
 
 
 def build_city_map(osm_dir: Path, city: str, out: Path, spacing: float) -> Path:

@@ -12,6 +12,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import text
 from evaluation.experiments.runner import (
     Condition,
     add_common_arguments,
@@ -34,7 +35,7 @@ METHODS = ("hamming", "thesis", "viterbi", "bayes", "particle")
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common_arguments(p, methods=None)
-    p.add_argument("--methods", default=None, help=f"comma-separated (default: those of {','.join(METHODS)} available)")
+    p.add_argument("--methods", type=text, default=None, help=f"comma-separated (default: those of {','.join(METHODS)} available)")
     p.set_defaults(workers=1)
 
 

@@ -20,10 +20,12 @@ from evaluation.arguments import (
     classifier_accuracy,
     existing_file,
     int_in,
+    model_spec,
     non_negative_float,
     output_dir,
     positive_int,
     seed,
+    text,
     turn_threshold,
 )
 from evaluation.experiments.runner import check_alpha, write_result
@@ -45,18 +47,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha", type=classifier_accuracy, default=0.75, help="simulated per-bit accuracy α")
     p.add_argument("--turns", default="lr", choices=TURN_MODES)
     p.add_argument("--turn-threshold", type=turn_threshold, default=60.0)
-    p.add_argument("--methods", default="bayes,particle")
+    p.add_argument("--methods", type=text, default="bayes,particle")
     p.add_argument("--routes", type=positive_int, default=100)
     p.add_argument("--length", type=int_in(2), default=40, help="observations per route")
-    p.add_argument("--step", default="8,16", help="metres between observations: min,max")
+    p.add_argument("--step", type=text, default="8,16", help="metres between observations: min,max")
     p.add_argument("--odometry-noise", type=non_negative_float, default=0.1)
     p.add_argument("--particles", type=positive_int, default=10_000)
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--workers", type=positive_int, default=1)
-    p.add_argument("--scheduler", default=None)
-    p.add_argument("--sensor", action="append", default=[], metavar="SPEC",
+    p.add_argument("--scheduler", type=text, default=None)
+    p.add_argument("--sensor", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="add a simulated observation model (registered name or module:Class[:json]), repeatable")
-    p.add_argument("--between-sensor", action="append", default=[], metavar="SPEC",
+    p.add_argument("--between-sensor", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="add a simulated transition model (registered name or module:Class[:json]), repeatable")
 
 

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import text
 from evaluation.experiments.runner import (
     ALL_BITS,
     Condition,
@@ -43,7 +44,7 @@ FEATURE_SETS: dict[str, tuple[bool, ...]] = {
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common_arguments(p, alpha=False, many_maps=True)
-    p.add_argument("--alphas", default="1.0,0.8,0.6", help="comma-separated accuracies (default 1.0,0.8,0.6)")
+    p.add_argument("--alphas", type=text, default="1.0,0.8,0.6", help="comma-separated accuracies (default 1.0,0.8,0.6)")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import non_negative_int, positive_float
+from evaluation.arguments import non_negative_int, positive_float, text
 from evaluation.experiments.runner import (
     Condition,
     add_common_arguments,
@@ -44,7 +44,7 @@ SNAPSHOTS = (2, 24, 48)
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common_arguments(p, methods=None, routes=20, length=50, options=False)
     p.set_defaults(workers=1)
-    p.add_argument("--snapshots", default=",".join(map(str, SNAPSHOTS)), help="route lengths to image")
+    p.add_argument("--snapshots", type=text, default=",".join(map(str, SNAPSHOTS)), help="route lengths to image")
     p.add_argument("--route-index", type=non_negative_int, default=0, help="which route to image")
     p.add_argument("--gif-fps", type=positive_float, default=4.0)
 

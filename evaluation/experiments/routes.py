@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import text
 from evaluation.experiments.runner import (
     Condition,
     add_common_arguments,
@@ -26,7 +27,7 @@ HELP = "Fig. 6.11: % localised vs route length with 100, 200, … 500 test route
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_common_arguments(p)
-    p.add_argument("--counts", default="100,200,300,400,500", help="comma-separated numbers of test routes")
+    p.add_argument("--counts", type=text, default="100,200,300,400,500", help="comma-separated numbers of test routes")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:

@@ -23,7 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import classifier_accuracy, existing_file, int_in, output_dir, positive_int, seed
+from evaluation.arguments import (
+    classifier_accuracy,
+    existing_file,
+    int_in,
+    model_spec,
+    output_dir,
+    positive_int,
+    seed,
+    text,
+)
 from evaluation.parallel import Runner
 from evaluation.routes.evaluate import simulated_task_on_graph
 from evaluation.routes.methods import EvaluationTask, get_method, parse_method_options
@@ -207,19 +216,19 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
     if turns is not None:
         p.add_argument("--turns", default=turns, choices=TURN_MODES, help=f"turn observations (default {turns})")
     if methods is not None:
-        p.add_argument("--methods", default=methods, help=f"comma-separated methods (default {methods})")
+        p.add_argument("--methods", type=text, default=methods, help=f"comma-separated methods (default {methods})")
     p.add_argument("--routes", type=positive_int, default=routes, help=f"virtual users (default {routes})")
     p.add_argument("--length", type=int_in(2), default=length, help=f"route length M (default {length})")
     p.add_argument("--seed", type=seed, default=0)
     p.add_argument("--workers", type=positive_int, default=min(2, os.cpu_count() or 1), help="local processes")
-    p.add_argument("--scheduler", default=None, help="dask.distributed scheduler address (runs the jobs there)")
+    p.add_argument("--scheduler", type=text, default=None, help="dask.distributed scheduler address (runs the jobs there)")
     if options:
-        p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+        p.add_argument("--option", action="append", type=text, default=[], metavar="KEY=VALUE",
                        help="method option, repeatable (e.g. index=scan for thesis, particles=5000)")
-    p.add_argument("--observations", action="append", default=None, metavar="SPEC",
+    p.add_argument("--observations", action="append", type=model_spec, default=None, metavar="SPEC",
                    help="observation model of the virtual users (default bsd: BSD bits at accuracy α); a registered "
                         "name or module:Class[:json-kwargs], repeatable")
-    p.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+    p.add_argument("--transitions", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="transition model of the virtual users besides the turns (e.g. heading-change), repeatable")
 
 

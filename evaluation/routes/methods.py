@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import not_a_path
 from mapfilter.route_search import EmbeddingRouteMatcher, HammingRouteMatcher
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -159,6 +160,7 @@ def available_methods() -> list[str]:
     return sorted(METHODS)
 
 
+@not_a_path
 def method_name(text: str) -> str:
     """Argparse type of ``--method``: a registered method."""
     import argparse
@@ -168,6 +170,7 @@ def method_name(text: str) -> str:
     return text
 
 
+@not_a_path
 def method_names(text: str) -> str:
     """Argparse type of ``--methods``: comma-separated registered methods (the text is returned as given)."""
     import argparse

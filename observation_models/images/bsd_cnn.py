@@ -263,8 +263,9 @@ def load_bsd_model(path: str | os.PathLike[str], device: str | torch.device | No
         raise DataError(f"{path}: BSD model file not found")
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:
-        raise DataError(f"{path}: not a readable BSD model checkpoint ({exc})") from exc
+    except Exception as exc:  # noqa: BLE001 - torch's text advises weights_only=False (running code from the file)
+        raise DataError(f"{path}: not a model written by mapfilter train-bsd (not a readable checkpoint: "
+                        f"{type(exc).__name__})") from exc
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:
         raise DataError(f"{path}: not a mapfilter BSD checkpoint (expected format {CHECKPOINT_FORMAT})")
     cfg = dict(ckpt["backbone"])
