@@ -172,6 +172,10 @@ def check_output(path: str | os.PathLike[str], option: str, kind: str = "file") 
         if p.is_dir():
             raise DataError(f"{option} {p}: is a folder; expected a file name")
         if p.exists() and not p.is_file():
+            if kind == "stream" and (p.is_fifo() or p.is_char_device()):  # a live stream may go into a pipe
+                if not os.access(p, os.W_OK):
+                    raise DataError(f"{option} {p}: cannot write to it (permission denied)")
+                return p
             raise DataError(f"{option} {p}: is not a regular file (a device or a pipe); expected a file name")
         if p.is_file() and not os.access(p, os.W_OK):
             raise DataError(f"{option} {p}: the file is read-only")

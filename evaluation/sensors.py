@@ -72,7 +72,11 @@ def _split(spec: str, names: dict[str, str]) -> tuple[str, str, dict[str, Any]]:
         try:
             kwargs = json.loads(kw_text)
         except json.JSONDecodeError as exc:
-            raise DataError(f"model {spec!r}: keyword arguments {kw_text!r} are not valid JSON ({exc.msg})") from exc
+            raise DataError(f"model {spec[:80]!r}: keyword arguments {kw_text[:60]!r} are not valid JSON "
+                            f"({exc.msg})") from exc
+        except (RecursionError, ValueError) as exc:  # nested too deeply, an integer of more than 4300 digits
+            raise DataError(f"model {spec[:80]!r}: keyword arguments are not JSON this parser can read "
+                            f"({type(exc).__name__})") from None
         if not isinstance(kwargs, dict):
             raise DataError(f"model {spec!r}: keyword arguments must be a JSON object, got {kw_text!r}")
     return module, cls_name, kwargs

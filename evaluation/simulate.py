@@ -73,10 +73,20 @@ def route_moves(graph: LocationGraph, routes: np.ndarray) -> Moves:
     return Moves(graph, src, dst, length)
 
 
+def _simulated(model: Any, method: str, *args: Any) -> Any:
+    """``model.<method>(*args)``; whatever a (user's) model raises is one line naming it, not mapfilter's bug."""
+    try:
+        return getattr(model, method)(*args)
+    except DataError as exc:
+        raise DataError(f"{type(model).__name__}.{method}: {exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - a plug-in's simulate may raise anything
+        raise DataError(f"{type(model).__name__}.{method} raised {type(exc).__name__}: {exc}") from exc
+
+
 def simulate_observations(models: Sequence[Any], graph: LocationGraph, states: np.ndarray,
                           rng: np.random.Generator) -> list[Any]:
     """One batch (R, L, ...) per observation model: what each observes at the true states (R, L)."""
-    return [m.simulate_many(states, graph, rng) for m in models]
+    return [_simulated(m, "simulate_many", states, graph, rng) for m in models]
 
 
 def simulate_between(models: Sequence[Any], moves: Moves, shape: tuple[int, int], rng: np.random.Generator
@@ -84,7 +94,7 @@ def simulate_between(models: Sequence[Any], moves: Moves, shape: tuple[int, int]
     """One batch (R, L-1, ...) per transition model: what each measures along the true moves (R·(L-1),)."""
     out = []
     for m in models:
-        values = np.asarray(m.simulate(moves, rng))
+        values = np.asarray(_simulated(m, "simulate", moves, rng))
         if values.shape[:1] != (len(moves),):
             raise DataError(f"{type(m).__name__}.simulate: expected one measurement per move ({len(moves)}), "
                             f"got shape {values.shape}")

@@ -93,6 +93,8 @@ def refusal(what: str, k: int, n: int, model: Any, method: str, value: Any, exc:
     if isinstance(exc, DataError):
         return DataError(f"{where} ({model_name(model)}): {exc}")
     detail = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    if method in ("table", "move_codes"):  # built once from the map, not from a value the user gave
+        return DataError(f"{where} ({model_name(model)}): {model_name(model)}.{method} raised {detail}")
     return DataError(f"{where} ({model_name(model)}): {model_name(model)}.{method} refused {_shown(value)} ({detail})")
 
 
@@ -174,8 +176,8 @@ class ObservationSetup:
         self.models = check_models(models, ObservationModel, "observations")
         n = graph.n_states
         self.tables: list[np.ndarray | None] = []
-        for m in self.models:
-            t = m.table(graph)
+        for k, m in enumerate(self.models):
+            t = call_model("observation", k, len(self.models), m, "table", graph)
             if t is not None:
                 t = checked(t, (n, np.shape(t)[1] if np.ndim(t) == 2 else -1), m, "table")
             self.tables.append(t)
@@ -278,8 +280,8 @@ class TransitionSetup:
         n_t = chain.n_transitions
         self.n_codes: list[int] = []
         codes: list[np.ndarray | None] = []
-        for m in self.models:
-            c = m.move_codes(chain.moves)
+        for k, m in enumerate(self.models):
+            c = call_model("between", k, len(self.models), m, "move_codes", chain.moves)
             if c is not None:
                 c = np.asarray(c)
                 if c.shape != (n_t,) or c.dtype.kind not in "iu" or (n_t and c.min() < 0):

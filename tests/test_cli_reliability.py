@@ -417,3 +417,15 @@ def test_ctrl_c_during_an_experiment_on_worker_processes(fx: dict[str, Path], tm
     code, err = interrupt_when_busy(["experiment", "accuracy-sweep", "--map", str(fx["city"]), "--routes", "400",
                                      "--workers", "2", "--out", str(tmp_path / "o")], tmp_path, marker="job/s")
     _assert_interrupted(code, err, "experiment accuracy-sweep", tmp_path)
+
+
+def test_messages_suggest_no_unsafe_fix(fx: dict[str, Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 21: a text file given as a map, a damaged BSD model: say what the file is not, never "allow_pickle=" or
+    torch's "weights_only=False" (both would run code from the file)."""
+    assert main(["evaluate", "--map", str(fx["cross"]), "--json", str(tmp_path / "r.json")]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "not a map written by mapfilter build-map" in line and "pickle" not in line
+    assert main(["predict-bsd", "--model", str(fx["model"]), "--images", str(fx["images"]),
+                 "--out", str(tmp_path / "b.csv")]) == 2
+    line = one_line(capsys.readouterr().err)
+    assert "not a model written by mapfilter train-bsd" in line and "weights_only" not in line and len(line) < 300

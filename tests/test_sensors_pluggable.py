@@ -262,3 +262,10 @@ def test_a_model_raising_on_a_value_is_named_and_the_filter_is_unchanged(city):
         filt.step(-1)
     assert filt.t == ref.t == 1
     np.testing.assert_array_equal(filt.step(2.0).probabilities, ref.step(2.0).probabilities)
+
+
+def test_a_bad_value_is_named_at_a_plain_index(city):
+    """Issue 21: model errors said ``index (np.int64(3),)``; now ``index 3``."""
+    with pytest.raises(DataError) as info:
+        HistogramFilter(city, ReturnsNaN()).step(0)
+    assert "returned NaN at index 3" in str(info.value) and "np.int64" not in str(info.value)

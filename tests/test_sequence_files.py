@@ -223,3 +223,25 @@ def test_streetlearn_routes_convert(tmp_path: Path) -> None:
     with pytest.raises(DataError, match="bsd:<net>"):
         streetlearn_to_sequences(area, "es:s1", tmp_path / "bad")
     assert not (tmp_path / "bad").exists()
+
+
+def test_jsonl_first_row_may_leave_out_the_distance(tmp_path: Path) -> None:
+    """Issue 21 case 11: the docs say the first row's distance_m may be missing; so it may in JSON Lines too."""
+    rows = ['{"time": 0, "bits": "1001"}', '{"time": 1, "bits": "0110", "distance_m": 4.5}',
+            '{"time": 2, "bits": "0000", "distance_m": 5}']
+    seq = read_sequence(_write(tmp_path, "\n".join(rows) + "\n", "w.jsonl"))
+    assert seq.distance_m.tolist() == [0.0, 4.5, 5.0]
+    with pytest.raises(DataError, match=r"row 3, column 'distance_m': missing \(the first row has it\)"):
+        read_sequence(_write(tmp_path, "\n".join([rows[0], rows[1], '{"time": 2, "bits": "0000"}']), "w.jsonl"))
+    with pytest.raises(DataError, match=r"row 3, column 'distance_m': not in the first row"):
+        read_sequence(_write(tmp_path, "\n".join([rows[0], '{"time": 1, "bits": "0110"}', rows[2]]), "w.jsonl"))
+
+
+@pytest.mark.parametrize("line, message", [
+    ('{"time": 5.7, "bits": ' + "[" * 100_000 + "}", "row 2: not a JSON object this reader can read: nested too deep"),
+    ('{"time": 1' + "0" * 5000 + ', "bits": "0000"}', "row 2: not a JSON object this reader can read"),
+])
+def test_jsonl_rows_too_deep_or_too_long_to_read_are_row_errors(tmp_path: Path, line: str, message: str) -> None:
+    """Issue 21 case 5: a row of 100,000 nested brackets is bad input naming the file and the row, not a bug."""
+    with pytest.raises(DataError, match=message):
+        read_sequence(_write(tmp_path, '{"time": 0, "bits": "1001"}\n' + line + "\n", "w.jsonl"))

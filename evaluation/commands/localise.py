@@ -93,7 +93,8 @@ class _LazyLines:
 
     def close(self) -> None:
         if self._fh is not None:
-            self._fh.close()
+            with contextlib.suppress(BrokenPipeError):  # a pipe whose reader went away: nothing left to say
+                self._fh.close()
 
 
 def _quiet_stdout() -> None:

@@ -159,6 +159,8 @@ class TrialDesign:
             raise DataError(f"--design {path}: cannot be read ({exc})") from exc
         except json.JSONDecodeError as exc:
             raise DataError(f"--design {path}: not JSON ({exc.msg} at line {exc.lineno})") from exc
+        except (RecursionError, ValueError) as exc:  # nested too deeply, an integer of more than 4300 digits
+            raise DataError(f"--design {path}: not JSON this parser can read ({type(exc).__name__})") from None
         if not isinstance(content, dict):
             raise DataError(f"--design {path}: expected a JSON object (a trial's JSON or its design block)")
         block = content.get("design", content)

@@ -157,18 +157,22 @@ def check_steps(recs: Sequence[RecordedSequence], sequences: Sequence[TrialSeque
             raise DataError(f"{where}: row {k + 2}, column {column!r}: a step of {steps[k]:g} m {why}")
 
 
-def check_fixes_inside(recs: Sequence[RecordedSequence], dense: DenseMap,
-                       bbox: tuple[float, float, float, float] | None) -> dict[str, int]:
+def check_fixes_inside(recs: Sequence[RecordedSequence], dense: DenseMap, margin_m: float = 150.0) -> dict[str, int]:
     """{route: GPS fixes outside the map's extent}; a file with most of its fixes outside is refused.
 
-    A fix outside the extract (or the ``bbox`` the map was cut to) cannot be
-    on the map: scoring against it gives errors of the distance to the
-    extract, not of the filter.
+    The extent is the box of the map's states widened by ``margin_m``: a fix
+    beyond it cannot be on the map (the extract, or the ``--bbox`` the map was
+    cut to, ends before it), and scoring against it measures the distance to
+    the extract, not the filter.
     """
-    w, s, e, n = dense.extent
-    if bbox is not None:
-        w, s, e, n = max(w, bbox[0]), max(s, bbox[1]), min(e, bbox[2]), min(n, bbox[3])
-    box = (w, s, e, n)
+    from maps.geodesy import margin_degrees
+
+    ll = dense.graph.latlon
+    if ll is None or not len(ll):
+        return {}
+    dlat, dlon = margin_degrees(margin_m, float(np.mean(ll[:, 0])))
+    box = (float(ll[:, 1].min() - dlon), float(ll[:, 0].min() - dlat), float(ll[:, 1].max() + dlon),
+           float(ll[:, 0].max() + dlat))
     outside: dict[str, int] = {}
     for rec in recs:
         if rec.truth_latlon is None:
@@ -227,7 +231,7 @@ class RecordedTrial:
         calibration = (None if calibrate_on is None
                        else calibration_area(calibrate_on[0], calibrate_on[1], setup, design.map, cache, progress))
         dense = map_around(recorded_extent(recs), self.osm, design.map, setup.bbox, cache, progress)
-        outside = check_fixes_inside(recs, dense, setup.bbox)
+        outside = check_fixes_inside(recs, dense)
         said += [f"{name}: {count} GPS fixes outside the map's extent (scored as they are)"
                  for name, count in outside.items()]
         other = [Compass(setup.compass_deg)] if setup.compass_deg else []
