@@ -48,6 +48,14 @@ def shown(value: Any, limit: int = 40) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def _as_float(value: Any) -> float:
+    """``float(value)``, NaN for an integer too large for a float (10**400)."""
+    try:
+        return float(value)
+    except OverflowError:
+        return math.nan
+
+
 def real(value: Any, where: str, expected: str = "a finite number",
          ok: Callable[[float], bool] | None = None) -> float:
     """``value`` as a float: a finite real number (see :func:`is_real`) that passes ``ok``.
@@ -57,9 +65,10 @@ def real(value: Any, where: str, expected: str = "a finite number",
     DataError
         ``{where}: expected {expected}, got {value!r}``.
     """
-    if not is_real(value) or not math.isfinite(float(value)) or (ok is not None and not ok(float(value))):
+    v = _as_float(value) if is_real(value) else math.nan
+    if not math.isfinite(v) or (ok is not None and not ok(v)):
         raise DataError(f"{where}: expected {expected}, got {shown(value)}")
-    return float(value)
+    return v
 
 
 def probability(value: Any, where: str) -> float:
@@ -69,7 +78,7 @@ def probability(value: Any, where: str) -> float:
 
 def bit(value: Any, where: str) -> int:
     """One bit: the integer 0 or 1 (also 0.0 / 1.0; not ``true`` / ``false``, not text)."""
-    if not is_real(value) or float(value) not in (0.0, 1.0):
+    if not is_real(value) or _as_float(value) not in (0.0, 1.0):
         raise DataError(f"{where}: expected a bit 0 or 1, got {shown(value)}")
     return int(value)
 

@@ -29,6 +29,7 @@ import sys
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -54,7 +55,7 @@ def code_blocks() -> list[Block]:
     out = []
     for path in DOCS:
         text = path.read_text()
-        for m in re.finditer(r"^```(\w*)\n(.*?)^```", text, re.S | re.M):
+        for m in re.finditer(r"^```(\w*)\n(.*?)^```", text, re.DOTALL | re.MULTILINE):
             out.append(Block(path, text[: m.start()].count("\n") + 1, m.group(1), m.group(2)))
     return out
 
@@ -145,11 +146,11 @@ def test_the_compass_shown_in_full_is_the_shipped_one() -> None:
 
 @pytest.mark.parametrize("block", PYTHON_BLOCKS, ids=[b.where for b in PYTHON_BLOCKS])
 def test_python_examples_import_what_exists(block: Block) -> None:
-    for module, names in re.findall(r"^from ([\w.]+) import ([\w, ]+)$", block.text, re.M):
+    for module, names in re.findall(r"^from ([\w.]+) import ([\w, ]+)$", block.text, re.MULTILINE):
         mod = importlib.import_module(module)
         for name in (n.strip() for n in names.split(",")):
             assert hasattr(mod, name), f"{block.where}: {module} has no {name}"
-    for modules in re.findall(r"^import ([\w., ]+?)(?: as \w+)?$", block.text, re.M):
+    for modules in re.findall(r"^import ([\w., ]+?)(?: as \w+)?$", block.text, re.MULTILINE):
         for module in (m.strip().split(" as ")[0] for m in modules.split(",")):
             if module == "osmnx":
                 pytest.importorskip("osmnx")
@@ -157,7 +158,7 @@ def test_python_examples_import_what_exists(block: Block) -> None:
 
 
 # ----------------------------------------------------------------------------- command lines
-def _parser_for(argv: list[str]):  # noqa: ANN202 - an argparse parser
+def _parser_for(argv: list[str]) -> Any:
     """The parser of the (sub-)command a ``mapfilter`` line runs."""
     import argparse
 

@@ -78,7 +78,7 @@ def _feed(live: LiveLocaliser, line: bytes | str) -> dict[str, Any] | None:
 
 
 JSON = st.recursive(st.none() | st.booleans() | st.floats(allow_nan=True, allow_infinity=True)
-                    | st.integers(-10**20, 10**20) | st.text(max_size=6),
+                    | st.integers(-10**20, 10**20) | st.just(10**400) | st.text(max_size=6),
                     lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=8), inner, max_size=3),
                     max_leaves=12)
 KEYS = st.sampled_from(["time", "observation", "between", "extra", "Time"])

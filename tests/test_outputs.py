@@ -206,16 +206,15 @@ def test_inputs_are_compared_through_links(tmp_path: Path) -> None:
     (tmp_path / "soft.npz").symlink_to(tmp_path / "map.npz")
     os.link(tmp_path / "map.npz", tmp_path / "hard.npz")
     for other in ("soft.npz", "hard.npz"):
-        with pytest.raises(DataError, match=r"would overwrite the input --map .*through a link"):
-            with OutputPlan() as plan:
-                plan.input(tmp_path / "map.npz", "--map")
-                plan.file(tmp_path / other, "--json")
+        with pytest.raises(DataError, match=r"would overwrite the input --map .*through a link"), \
+                OutputPlan() as plan:
+            plan.input(tmp_path / "map.npz", "--map")
+            plan.file(tmp_path / other, "--json")
     (tmp_path / "area").mkdir()
     (tmp_path / "area" / "coords.csv").write_text("1,2")
-    with pytest.raises(DataError, match="would overwrite a file of the input --dataset"):
-        with OutputPlan() as plan:
-            plan.input(tmp_path / "area", "--dataset")
-            plan.file(tmp_path / "area" / "coords.csv", "--json")
+    with pytest.raises(DataError, match="would overwrite a file of the input --dataset"), OutputPlan() as plan:
+        plan.input(tmp_path / "area", "--dataset")
+        plan.file(tmp_path / "area" / "coords.csv", "--json")
     with OutputPlan() as plan:  # a new file in an input folder is fine
         plan.input(tmp_path / "area", "--dataset")
         plan.file(tmp_path / "area" / "report.json", "--json")
@@ -227,12 +226,11 @@ def test_a_staged_write_onto_an_input_is_refused(tmp_path: Path) -> None:
     """A file an output folder writes (a derived output nobody named) may not land on an input either."""
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / "city.npz").write_text("the user's map")
-    with pytest.raises(DataError, match="would overwrite the input --map"):
-        with OutputPlan() as plan:
-            plan.input(tmp_path / "out" / "city.npz", "--map")
-            plan.folder(tmp_path / "out", "--out")
-            write_json(tmp_path / "out" / "fine.json", {})
-            write_json(tmp_path / "out" / "city.npz", {})
+    with pytest.raises(DataError, match="would overwrite the input --map"), OutputPlan() as plan:
+        plan.input(tmp_path / "out" / "city.npz", "--map")
+        plan.folder(tmp_path / "out", "--out")
+        write_json(tmp_path / "out" / "fine.json", {})
+        write_json(tmp_path / "out" / "city.npz", {})
     assert (tmp_path / "out" / "city.npz").read_text() == "the user's map"
     assert not (tmp_path / "out" / "fine.json").exists()  # the failure discarded the staged outputs too
 

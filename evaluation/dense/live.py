@@ -96,9 +96,13 @@ def parse_line(text: bytes | str, n_observation_models: int, n_transition_models
         raise DataError("missing 'observation'")
     t = obj.get("time")
     if t is not None:
-        if isinstance(t, bool) or not isinstance(t, (int, float)) or not math.isfinite(t):
+        try:
+            seconds = float(t) if isinstance(t, (int, float)) and not isinstance(t, bool) else math.nan
+        except OverflowError:  # an integer too large for a float
+            seconds = math.nan
+        if not math.isfinite(seconds):
             raise DataError(f"'time': expected a finite number of seconds, got {_short(t)}")
-        t = float(t)
+        t = seconds
     obs = _per_model(obj["observation"], n_observation_models, "observation")
     between = _per_model(obj.get("between"), n_transition_models, "between") if n_transition_models else None
     return t, obs, between
