@@ -264,11 +264,21 @@ def substituted(argv: list[str], inputs: dict[str, Path]) -> list[str] | None:
     return out
 
 
+def _script_options(module: str) -> set[str]:
+    """The options a ``python -m`` script declares (read from its source: its parser is built inside ``main``)."""
+    import inspect
+
+    return set(re.findall(r"add_argument\(\s*\"(--[\w-]+)\"", inspect.getsource(importlib.import_module(module))))
+
+
 def limited(argv: list[str]) -> list[str]:
     """``--routes 2`` (and other size limits) where the command takes them: the same command, a smaller run."""
-    parser = _parser_for(argv[1:])
-    known = {s for a in parser._actions for s in a.option_strings}
-    limits = {"--routes": "2", "--counts": "2,3", "--particles": "300"}
+    if argv[0] == "python":
+        known = _script_options(argv[2])
+    else:
+        parser = _parser_for(argv[1:])
+        known = {s for a in parser._actions for s in a.option_strings}
+    limits = {"--routes": "2", "--counts": "2,3", "--route-counts": "2,3", "--particles": "300", "--repeat": "1"}
     if "--sequence" in argv:
         limits.pop("--routes")  # a recording is as long as it is
     out = list(argv)
@@ -283,7 +293,7 @@ def limited(argv: list[str]) -> list[str]:
 
 
 RUNNABLE = [(b, line) for b, line in MAPFILTER_LINES if not is_template(line)]
-HEAVY = ("experiment all", "train-bsd", "predict-bsd", "ldd-eval")
+HEAVY = ("experiment all", "train-bsd", "predict-bsd", "ldd-eval")  # run by the slow tests below
 
 
 def _run_block_lines(block: Block, inputs: dict[str, Path], tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
@@ -328,10 +338,13 @@ def test_the_commands_run_on_small_inputs(block: Block, inputs: dict[str, Path],
 
 # ----------------------------------------------------------------------------- the slow ones
 @pytest.mark.slow
-def test_training_and_prediction_commands_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """``train-bsd`` / ``predict-bsd`` as the README shows them, on generated views (the default backbone)."""
+def test_the_image_commands_run(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``train-bsd``, ``predict-bsd`` and ``ldd-eval`` as the README shows them, with the default backbone, on
+    generated views and image pairs (the VPR set's 111 pairs with seven methods take most of an hour on 2 cores;
+    tests/test_images_ldd.py runs LDD on a subset of the real images)."""
     import cv2
     from test_images_bsd import view, write_folders
+    from test_images_ldd import _write_pairs
 
     block = next(b for b in COMMAND_BLOCKS if "train-bsd" in b.text)
     monkeypatch.chdir(tmp_path)
@@ -343,18 +356,18 @@ def test_training_and_prediction_commands_run(tmp_path: Path, monkeypatch: pytes
             cv2.imwrite(str(tmp_path / "views" / f"{loc}_{v}.jpg"), view(kind, bool(rng.integers(2)), rng))
     from evaluation.cli import main
 
+    _write_pairs(tmp_path / "pairs", 4)
     for line in command_lines(block):
-        if "ldd-eval" in line:
-            continue
-        argv = words(without_optional(line))
+        argv = [str(tmp_path / "pairs") if w.startswith("../shared/data/vpr/") else w
+                for w in words(without_optional(line))]
         if "train-bsd" in argv:
             argv += ["--epochs", "1"]
         assert main(argv[1:]) == 0, line
-    assert (tmp_path / "bits.csv").is_file()
+    assert (tmp_path / "bits.csv").is_file() and (tmp_path / "out" / "corridor.json").is_file()
 
 
 REAL = [ln for _, ln in LINES if not is_template(ln) and not ln.startswith(("pip ", "python -m pytest", "python -c "))
-        and ("../shared" in ln or ln.startswith("python -m "))]
+        and ("../shared" in ln or ln.startswith("python -m ")) and "../shared/data/vpr/" not in ln]
 
 
 @pytest.mark.slow
@@ -369,6 +382,7 @@ def test_commands_on_the_real_data(line: str, tmp_path: Path, monkeypatch: pytes
 
         assert main(limited(argv)[1:]) == 0, line
         return
+    argv = limited(argv)
     module = importlib.import_module(argv[2])
     assert module.main(argv[3:]) == 0, line
 

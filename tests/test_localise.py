@@ -219,3 +219,18 @@ def test_the_viewer_page_can_be_thinned(dense_map_and_stream, tmp_path):
     data = json.loads(page.split('<script id="trial-data" type="application/json">')[1].split("</script>")[0])
     assert data["n"] == 5 and data["n_observations"] == 30
     assert len(data["observations"]) == 5 and data["observations"][0] == 1 and data["observations"][-1] == 30
+
+
+def test_an_output_over_the_file_behind_stdin_is_refused(dense_map_and_stream, tmp_path):
+    """``localise --output s.jsonl < s.jsonl`` would truncate the stream it reads."""
+    import subprocess
+
+    folder, _, _, lines = dense_map_and_stream
+    stream = tmp_path / "s.jsonl"
+    stream.write_text("\n".join(lines) + "\n")
+    with open(stream, "rb") as fh:
+        res = subprocess.run([sys.executable, "-m", "mapfilter", "localise", "--map", str(folder / "dense.npz"),
+                              "--observations", "bsd", "--output", str(stream)], stdin=fh, capture_output=True,
+                             cwd=REPO, timeout=300, check=False)
+    assert res.returncode == 2 and b"standard input is that file" in res.stderr
+    assert stream.read_text() == "\n".join(lines) + "\n"

@@ -24,7 +24,7 @@ from pathlib import Path
 
 from evaluation.exits import script
 
-DEFAULT_OSM = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "osm" / \
+DEFAULT_OSM = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "osm" / \
     "london_fitzrovia_marylebone.osm.pbf"
 TARGETS_S = {10.0: 10.0, 1.0: 60.0}  # issue 4: file → BSD map under 10 s at 10 m, under 60 s at 1 m
 

@@ -101,11 +101,31 @@ def _quiet_stdout() -> None:
     """After a broken pipe: point stdout at /dev/null, so the interpreter's last flush cannot fail again."""
     with contextlib.suppress(OSError, ValueError):
         devnull = os.open(os.devnull, os.O_WRONLY)
-        os.dup2(devnull, sys.stdout.fileno())
+        try:
+            os.dup2(devnull, sys.stdout.fileno())
+        finally:
+            os.close(devnull)
+
+
+def _refuse_outputs_over_stdin(args: argparse.Namespace) -> None:
+    """``localise --output s.jsonl < s.jsonl``: standard input is a file the outputs would overwrite."""
+    if args.input != "-":
+        return
+    try:
+        given = os.fstat(sys.stdin.fileno())
+    except (AttributeError, OSError, ValueError):  # no file behind stdin (a pipe, a terminal, a test's buffer)
+        return
+    for flag, path in (("--output", args.output), ("--geojson", args.geojson), ("--html", args.html)):
+        if path and path != "-":
+            with contextlib.suppress(OSError):
+                if os.path.samestat(given, os.stat(path)):
+                    raise DataError(f"{flag} {path}: would overwrite the input (standard input is that file); "
+                                    "write the output elsewhere")
 
 
 def run(args: argparse.Namespace) -> int:
     """Read the stream, write one line per observation; a malformed line is an error line, and the stream goes on."""
+    _refuse_outputs_over_stdin(args)
     obs_models = load_models(args.observations, ObservationModel)
     trans_models = load_models(args.transitions, TransitionModel)
     graph = LocationGraph.load(args.map)
