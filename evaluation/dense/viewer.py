@@ -16,7 +16,8 @@ Size: coordinates are stored as integer micro-degrees from an origin (about
 0.1 m), at most ``max_posterior`` points per step (default 300, the heaviest),
 the base map cropped to the route and its posterior plus ``crop_margin_m``
 and simplified to ``simplify_m`` metres. The posterior dominates a long run
-(about 3.4 kB per step: a 10,000-row recording makes a 34 MB page), so
+(about 4 kB per step: a 10,000-step run makes a 42 MB page, ``python -m
+evaluation.benchmarks.viewer_thinning``), so
 ``max_steps`` thins the page to that many evenly spaced observations
 (:func:`thinned`; the first and the last always kept, the slider names each
 shown step by its observation number).
