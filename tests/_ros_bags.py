@@ -24,8 +24,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from evaluation.robots.bags import enu_quaternion
 from evaluation.dense.sequence_files import RecordedSequence
+from evaluation.robots.bags import enu_quaternion
 
 BASE_NS = 1_700_000_000_000_000_000
 TOPICS = {"bits": "/bsd/bits", "fix": "/gps/fix", "imu": "/imu/data", "odom": "/odom", "heading": "/compass",

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from _filter_graphs import random_graph, random_walk
+
 from mapfilter import HistogramFilter, ParticleFilter
 from mapfilter.collect import Entropy, Estimate, LogEvidence, MaxProbability, ModeMean, Reinitialised, TopK
 from observation_models import BSDModel

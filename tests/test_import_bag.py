@@ -16,6 +16,7 @@ import pytest
 from _ros_bags import TOPICS, bag_path, odometry_path, route_sequence, write_bag
 
 from evaluation.cli import main
+from evaluation.dense.sequence_files import RecordedSequence, read_sequence
 from evaluation.robots.bags import (
     compass_heading_deg,
     cumulative_path_m,
@@ -23,7 +24,6 @@ from evaluation.robots.bags import (
     interpolate,
     interpolate_heading_deg,
 )
-from evaluation.dense.sequence_files import RecordedSequence, read_sequence
 
 STORAGES = ("ros1", "sqlite3", "mcap")
 ALL_TOPICS = ["--bits-topic", TOPICS["bits"], "--fix-topic", TOPICS["fix"], "--imu-topic", TOPICS["imu"],

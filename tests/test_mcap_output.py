@@ -12,8 +12,8 @@ from _osm_city import write_city
 from _ros_bags import city_route
 
 from evaluation.cli import main
-from evaluation.robots.mcap_output import POSTERIOR_POINTS, write_route_mcap
 from evaluation.dense.sequence_files import write_sequence
+from evaluation.robots.mcap_output import POSTERIOR_POINTS, write_route_mcap
 from maps.errors import DataError
 from maps.geodesy import haversine_m
 

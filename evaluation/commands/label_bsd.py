@@ -18,6 +18,7 @@ from evaluation.arguments import (
     output_dir,
     positive_float,
     settings_from_args,
+    text,
 )
 from evaluation.dense.design import CHOSEN
 from evaluation.dense.inputs import default_cache_dir
@@ -47,8 +48,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"{MAX_ROAD_DISTANCE_M:g})")
     # the trial's map definition (the chosen design's map): labels of the map the trial compares against
     add_setting_arguments(p.add_argument_group("map definition (default: the trial's)"), MapDefinition, CHOSEN.map)
-    p.add_argument("--bbox", default=None, metavar="W,S,E,N", help="the map's extent (default: the fixes, 150 m "
-                                                                   "around)")
+    p.add_argument("--bbox", type=text, default=None, metavar="W,S,E,N",
+                   help="the map's extent (default: the fixes, 150 m around)")
     p.add_argument("--cache-dir", type=cache_dir, default=str(default_cache_dir()),
                    help=f"dense-map cache (default {default_cache_dir()})")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
