@@ -108,7 +108,8 @@ SEQUENCE_BLOCKS = [b for b in BLOCKS if b.lang in ("csv", "json")]
 PYTHON_BLOCKS = [b for b in BLOCKS if b.lang == "python"]
 COMMAND_BLOCKS = [b for b in BLOCKS if b.lang in ("", "bash", "sh") and command_lines(b)]
 #: blocks that show neither a file nor a command: what a reader prints, a diagram
-SHOWN_ONLY = {("docs/sequences.md", "walk.csv: "), ("docs/filters.md", "maps (LocationGraph)")}
+SHOWN_ONLY = {("docs/sequences.md", "walk.csv: "), ("docs/filters.md", "maps (LocationGraph)"),
+              ("docs/robots.md", "ros2 bag record")}  # ROS 2's own recorder: run on the robot, not here
 
 
 def test_every_block_is_a_file_a_command_or_known_text() -> None:
@@ -237,16 +238,30 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "        return -0.5 * ((float(observation) - self._mean(graph)) / self.rssi_sigma) ** 2\n\n"
         "    def simulate(self, state, graph, rng):\n"
         "        return float(self._mean(graph)[state] + self.rssi_sigma * rng.standard_normal())\n")
+    # docs/robots.md: a robot's recording (an MCAP bag with the topics it names) and a walk with its four views
+    from _ros_bags import city_path_xy, city_route, write_bag
+    from test_label_bsd import recorded_route
+
+    bag = write_bag(root / "bags" / "walk", city_route(), "mcap")
+    xy, heading = city_path_xy(8.0)
+    cams = recorded_route(root, "walk_cams", xy, heading, rng.integers(0, 2, (len(xy), 4)), seed=1)
     return {"root": root, "osm": osm, "wallstreet5k": test, "unionsquare5k": calib, "walk1": walks[0],
-            "walk2": walks[1], "plugins": root / "plugins"}
+            "walk2": walks[1], "plugins": root / "plugins", "bag": bag, "walk_cams": cams}
 
 
 def substituted(argv: list[str], inputs: dict[str, Path]) -> list[str] | None:
     """The line's words with the docs' real-data paths and assumed files replaced by the inputs made here;
     None when it needs real data this test cannot stand in for (the slow tests run those)."""
-    out = []
+    out: list[str] = []
     for w in argv:
-        if w.startswith("../shared/data/streetlearn/"):
+        reads = bool(out) and out[-1] in ("--sequence", "import-bag")  # an input, not a file the line writes
+        if reads and w in ("walk/", "walk"):
+            out.append(str(inputs["bag"]))
+        elif reads and w == "walk.csv":
+            out.append(str(inputs["walk1"]))
+        elif reads and w == "walk_cams.csv":
+            out.append(str(inputs["walk_cams"]))
+        elif w.startswith("../shared/data/streetlearn/"):
             name = w.rsplit("/", 1)[-1]
             out.append(str(inputs.get(name, inputs["wallstreet5k"])))
         elif w.startswith("../shared/data/osm/") and w.endswith((".pbf", ".osm", ".bz2")):
