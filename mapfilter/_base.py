@@ -23,12 +23,15 @@ class FilterBase:
 
     #: memory the filter adds per filter state to its chain and setup (checked before anything is allocated)
     bytes_per_state: float = 0.0
+    #: whether the filter steps a motion's along-road moves where it has them (:mod:`mapfilter.along_road`)
+    along_road: bool = False
 
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
         self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.setup = FilterSetup(graph, motion, observations, transitions, prior,
-                                 extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__)
+                                 extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__,
+                                 along_road=self.along_road)
         self.graph = graph
         self.reset()
 

@@ -47,6 +47,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+from mapfilter._road_kernel import predict_dense, push_active
+
 #: with a jump, an active state holding at most this multiple of the background's share at it (the mass a
 #: fresh jump gives it) is folded back into the background: the jump's floor does not keep the whole map active
 FOLD = 2.0
@@ -110,7 +112,7 @@ def _lik(lik, loc, j, identity, log_lik, hi):
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
                cond_pull, has_ev, pull_has_ev, ev_tab, has_cond, cond_tab, cond_sorted, prune, jump, bg, lik, log_lik,
-               hi, lik_mean, threshold, push_limit):
+               hi, lik_mean, threshold, push_limit, road, road_on):
     """One step of one route. The new (unnormalised) belief is written to ``nb``, its active list to ``nact``.
 
     Parameters
@@ -140,6 +142,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
     threshold, push_limit
         States below ``threshold`` × the largest are dropped (0: exact, dense);
         an active set larger than ``push_limit`` states runs dense.
+    road, road_on
+        The along-road motion (:class:`mapfilter._road_kernel.RoadTables`): with ``road_on`` the belief moves
+        by it (:func:`~mapfilter._road_kernel.predict_dense`, :func:`~mapfilter._road_kernel.push_active`)
+        instead of the chain's CSR arrays (then empty); ``scale`` is then (S,) whatever the groups.
 
     Returns
     -------
@@ -202,7 +208,9 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         # in ascending order (``act`` is sorted) with the pull's roundings: each state sums the same products in
         # the same order as a dense step would, so exact ties stay ties (and break the same way)
         post = 1.0 if has_cond else b_scale
-        for i in range(n_act):
+        if road_on:
+            n_new, moved = push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_limit, nb, nact)
+        for i in range(0 if road_on else n_act):
             s = act[i]
             f = b[s] * b_scale if has_cond else b[s]
             if has_cond:
@@ -289,7 +297,15 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         # 5.7 ms instead of 2.3 ms (measured), so the repetition is the price of the speed.
         src = b
         f = b_scale
-        if has_cond:
+        fused = False
+        if road_on:
+            # the along-road motion predicts into nb, and updates each run as it goes unless the jump or the
+            # background needs the moved mass first (then the two-pass update below runs)
+            fused = not (jump > 0.0 or (materialise and bg > 0.0))
+            moved, kept, best, best_v, n_big = predict_dense(
+                road, b, b_scale, prune * b_max if has_cond else 0.0, has_cond, ev_tab, cond_tab, cond_limit, scale,
+                nb, fused, jump > 0.0, lik, log_lik, hi, thr_run)
+        elif has_cond:
             floor = prune * b_max
             for s in range(s_count):
                 scale[s] = 0.0
@@ -305,9 +321,11 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             src = scale
             f = 1.0
         a, c = 1.0, bg
-        if jump > 0.0 or (materialise and bg > 0.0):
+        if fused:
+            pass  # updated by predict_dense
+        elif road_on or jump > 0.0 or (materialise and bg > 0.0):
             # the jump needs the moved mass first: predict, then update in a second pass
-            for j in range(s_count):
+            for j in range(0 if road_on else s_count):
                 acc = 0.0
                 if has_cond:
                     for t in range(pred_indptr[j], pred_indptr[j + 1]):
@@ -605,7 +623,7 @@ def _graph_best(nb, nact, n_new, inv, loc, identity, best, best_v, node):
 @njit(cache=True, parallel=True)
 def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, cond_fwd, pred_indptr, pred_src,
                w_pull_rows, ev_pull, cond_pull, row_of, has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune,
-               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass):
+               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass, road, road_on):
     """Whole routes of tabulated observations in parallel (``prange`` over routes), every step in the kernel.
 
     ``lik_t`` (K, N) likelihood of each outcome at each graph state (each row's
@@ -615,8 +633,8 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
     ``has_ev`` False), ``row_of`` (R, max(L-1, 1)) the row of each route and
     step; ``ev_tabs`` / ``cond_tabs`` (R, max(L-1, 1), C) the transition
     tables; ``ev_mass`` (C,) the prior-spread walker's move mass per evidence
-    code (size 0: bounded by 1). Returns estimates (R, L), their probability
-    (R, L), reinitialised (R, L).
+    code (size 0: bounded by 1); ``road``, ``road_on`` as for :func:`step_route`.
+    Returns estimates (R, L), their probability (R, L), reinitialised (R, L).
     """
     n_routes, n_steps = codes.shape
     s_count = loc.shape[0]
@@ -629,7 +647,7 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
         nb = np.zeros(s_count)
         act = np.empty(s_count, dtype=np.int32)
         nact = np.empty(s_count, dtype=np.int32)
-        scale = np.empty(s_count if has_cond else 0)
+        scale = np.empty(s_count if (has_cond or road_on) else 0)
         node = np.zeros(0 if identity else n_graph)
         n_act, b_scale, b_max, bg, nb_dirty, materialise = -1, 1.0, 1.0, 0.0, False, threshold <= 0.0
         for m in range(n_steps):
@@ -642,7 +660,8 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
                 b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, m == 0, materialise, loc, identity, start,
                 start_idx, fwd_indptr, fwd_dst, w_fwd_rows[u], ev_fwd, cond_fwd, pred_indptr, pred_src,
                 w_pull_rows[u], ev_pull, cond_pull, has_ev, has_ev, ev_tabs[r, mm], has_cond, cond_tabs[r, mm], cond_sorted,
-                prune, jump_m, bg_moved, lik_t[code], False, 0.0, lik_means[code], threshold, push_limit)
+                prune, jump_m, bg_moved, lik_t[code], False, 0.0, lik_means[code], threshold, push_limit, road,
+                road_on)
             b, nb = nb, b
             act, nact = nact, act
             n_act, nb_dirty = n_new, b_dirty
@@ -658,7 +677,7 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
 def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat, first, loc, start, start_idx,
                 fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull, cond_pull,
                 has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune, jump, ll, start_graph, n_graph, threshold,
-                push_limit, fallback_share, ev_mass):
+                push_limit, fallback_share, ev_mass, road, road_on):
     """One step of R routes in place (state (R, S) arrays and (R,) scalars), ``ll`` (R, N) log-likelihoods.
 
     Returns estimates (R,), their probability (R,), reinitialised (R,); -1 in
@@ -679,14 +698,14 @@ def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat,
             hi = np.inf  # every state excluded: every likelihood exp(-inf) = 0
         need_mean = not mat[r] and (bgs[r] > 0.0 or jump > 0.0)
         mean = prior_mean_likelihood(ll[r], hi, start_graph) if need_mean else 0.0
-        scale = np.empty(s_count if has_cond else 0)
+        scale = np.empty(s_count if (has_cond or road_on) else 0)
         b, nb, act, nact = bs[r], nbs[r], acts[r], nacts[r]
         bg_moved = bgs[r] * _background_evidence(ev_tabs[r], ev_mass) if not first else bgs[r]
         z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, _ = step_route(
             b, b_scales[r], b_maxs[r], nb, dirty[r], act, n_acts[r], nact, scale, first, mat[r], loc, identity, start,
             start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
             cond_pull, has_ev, has_ev, ev_tabs[r], has_cond, cond_tabs[r], cond_sorted, prune, jump, bg_moved, ll[r], True, hi,
-            mean, threshold, push_limit)
+            mean, threshold, push_limit, road, road_on)
         # the new belief is in nbs[r]: swap the rows' roles by copying back (the arrays are the caller's)
         n_acts[r], dirty[r] = n_new, b_dirty
         b_scales[r], b_maxs[r] = 1.0 / z, best_v

@@ -15,10 +15,18 @@ from typing import Any
 import numpy as np
 
 from mapfilter._histogram_kernel import check_log_likelihood
+from mapfilter._road_kernel import empty_tables, move_mass_per_code
+from mapfilter.along_road import (
+    ROAD_BYTES_PER_CROSSING,
+    ROAD_BYTES_PER_STATE,
+    RoadSetup,
+    codes_available,
+    road_setup,
+)
 from mapfilter.motion import Chain, MotionModel, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from observation_models.base import ObservationModel, TransitionModel
+from observation_models.base import Moves, ObservationModel, TransitionModel
 
 #: a start prior on at most this share of the filter states starts on the active set (else the first step is dense)
 SMALL_START_SHARE = 0.25
@@ -195,6 +203,12 @@ def _rows_ascending(values: np.ndarray, indptr: np.ndarray) -> bool:
     return not np.any(step_down & ~row_start[1:])
 
 
+def model_groups(models: Sequence[Any]) -> dict[str, list[int]]:
+    """Indices of the evidence models and of the conditional ones (control inputs, normalised per state)."""
+    return {"evidence": [k for k, m in enumerate(models) if not m.conditional],
+            "conditional": [k for k, m in enumerate(models) if m.conditional]}
+
+
 class TransitionSetup:
     """The transition models of a filter on one chain: per-step weights of every transition.
 
@@ -218,8 +232,7 @@ class TransitionSetup:
                                     f"got {c.dtype} {c.shape}")
             codes.append(c)
             self.n_codes.append(int(c.max()) + 1 if c is not None and n_t else 1)
-        self.groups = {"evidence": [k for k, m in enumerate(self.models) if not m.conditional],
-                       "conditional": [k for k, m in enumerate(self.models) if m.conditional]}
+        self.groups = model_groups(self.models)
         self.fwd: dict[str, np.ndarray] = {}
         self.pull: dict[str, np.ndarray] = {}
         self.coded: dict[str, bool] = {}
@@ -238,6 +251,21 @@ class TransitionSetup:
         # last code of non-zero weight
         self.cond_sorted = bool(self.coded["conditional"] and self.has_conditional
                                 and _rows_ascending(self.fwd["conditional"], chain.indptr))
+
+    @classmethod
+    def for_codes(cls, chain: Chain, models: list[Any], n_codes: Sequence[int], cond_sorted: bool) -> TransitionSetup:
+        """The setup of moves held elsewhere (the along-road motion's, whose tables hold the joint codes): every
+        group coded with ``n_codes`` codes per model; no per-transition arrays."""
+        self = cls.__new__(cls)
+        self.chain, self.models, self.n_codes = chain, models, [int(c) for c in n_codes]
+        self.groups = model_groups(models)
+        empty = np.zeros(0, dtype=np.int32)
+        self.fwd = {g: empty for g in self.groups}
+        self.pull = {g: empty for g in self.groups}
+        self.coded = {g: True for g in self.groups}
+        self.has_conditional = bool(self.groups["conditional"])
+        self.cond_sorted = bool(cond_sorted and self.has_conditional)
+        return self
 
     def pull_order(self) -> np.ndarray:
         """Permutation of the transitions into pull order: by destination, then by conditional code."""
@@ -343,22 +371,66 @@ def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float
                                fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states + SETUP_FIXED_BYTES)
 
 
+def check_road_memory(graph: LocationGraph, motion: Any, size: tuple[int, int], extra_per_state: float,
+                      what: str) -> int:
+    """:func:`check_setup_memory` for the along-road moves of ``motion``: ``size`` (states, crossing moves)."""
+    from maps.memory import check_filter_memory
+
+    n_states, n_crossing = size
+    return check_filter_memory(int(n_states), int(n_crossing), ROAD_BYTES_PER_STATE + extra_per_state,
+                               ROAD_BYTES_PER_CROSSING, f"{what} with {motion!r} along the roads",
+                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states + SETUP_FIXED_BYTES)
+
+
 class FilterSetup:
-    """Graph, motion chain (forward and pull order), start prior, observation and transition setups."""
+    """Graph, motion chain (forward and pull order) or along-road moves, start prior, observation and transition
+    setups.
+
+    With ``along_road`` (the histogram filter) a motion that groups its moves
+    along the roads (:meth:`~mapfilter.motion.MotionModel.road_moves`) is
+    stepped that way when every transition model has move codes; the chain is
+    then the identity over graph states with no transitions of its own, and
+    :attr:`road` holds the moves (:class:`~mapfilter.along_road.RoadSetup`).
+    """
 
     def __init__(self, graph: LocationGraph, motion: MotionModel | None, observations: Any, transitions: Any,
-                 prior: np.ndarray | None, extra_per_state: float = 0.0, what: str = "filter") -> None:
+                 prior: np.ndarray | None, extra_per_state: float = 0.0, what: str = "filter",
+                 along_road: bool = False) -> None:
         if not isinstance(graph, LocationGraph):
             raise DataError(f"graph: expected a LocationGraph, got {type(graph).__name__}")
         self.graph = graph
         self.motion = motion if motion is not None else UniformSuccessors()
         if not callable(getattr(self.motion, "chain", None)):
             raise DataError(f"motion: {type(self.motion).__name__} is not a mapfilter.motion.MotionModel")
-        self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what)
         self.jump = float(getattr(self.motion, "jump_probability", 0.0))
-        c = self.chain = self.motion.chain(graph)
+        models = check_models(transitions, TransitionModel, "transitions")
+        self.road: RoadSetup | None = None
+        road_size = self._road_size(graph, models) if along_road else None
+        if road_size is not None:
+            self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what)
+            self.road = road_setup(graph, self.motion.road_moves(graph), models, model_groups(models),
+                                   _MAX_JOINT_CODES)
         self.obs = ObservationSetup(graph, observations)
-        self.trans = TransitionSetup(c, transitions)
+        if self.road is not None:
+            self._along_road(graph, models)
+        else:
+            self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what)
+            self._pairwise(graph, models)
+        self.road_tables = self.road.tables if self.road is not None else empty_tables()
+        self.prune = PRUNE if self.trans.has_conditional else 0.0
+        self.reset_prior(prior)
+
+    def _road_size(self, graph: LocationGraph, models: list[Any]) -> tuple[int, int] | None:
+        """(states, crossing moves) of the motion's along-road moves when the filter can step them, else None."""
+        estimate = getattr(self.motion, "road_size_estimate", None)
+        size = estimate(graph) if callable(estimate) else None
+        if size is None or not codes_available(models, graph):
+            return None
+        return size
+
+    def _pairwise(self, graph: LocationGraph, models: list[Any]) -> None:
+        c = self.chain = self.motion.chain(graph)
+        self.trans = TransitionSetup(c, models)
         # the reversed chain (transitions into each filter state), for pull-style prediction
         src = np.repeat(np.arange(c.n_states, dtype=np.int32), np.diff(c.indptr))
         order = self.trans.pull_order()
@@ -370,8 +442,20 @@ class FilterSetup:
         self.w_fwd = np.ascontiguousarray(c.weight, dtype=np.float64)
         self.w_pull = self.w_fwd[order]
         self.trans.set_pull_order(order)
-        self.prune = PRUNE if self.trans.has_conditional else 0.0
-        self.reset_prior(prior)
+
+    def _along_road(self, graph: LocationGraph, models: list[Any]) -> None:
+        """The identity chain (no transitions of its own: the road tables hold them) and its empty arrays."""
+        assert self.road is not None
+        n = graph.n_states
+        empty_moves = Moves(graph, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, np.float32))
+        self.chain = Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool),
+                           indptr=np.zeros(n + 1, dtype=np.int64), indices=np.zeros(0, dtype=np.int64),
+                           weight=np.zeros(0), moves=empty_moves)
+        self.trans = TransitionSetup.for_codes(self.chain, models, self.road.n_codes, self.road.cond_sorted)
+        self.pred_indptr = np.zeros(n + 1, dtype=np.int32)
+        self.pred_src = np.zeros(0, dtype=np.int32)
+        self.w_fwd = np.zeros(0)
+        self.w_pull = np.zeros(0)
 
     def reset_prior(self, prior: np.ndarray | None) -> None:
         self.prior = check_prior(prior, self.graph.n_states)
@@ -388,7 +472,10 @@ class FilterSetup:
         self.start_idx = support.astype(np.int32) if small else np.zeros(0, dtype=np.int32)
         # the prior-spread walker's move mass per evidence code (coded evidence): Σ start[src] · w over each code's
         # moves, so the background's share surviving a step's evidence table ``ev`` is ``ev @ ev_mass``
-        if self.trans.coded["evidence"] and self.trans.groups["evidence"]:
+        if self.road is not None and self.trans.groups["evidence"]:
+            n_ev = int(np.prod([self.trans.n_codes[k] for k in self.trans.groups["evidence"]]))
+            self.ev_mass = move_mass_per_code(self.road.tables, self.start, n_ev)
+        elif self.trans.coded["evidence"] and self.trans.groups["evidence"]:
             src_w = np.repeat(self.start, np.diff(self.chain.indptr)) * self.w_fwd
             self.ev_mass = np.bincount(self.trans.fwd["evidence"], weights=src_w,
                                        minlength=int(self.trans.fwd["evidence"].max(initial=0)) + 1)

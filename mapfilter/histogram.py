@@ -93,6 +93,7 @@ class HistogramFilter(FilterBase):
     """
 
     bytes_per_state = BYTES_PER_STATE
+    along_road = True
 
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None,
@@ -118,7 +119,7 @@ class HistogramFilter(FilterBase):
         if getattr(self, "_b", None) is None or self._b.shape[0] != n_s:
             self._b, self._nb = np.zeros(n_s), np.zeros(n_s)
             self._act, self._nact = np.empty(n_s, dtype=np.int32), np.empty(n_s, dtype=np.int32)
-            self._scale = np.empty(n_s if s.trans.has_conditional else 0)
+            self._scale = np.empty(n_s if (s.trans.has_conditional or s.road is not None) else 0)
             self._node = np.zeros(0 if s.identity else self.graph.n_states)
         self._n_act, self._b_scale, self._b_max, self._bg = -1, 1.0, 1.0, 0.0
         self._nb_dirty, self._materialise = True, self.active_threshold <= 0.0
@@ -155,7 +156,7 @@ class HistogramFilter(FilterBase):
             s.chain.indices, s.w_fwd, s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr,
             s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
             s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
-            log_lik, lik_hi, mean, self.active_threshold, self._push_limit)
+            log_lik, lik_hi, mean, self.active_threshold, self._push_limit, s.road_tables, s.road is not None)
         self._materialise_was = self._materialise
         self._b, self._nb = self._nb, self._b
         self._act, self._nact = self._nact, self._act
@@ -197,6 +198,8 @@ class HistogramFilter(FilterBase):
         whether the kernel must still multiply by ``ev``).
         """
         s = self.setup
+        if s.road is not None:  # the along-road moves weigh their evidence in the kernel
+            return s.w_pull, True
         key = ev.tobytes()
         row = self._pull_rows.get(key, False)
         if row is None:
@@ -276,7 +279,7 @@ class HistogramFilter(FilterBase):
             codes = np.ascontiguousarray(np.asarray(m.encode(m.select(obs[0], rows)), dtype=np.int64))
             w_fwd_rows, w_pull_rows = s.w_fwd[None, :], s.w_pull[None, :]
             row_of = np.zeros(ev.shape[:2], dtype=np.int64)
-            if has_ev and not s.trans.has_conditional:
+            if has_ev and not s.trans.has_conditional and s.road is None:
                 rows_ev, inverse = np.unique(ev.reshape(-1, ev.shape[-1]), axis=0, return_inverse=True)
                 if rows_ev.shape[0] * s.chain.n_transitions * 16 <= _WEIGHT_ROW_BYTES:
                     # few distinct evidence tables (turn codes): prior × evidence per move, one gather per move
@@ -289,7 +292,7 @@ class HistogramFilter(FilterBase):
                                 s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr, s.pred_src,
                                 w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
                                 s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, means,
-                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables, s.road is not None)
         bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
         acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
         n_acts = np.full(n_rows, -1, dtype=np.int64)
@@ -307,7 +310,8 @@ class HistogramFilter(FilterBase):
                 s.trans.fwd["conditional"], s.pred_indptr, s.pred_src, s.w_pull, s.trans.pull["evidence"],
                 s.trans.pull["conditional"], has_ev and m > 0, np.ascontiguousarray(ev[:, mm]),
                 s.trans.has_conditional, np.ascontiguousarray(cond[:, mm]), s.trans.cond_sorted, s.prune,
-                0.0 if m == 0 else s.jump, ll, s.start_graph, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+                0.0 if m == 0 else s.jump, ll, s.start_graph, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass,
+                s.road_tables, s.road is not None)
             bs, nbs = nbs, bs
             acts, nacts = nacts, acts
             if (est[:, m] < 0).any():  # a model's output held NaN / +inf: name it

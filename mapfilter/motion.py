@@ -30,12 +30,16 @@ for other successor preferences (e.g. favouring straight on), or
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import Moves
+
+if TYPE_CHECKING:
+    from mapfilter.along_road import RoadMoves
 
 
 @dataclass(frozen=True, eq=False)
@@ -124,6 +128,16 @@ class MotionModel:
         The default is the first-order chain's: the graph's states and edges.
         """
         return graph.n_states, graph.n_edges
+
+    def road_moves(self, graph: LocationGraph) -> RoadMoves | None:
+        """The chain's moves grouped along the roads (:mod:`mapfilter.along_road`), or None (the default): the
+        histogram filter then steps the pairwise :meth:`chain`. A motion that returns them moves the filter
+        states of the graph itself (a first-order chain)."""
+        return None
+
+    def road_size_estimate(self, graph: LocationGraph) -> tuple[int, int] | None:
+        """(states, crossing moves) of :meth:`road_moves` without building them (memory checks), or None."""
+        return None
 
     def __repr__(self) -> str:
         jump = f"jump_probability={self.jump_probability:g}" if self.jump_probability else ""

@@ -21,6 +21,12 @@ distance of a junction connects directly to every state within it that
 heads another way (a turn of 30°–150°), the move as long as the straight
 line between them; without it such turns are impossible moves and kill the
 true track at about every second turn of the StreetLearn routes.
+
+The histogram filter does not step the pairs: it asks :meth:`OdometryMotion.road_moves`
+for the same moves grouped along the roads (a kernel per run of states, the
+crossings as segments; :mod:`mapfilter.along_road`), which it steps as a
+convolution along each run. The particle filter, which draws one move per
+particle, and ``along_road=False`` use the pairwise :meth:`~OdometryMotion.chain`.
 """
 
 from __future__ import annotations
@@ -31,6 +37,7 @@ from numba import njit
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
+from mapfilter.along_road import RoadMoves, build_road_moves, runs_of
 from mapfilter.motion import Chain, MotionModel
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -174,6 +181,10 @@ class OdometryMotion(MotionModel):
     junction_area_m
         Radius of a junction's area (metres; 0: turns only at the road node): inside it the walker may turn
         from any state to any state of another road (:func:`junction_area_successors`).
+    along_road
+        Give the histogram filter the moves grouped along the roads (:meth:`road_moves`,
+        :mod:`mapfilter.along_road`: the same moves, a fraction of the memory and time); False: the pairwise
+        chain for every filter (the reference the along-road step is tested against).
 
     Examples
     --------
@@ -184,7 +195,7 @@ class OdometryMotion(MotionModel):
     """
 
     def __init__(self, max_distance_m: float = 30.0, jump_probability: float = 0.0,
-                 junction_area_m: float = 0.0) -> None:
+                 junction_area_m: float = 0.0, along_road: bool = True) -> None:
         super().__init__(jump_probability)
         if not (np.isfinite(max_distance_m) and max_distance_m > 0):
             raise DataError(f"OdometryMotion: max_distance_m must be a distance > 0, got {max_distance_m}")
@@ -192,6 +203,8 @@ class OdometryMotion(MotionModel):
             raise DataError(f"OdometryMotion: junction_area_m must be a distance >= 0, got {junction_area_m}")
         self.max_distance_m = float(max_distance_m)
         self.junction_area_m = float(junction_area_m)
+        self.along_road = bool(along_road)
+        self._roads: tuple[LocationGraph, RoadMoves] | None = None
 
     def build_chain(self, graph: LocationGraph) -> Chain:
         if not graph.positions_known:
@@ -204,6 +217,36 @@ class OdometryMotion(MotionModel):
         weight = 1.0 / np.repeat(np.maximum(counts, 1), counts).astype(np.float64)
         return Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool), indptr=ptr,
                      indices=dst.astype(np.int64), weight=weight, moves=Moves(graph, src, dst, length))
+
+    def road_moves(self, graph: LocationGraph) -> RoadMoves | None:
+        """The moves of :meth:`chain` grouped along the roads (built once per graph), or None with ``along_road``
+        False."""
+        if not self.along_road:
+            return None
+        if self._roads is None or self._roads[0] is not graph:
+            if not graph.positions_known:
+                raise DataError(f"{graph.name}: odometry motion needs metric positions for every state")
+            indptr, indices = self._successors(graph)
+            self._roads = (graph, build_road_moves(indptr, indices, graph, self.max_distance_m, _reachable))
+        return self._roads[1]
+
+    def road_size_estimate(self, graph: LocationGraph, sample: int = 2000) -> tuple[int, int] | None:
+        """States and crossing moves of :meth:`road_moves` (moves that leave their run, extrapolated from
+        ``sample`` states drawn evenly, seed 0), or None with ``along_road`` False."""
+        n = graph.n_states
+        if not self.along_road:
+            return None
+        if not graph.positions_known or n == 0:
+            return n, 0
+        picks = (np.arange(n, dtype=np.int64) if n <= sample else
+                 np.sort(np.random.default_rng(0).choice(n, sample, replace=False)).astype(np.int64))
+        indptr, indices = self._successors(graph)
+        run_start = runs_of(indptr, indices, graph.heading)
+        run_end = run_start[np.searchsorted(run_start, picks, side="right")]
+        ptr, dst, _ = _reachable(indptr, indices, graph.xy, self.max_distance_m, picks)
+        src = np.repeat(picks, np.diff(ptr))
+        along = (dst >= src) & (dst < np.repeat(run_end, np.diff(ptr)))
+        return n, int(np.ceil((~along).sum() / picks.size * n))
 
     def _successors(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray]:
         """The successor CSR the reachability walks: the graph's, plus the junction areas' shortcuts."""
@@ -227,4 +270,5 @@ class OdometryMotion(MotionModel):
     def __repr__(self) -> str:
         jump = f", jump_probability={self.jump_probability:g}" if self.jump_probability else ""
         area = f", junction_area_m={self.junction_area_m:g}" if self.junction_area_m else ""
-        return f"OdometryMotion(max_distance_m={self.max_distance_m:g}{jump}{area})"
+        pairs = "" if self.along_road else ", along_road=False"
+        return f"OdometryMotion(max_distance_m={self.max_distance_m:g}{jump}{area}{pairs})"

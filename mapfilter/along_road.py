@@ -1,0 +1,380 @@
+"""Dense odometry motion along the roads: runs of states, one kernel per run, the crossings as short segments.
+
+On a dense map every state of :class:`mapfilter.odometry.OdometryMotion` may
+move to every state within ``max_distance_m`` along the roads — 19 per state
+at 2 m within 30 m, 150 within the trial's 136 m. Stored pair by pair (the
+:class:`~mapfilter.motion.Chain`), a step reads them all. Here they are
+grouped along the roads:
+
+* a **run** is a stretch of consecutive states of one road piece (each the
+  only successor of the one before, all with the same heading); runs end at
+  junctions, at junction-area shortcuts and at bends, where the heading
+  changes. Within a run every move ``s → s + k`` has the same path length and,
+  since the heading is constant, the same heading change (0): one **kernel**
+  over the offset ``k``, stored once per run, applied to the run's slice of the
+  belief as a 1-D convolution;
+* every other move — a move that leaves its run through a junction (with the
+  turn or heading change of that junction), a bend, a junction area's shortcut,
+  the mass that runs off the end of a piece into the pieces after it up to the
+  reach — is a **crossing**, listed per source as **segments** (consecutive
+  states of one run), each with its evidence code and one conditional code
+  per state.
+
+The moves, their lengths and therefore every model's codes are exactly the
+pairwise chain's: the reachable states and lengths come from the same search
+(:func:`mapfilter.odometry._reachable`), a kernel offset is kept only where
+*every* source of the run has that move with the run's length (float32, as the
+chain stores it) and where every transition model gives it the same codes at
+every source — anything else is a crossing. The step is then the pairwise
+step up to the rounding of its sums (tested: L1 ≤ 1e-9 after 40 steps).
+
+It needs every transition model to have move codes (the discrete fast path):
+a model scoring moves one by one in Python (``move_codes`` None) gets the
+pairwise chain, as does the particle filter, which draws moves one by one.
+States are taken in their own order: a run is consecutive state ids (as
+:func:`maps.sampling.sample_locations` numbers them); a graph numbered in
+another order still works, with shorter runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from mapfilter import _road_kernel as K
+from mapfilter._road_kernel import RoadTables
+from maps.errors import DataError
+from maps.location_graph import LocationGraph
+from observation_models.base import Moves
+
+#: moves per chunk while the representation is built (bounds the memory of the search and of the models' codes)
+CHUNK_MOVES = 1 << 20
+#: bytes of the along-road filter per state (run start, segment pointer, prior weight, the sources' weights) and
+#: per crossing move (its code, its share of the segment records and the pull order) once built, and per
+#: crossing move at the build's peak (targets, lengths, joint codes, the models' codes of a chunk); measured
+#: with tracemalloc (tests/test_filters_active.py checks the estimate stays above)
+ROAD_BYTES_PER_STATE = 40
+ROAD_BYTES_PER_CROSSING = 40
+
+
+@dataclass(frozen=True, eq=False)
+class RoadMoves:
+    """The moves of an odometry motion on one graph, grouped along the roads (geometry: no model codes yet).
+
+    Attributes
+    ----------
+    run_start
+        (R+1,) int64: run ``r`` is states ``run_start[r] .. run_start[r+1] - 1``.
+    kern_ptr, kern_len
+        Run ``r``'s kernel: ``kern_len[kern_ptr[r] + k]`` (float32) is the length of every move ``s → s + k``
+        of the run, for ``k < K_r`` (``s + k`` within the run).
+    cross_ptr, cross_dst, cross_len
+        (N+1,) int64, (C,) int32, (C,) float32: every other move of each source.
+    n_moves
+        (N,) int32: moves of each source in all (the pairwise chain's row lengths).
+    """
+
+    run_start: np.ndarray
+    kern_ptr: np.ndarray
+    kern_len: np.ndarray
+    cross_ptr: np.ndarray
+    cross_dst: np.ndarray
+    cross_len: np.ndarray
+    n_moves: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return int(self.n_moves.shape[0])
+
+    @property
+    def n_runs(self) -> int:
+        return int(self.run_start.shape[0] - 1)
+
+    @property
+    def n_crossing(self) -> int:
+        return int(self.cross_dst.shape[0])
+
+    @property
+    def n_moves_total(self) -> int:
+        return int(self.n_moves.sum())
+
+    def kernel_sizes(self) -> np.ndarray:
+        return np.diff(self.kern_ptr)
+
+
+def runs_of(indptr: np.ndarray, indices: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """(R+1,) starts of the runs of a successor graph: maximal ranges of consecutive states ``s → s + 1`` where
+    ``s + 1`` is the only successor of ``s``, ``s`` its only predecessor and the heading does not change."""
+    n = heading.shape[0]
+    out_deg = np.diff(indptr)
+    in_deg = np.bincount(indices, minlength=n)
+    s = np.arange(n - 1)
+    first_succ = indices[np.minimum(indptr[:-2], max(indices.shape[0] - 1, 0))] if indices.size else np.zeros(0)
+    same = (out_deg[:-1] == 1) & (first_succ == s + 1) & (in_deg[1:] == 1) & (heading[:-1] == heading[1:])
+    return np.concatenate([[0], np.flatnonzero(~same) + 1, [n]]).astype(np.int64)
+
+
+def build_road_moves(indptr: np.ndarray, indices: np.ndarray, graph: LocationGraph, max_distance_m: float,
+                     reachable: Any) -> RoadMoves:
+    """The along-road moves of the successor graph ``indptr, indices`` (the motion's: junction areas included).
+
+    ``reachable`` is the pairwise search (:func:`mapfilter.odometry._reachable`),
+    run here a chunk of runs at a time, so its pairs never exist all at once.
+    """
+    run_start = runs_of(indptr, indices, graph.heading)
+    n_runs = run_start.shape[0] - 1
+    ksizes, kerns, counts, dsts, lens = [], [], [], [], []
+    n_moves = np.empty(graph.n_states, dtype=np.int32)
+    for r0, r1 in _run_chunks(run_start, indptr, max_distance_m):
+        sources = np.arange(run_start[r0], run_start[r1], dtype=np.int64)
+        ptr, dst, length = reachable(indptr, indices, graph.xy, max_distance_m, sources)
+        n_moves[sources] = np.diff(ptr)
+        ks, kern, cnt, cd, cl = K.classify_runs(run_start, r0, r1, ptr, dst, length)
+        del ptr, dst, length
+        ksizes.append(ks), kerns.append(kern), counts.append(cnt), dsts.append(cd), lens.append(cl)
+    ksize = np.concatenate(ksizes) if ksizes else np.zeros(n_runs, dtype=np.int64)
+    count = np.concatenate(counts)
+    return RoadMoves(run_start=run_start, kern_ptr=np.concatenate([[0], np.cumsum(ksize)]).astype(np.int64),
+                     kern_len=np.concatenate(kerns), cross_ptr=np.concatenate([[0], np.cumsum(count)]).astype(np.int64),
+                     cross_dst=np.concatenate(dsts).astype(np.int32), cross_len=np.concatenate(lens),
+                     n_moves=n_moves)
+
+
+def _run_chunks(run_start: np.ndarray, indptr: np.ndarray, max_distance_m: float) -> Iterator[tuple[int, int]]:
+    """Ranges of runs whose sources' reachable pairs take about :data:`CHUNK_MOVES` (estimated from the first)."""
+    n_runs = run_start.shape[0] - 1
+    n = int(run_start[-1])
+    # pairs per source grow with the reach; a first guess from a dense map's 19 per 30 m, at least 1
+    per_source = max(1.0, 19.0 * (max_distance_m / 30.0) ** 1.5)
+    per_chunk = max(1, int(CHUNK_MOVES / per_source))
+    r0 = 0
+    while r0 < n_runs:
+        target = min(n, int(run_start[r0]) + per_chunk)
+        r1 = int(np.searchsorted(run_start, target, side="left"))
+        r1 = min(max(r1, r0 + 1), n_runs)
+        yield r0, r1
+        r0 = r1
+
+
+# ============================================================================ codes: what the filter reads
+@dataclass(frozen=True, eq=False)
+class RoadSetup:
+    """The along-road motion with the transition models' codes: the tables a step reads, and what they hold.
+
+    Attributes
+    ----------
+    tables
+        :class:`~mapfilter._road_kernel.RoadTables` for the kernels.
+    n_codes
+        Codes of each transition model (as the pairwise chain's :class:`~mapfilter._setup.TransitionSetup`).
+    cond_sorted
+        Conditional codes ascend along every kernel and segment (a step may stop at the cut-off).
+    n_moves, n_crossing, n_demoted
+        All moves; the crossing ones; kernel moves the models' codes turned into crossings.
+    """
+
+    tables: RoadTables
+    n_codes: list[int]
+    cond_sorted: bool
+    n_moves: int
+    n_crossing: int
+    n_demoted: int
+
+    @property
+    def n_blocks(self) -> int:
+        return int(self.tables.blk_src0.shape[0])
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.tables.row_n.shape[0])
+
+    @property
+    def nbytes(self) -> int:
+        return int(sum(a.nbytes for a in self.tables if isinstance(a, np.ndarray)))
+
+    def streamed(self) -> list[np.ndarray]:
+        """The arrays a dense step reads in full beside the belief and the likelihood: the blocks' records (their
+        rows and codes only where the odometry reaches)."""
+        t = self.tables
+        return [t.fwd_ptr, t.pull_ptr, t.pull_blk, t.blk_src0, t.blk_rows, t.blk_ev, t.blk_first, t.blk_row]
+
+
+def codes_available(models: Sequence[Any], graph: LocationGraph) -> bool:
+    """Whether every transition model has move codes (asked on one move of ``graph``)."""
+    probe = Moves(graph, np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.float32))
+    return all(m.move_codes(probe) is not None for m in models)
+
+
+def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], groups: dict[str, list[int]],
+               max_joint: int) -> RoadSetup | None:
+    """The tables of ``road`` for ``models``, or None when a group's joint codes would exceed ``max_joint``.
+
+    Codes are the models' own (``move_codes`` on the very moves the pairwise
+    chain holds); joint codes per group (evidence, conditional) are formed as
+    :class:`~mapfilter._setup.TransitionSetup` forms them.
+    """
+    n_models = len(models)
+    # ---- pass 1: how many codes each model uses (the joint layout needs them all)
+    n_codes = [1] * n_models
+    for moves in _all_moves(graph, road):
+        for k, m in enumerate(models):
+            c = _checked_codes(m, moves)
+            if c.size:
+                n_codes[k] = max(n_codes[k], int(c.max()) + 1)
+    for ks in groups.values():
+        if ks and int(np.prod([n_codes[k] for k in ks])) > max_joint:
+            return None
+
+    def joint(moves: Moves) -> tuple[np.ndarray, np.ndarray]:
+        out = []
+        per_model = [_checked_codes(m, moves) for m in models]
+        for g in ("evidence", "conditional"):
+            code = np.zeros(len(moves), dtype=np.int64)
+            for k in groups[g]:
+                code = code * n_codes[k] + per_model[k]
+            out.append(code.astype(np.int32))
+        return out[0], out[1]
+
+    # ---- pass 2: the kernels' codes, cut where a model's codes differ between the sources of a run
+    ksize = road.kernel_sizes().copy()
+    rep_ev = np.full(road.kern_len.shape[0], -1, dtype=np.int32)
+    rep_cond = np.zeros(road.kern_len.shape[0], dtype=np.int32)
+    for r0, r1 in _kernel_chunks(road):
+        src, dst, run, off = K.kernel_moves(road.run_start, road.kern_ptr, r0, r1)
+        ev, cond = joint(Moves(graph, src, dst, road.kern_len[road.kern_ptr[run] + off]))
+        K.first_mismatch(run, off, ev, cond, road.kern_ptr, rep_ev, rep_cond, ksize)
+    # ---- kernel moves beyond a cut become crossings
+    cross_ptr, cross_dst, cross_len = road.cross_ptr, road.cross_dst, road.cross_len
+    cut = np.flatnonzero(ksize < road.kernel_sizes())
+    n_demoted = 0
+    if cut.size:
+        cross_ptr, cross_dst, cross_len, n_demoted = _demote(road, ksize, cut)
+    # ---- crossing codes, then segments
+    n = road.n_states
+    c_ev = np.empty(cross_dst.shape[0], dtype=np.int32)
+    c_cond = np.empty(cross_dst.shape[0], dtype=np.int32)
+    src_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(cross_ptr))
+    for lo in range(0, cross_dst.shape[0], CHUNK_MOVES):
+        hi = min(lo + CHUNK_MOVES, cross_dst.shape[0])
+        c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi], cross_dst[lo:hi].astype(np.int64),
+                                                 cross_len[lo:hi]))
+    del src_of
+    run_of = np.repeat(np.arange(road.n_runs, dtype=np.int32), np.diff(road.run_start))
+    segments = K.build_segments(cross_ptr, cross_dst, c_ev, c_cond, run_of)
+    del c_ev, c_cond
+    (fwd_ptr, blk_src0, blk_rows, blk_ev, blk_first, blk_row, blk_monotone, blk_into, row_t0, row_n, row_first,
+     row_code, codes) = K.build_blocks(*segments, run_of, road.n_runs)
+    del segments, run_of
+    # ---- the blocks into each run, by first source (a dense step pulls them in that order)
+    pull_blk = np.lexsort((blk_src0, blk_into)).astype(np.int32)
+    pull_ptr = np.concatenate([[0], np.cumsum(np.bincount(blk_into, minlength=road.n_runs))]).astype(np.int64)
+    # ---- the kernels, cut, and shared by the runs with the same codes
+    keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
+        if cut.size else np.arange(road.kern_len.shape[0])
+    run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
+    ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
+    lengths = np.diff(road.run_start)
+    tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr, kern_ev=kern_ev,
+                        kern_cond=kern_cond, fwd_ptr=fwd_ptr, blk_src0=blk_src0,
+                        blk_run=np.repeat(np.arange(road.n_runs, dtype=np.int32), np.diff(fwd_ptr)), blk_rows=blk_rows, blk_ev=blk_ev,
+                        blk_first=blk_first, blk_row=blk_row, blk_monotone=blk_monotone, row_t0=row_t0, row_n=row_n,
+                        row_first=row_first, row_code=row_code, codes=codes, pull_ptr=pull_ptr, pull_blk=pull_blk,
+                        inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
+                        max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
+    return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
+                     n_crossing=int(codes.shape[0]), n_demoted=n_demoted)
+
+
+def _shared_kernels(ksize: np.ndarray, kern_ev: np.ndarray, kern_cond: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The distinct kernels of the runs (same size, same codes): (kernel of each run, their CSR pointers, codes)."""
+    n_runs = ksize.shape[0]
+    width = int(ksize.max(initial=0))
+    if n_runs == 0:
+        return np.zeros(0, np.int32), np.zeros(1, np.int64), np.zeros(0, np.int32), np.zeros(0, np.int32)
+    ptr = np.concatenate([[0], np.cumsum(ksize)]).astype(np.int64)
+    table = np.full((n_runs, 2 * width + 1), -1, dtype=np.int64)
+    table[:, 0] = ksize
+    col = np.arange(int(ptr[-1])) - np.repeat(ptr[:-1], ksize)
+    row = np.repeat(np.arange(n_runs), ksize)
+    table[row, 1 + col] = kern_ev
+    table[row, 1 + width + col] = kern_cond
+    unique, run_kernel = np.unique(table, axis=0, return_inverse=True)
+    sizes = unique[:, 0]
+    uptr = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    ucol = np.arange(int(uptr[-1])) - np.repeat(uptr[:-1], sizes)
+    urow = np.repeat(np.arange(unique.shape[0]), sizes)
+    return (run_kernel.reshape(-1).astype(np.int32), uptr, unique[urow, 1 + ucol].astype(np.int32),
+            unique[urow, 1 + width + ucol].astype(np.int32))
+
+
+def _kernel_starts(kern_ptr: np.ndarray) -> np.ndarray:
+    """(ΣK - 1,) True where entry ``i + 1`` of the kernel arrays starts a new run's kernel."""
+    total = int(kern_ptr[-1])
+    starts = np.zeros(max(total - 1, 0), dtype=bool)
+    inner = kern_ptr[1:-1]
+    inner = inner[(inner > 0) & (inner < total)]
+    starts[inner - 1] = True
+    return starts
+
+
+def _checked_codes(model: Any, moves: Moves) -> np.ndarray:
+    c = model.move_codes(moves)
+    if c is None:
+        raise DataError(f"{type(model).__name__}.move_codes: returned None on the along-road moves "
+                        "(a model has codes for every move or for none)")
+    c = np.asarray(c)
+    if c.shape != (len(moves),) or c.dtype.kind not in "iu" or (c.size and c.min() < 0):
+        raise DataError(f"{type(model).__name__}.move_codes: expected {len(moves)} non-negative integers, "
+                        f"got {c.dtype} {c.shape}")
+    return c.astype(np.int64, copy=False)
+
+
+def _kernel_chunks(road: RoadMoves) -> Iterator[tuple[int, int]]:
+    """Ranges of runs with about :data:`CHUNK_MOVES` kernel moves."""
+    sizes = road.kernel_sizes()
+    lengths = np.diff(road.run_start)
+    per_run = np.minimum(sizes, lengths) * lengths  # an upper bound of each run's kernel moves
+    ends = np.cumsum(per_run)
+    r0 = 0
+    while r0 < road.n_runs:
+        base = ends[r0 - 1] if r0 else 0
+        r1 = int(np.searchsorted(ends, base + CHUNK_MOVES, side="right"))
+        r1 = min(max(r1, r0 + 1), road.n_runs)
+        yield r0, r1
+        r0 = r1
+
+
+def _all_moves(graph: LocationGraph, road: RoadMoves) -> Iterator[Moves]:
+    """Every move of ``road`` (kernel moves, then crossings), a chunk at a time."""
+    for r0, r1 in _kernel_chunks(road):
+        src, dst, run, off = K.kernel_moves(road.run_start, road.kern_ptr, r0, r1)
+        yield Moves(graph, src, dst, road.kern_len[road.kern_ptr[run] + off])
+    src_of = np.repeat(np.arange(road.n_states, dtype=np.int64), np.diff(road.cross_ptr))
+    for lo in range(0, road.n_crossing, CHUNK_MOVES):
+        hi = min(lo + CHUNK_MOVES, road.n_crossing)
+        yield Moves(graph, src_of[lo:hi], road.cross_dst[lo:hi].astype(np.int64), road.cross_len[lo:hi])
+
+
+def _demote(road: RoadMoves, ksize: np.ndarray, cut: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """The crossings with the kernel moves of runs ``cut`` at offsets from ``ksize[r]`` on added (by source)."""
+    src, dst, lens = [], [], []
+    for r in cut:
+        lo, hi = int(road.run_start[r]), int(road.run_start[r + 1])
+        old = int(road.kern_ptr[r + 1] - road.kern_ptr[r])
+        for s in range(lo, hi):
+            ks = np.arange(ksize[r], min(old, hi - s))
+            src.append(np.full(ks.size, s, dtype=np.int64))
+            dst.append(s + ks)
+            lens.append(road.kern_len[road.kern_ptr[r] + ks])
+    extra_src, extra_dst, extra_len = np.concatenate(src), np.concatenate(dst), np.concatenate(lens)
+    old_src = np.repeat(np.arange(road.n_states, dtype=np.int64), np.diff(road.cross_ptr))
+    all_src = np.concatenate([old_src, extra_src])
+    order = np.argsort(all_src, kind="stable")
+    dst = np.concatenate([road.cross_dst.astype(np.int64), extra_dst])[order].astype(np.int32)
+    lens = np.concatenate([road.cross_len, extra_len.astype(np.float32)])[order]
+    counts = np.bincount(all_src, minlength=road.n_states)
+    return np.concatenate([[0], np.cumsum(counts)]).astype(np.int64), dst, lens, int(extra_src.size)
