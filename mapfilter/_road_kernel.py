@@ -5,28 +5,27 @@ piece, each the only successor of the one before, all with one heading. Every
 source ``s`` of a run moves to ``s + k`` for ``k < min(K, hi - s)`` with the
 run's *kernel* (one pair of codes per offset ``k``, the same for every source
 of the run; runs with the same codes share one). Every other move is a
-*crossing*: through a junction, a junction area's shortcut, a bend. The
-crossings from one run into another (with one evidence code: one turn) form a
-*block*: one *row* per source of the source run (consecutive sources), each
-row a range of consecutive states of the target run with one conditional code
-per state, ascending (the move gets longer along the target run), so a step
-stops at the odometry's cut-off.
+*crossing* — through a junction, a junction area's shortcut, a bend — and
+only the sources within reach of a run's end have any. Crossings are listed
+twice, each list sorted by conditional code so a step stops at the
+odometry's cut-off: by source (``fx_*``: the normaliser and the active set's
+push) and by target (``px_*``: the dense pull).
 
-:func:`predict_dense` moves the whole belief. It is shaped as it is because
-memory, not arithmetic, bounds a dense step, and because the crossings, not
-the kernels, hold the work that cannot be vectorised:
+:func:`predict_dense` moves the whole belief. It is shaped as it is because a
+dense step is bound by what it reads, and the pairs were most of that:
 
-1. one pass over the runs gives the sources near each run's end their weight
-   (their mass over the conditional normaliser of their moves: the kernel's
-   prefix sum and their rows' codes, read block by block, in sequence); the
-   others' normaliser is the whole kernel's, one number per run;
-2. one pass over the runs pulls: a run's states receive the blocks from runs
-   numbered below (in order of their sources), the kernel as ``K`` axpy sweeps
-   over the run (``nb[j] += g[j - k] · w[k]``: contiguous, no index arrays,
-   vectorised), then the other blocks; each run is then updated at once (× the
-   likelihood) while it is in cache. Every state so sums its sources in
-   ascending order, as :func:`push_active` does, so the dense step and the
-   active set's push round alike (exact ties stay ties).
+1. one pass over the runs gives every source its weight: its mass over the
+   conditional normaliser of its moves. Away from a run's end that is the
+   whole kernel's sum, one number per run; near the end, the kernel's prefix
+   sum plus the source's crossing codes within the cut-off;
+2. one pass over the runs predicts and updates: the kernel as a 1-D
+   convolution along the run (:func:`_kernel_run`: contiguous reads, no index
+   arrays, four states at a time because runs are tens of states long), each
+   state's crossings pulled from their sources, then the likelihood, while the
+   run is in cache.
+
+A step thus reads the belief, the likelihood and the crossings within the
+cut-off; the moves along a run, most of them, cost no memory at all.
 """
 
 from __future__ import annotations
@@ -41,53 +40,39 @@ class RoadTables(NamedTuple):
     """The arrays of the along-road motion a step reads (see the module docstring).
 
     ``run_start`` (R+1,) int64: run ``r`` is states ``run_start[r] .. run_start[r+1]-1``; ``run_kernel`` (R,)
-    int32 its kernel. Kernels: ``kern_ptr`` (U+1,) int64, ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at
-    offsets ``0 .. K_u - 1``. Blocks (``B``), stored by source run (``fwd_ptr`` (R+1,) int64: the blocks from
-    run ``r``): ``blk_src0`` (first source), ``blk_run`` (its run), ``blk_rows``, ``blk_ev``, ``blk_first`` (the smallest first code of
-    its rows) int32, ``blk_row`` int64 (its first row), ``blk_monotone`` bool (its rows' first codes never grow:
-    the rows within a cut-off are a suffix). Rows: ``row_t0`` (first target), ``row_n``, ``row_first`` (its
-    first code, :data:`NO_CODE` when empty) int32, ``row_code`` int64 (its first entry in ``codes``, (C,) int32
-    conditional codes). ``pull_ptr`` (R+1,) int64 / ``pull_blk`` (B,) int32: the blocks into each run, by first
-    source. ``inv_count`` (N,): the prior weight of each move of a source (1 / its number of moves).
-    ``max_kernel``, ``max_run``: the longest kernel and run.
+    int32 its kernel; ``run_monotone`` (R,) bool: its sources' first crossing codes never grow along it (the
+    sources with a crossing within a cut-off are then a suffix of the run). Kernels: ``kern_ptr`` (U+1,) int64,
+    ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at offsets ``0 .. K_u - 1``. Crossings by source:
+    ``fx_ptr`` (N+1,) int64, ``fx_dst`` / ``fx_ev`` / ``fx_cond`` (C,) int32, by conditional code; by target:
+    ``px_ptr``, ``px_src`` / ``px_ev`` / ``px_cond``, the same. ``inv_count`` (N,): the prior weight of each move
+    of a source (1 / its number of moves). ``max_kernel``, ``max_run``: the longest kernel and run.
     """
 
     run_start: np.ndarray
     run_kernel: np.ndarray
+    run_monotone: np.ndarray
     kern_ptr: np.ndarray
     kern_ev: np.ndarray
     kern_cond: np.ndarray
-    fwd_ptr: np.ndarray
-    blk_src0: np.ndarray
-    blk_run: np.ndarray
-    blk_rows: np.ndarray
-    blk_ev: np.ndarray
-    blk_first: np.ndarray
-    blk_row: np.ndarray
-    blk_monotone: np.ndarray
-    row_t0: np.ndarray
-    row_n: np.ndarray
-    row_first: np.ndarray
-    row_code: np.ndarray
-    codes: np.ndarray
-    pull_ptr: np.ndarray
-    pull_blk: np.ndarray
+    fx_ptr: np.ndarray
+    fx_dst: np.ndarray
+    fx_ev: np.ndarray
+    fx_cond: np.ndarray
+    px_ptr: np.ndarray
+    px_src: np.ndarray
+    px_ev: np.ndarray
+    px_cond: np.ndarray
     inv_count: np.ndarray
     max_kernel: int
     max_run: int
 
 
-#: ``row_first`` of an empty row
-NO_CODE = np.iinfo(np.int32).max
-
-
 def empty_tables() -> RoadTables:
     """Tables of no along-road motion (what the kernels get for a pairwise chain)."""
-    i64, i32, i64e = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros(0, dtype=np.int64)
-    return RoadTables(run_start=i64, run_kernel=i32, kern_ptr=i64, kern_ev=i32, kern_cond=i32, fwd_ptr=i64,
-                      blk_src0=i32, blk_run=i32, blk_rows=i32, blk_ev=i32, blk_first=i32, blk_row=i64e,
-                      blk_monotone=np.zeros(0, dtype=np.bool_), row_t0=i32, row_n=i32, row_first=i32, row_code=i64e,
-                      codes=i32, pull_ptr=i64, pull_blk=i32, inv_count=np.zeros(0), max_kernel=0, max_run=0)
+    i64, i32 = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+    return RoadTables(run_start=i64, run_kernel=i32, run_monotone=np.zeros(0, dtype=np.bool_), kern_ptr=i64,
+                      kern_ev=i32, kern_cond=i32, fx_ptr=i64, fx_dst=i32, fx_ev=i32, fx_cond=i32, px_ptr=i64,
+                      px_src=i32, px_ev=i32, px_cond=i32, inv_count=np.zeros(0), max_kernel=0, max_run=0)
 
 
 # ============================================================================ building
@@ -203,169 +188,34 @@ def first_mismatch(run, off, ev, cond, kern_ptr, rep_ev, rep_cond, ksize):
 
 
 @njit(cache=True)
-def _segment_order(dst, ev, cond, run_of, a, b):
-    """Order of one source's crossing moves by target, and the segment breaks (a new target run, a gap, a new
-    evidence code, a conditional code that does not ascend)."""
-    order = np.argsort(dst[a:b], kind="mergesort") + a
-    starts = np.empty(b - a + 1, dtype=np.int64)
-    n_seg = 0
-    for q in range(order.shape[0]):
-        t = order[q]
-        if q == 0:
-            starts[n_seg] = q
-            n_seg += 1
+def crossings_by_code(ptr, other, ev, cond):
+    """Each row of a CSR of crossings (``other``: the far end) sorted by conditional code, then far end."""
+    out_other, out_ev, out_cond = other.copy(), ev.copy(), cond.copy()
+    for s in range(ptr.shape[0] - 1):
+        a, b = ptr[s], ptr[s + 1]
+        if b - a < 2:
             continue
-        u = order[q - 1]
-        if (dst[t] != dst[u] + 1 or run_of[dst[t]] != run_of[dst[u]] or ev[t] != ev[u] or cond[t] < cond[u]):
-            starts[n_seg] = q
-            n_seg += 1
-    starts[n_seg] = order.shape[0]
-    return order, starts[:n_seg + 1]
+        key = cond[a:b].astype(np.int64) * (np.int64(1) << 32) + other[a:b].astype(np.int64)
+        order = np.argsort(key) + a
+        for i in range(b - a):
+            out_other[a + i], out_ev[a + i], out_cond[a + i] = other[order[i]], ev[order[i]], cond[order[i]]
+    return out_other, out_ev, out_cond
 
 
 @njit(cache=True)
-def build_segments(cross_ptr, dst, ev, cond, run_of):
-    """Crossing moves (CSR by source, with their codes) as segments, each source's sorted by first conditional code.
-
-    Returns (fwd_ptr, seg_src, seg_t0, seg_n, seg_ev, seg_code, codes): the segments in this forward order,
-    ``codes`` the conditional code of each move in segment order.
-    """
-    n = cross_ptr.shape[0] - 1
-    fwd_ptr = np.zeros(n + 1, dtype=np.int64)
-    for s in range(n):
-        a, b = cross_ptr[s], cross_ptr[s + 1]
-        n_seg = 0
-        if b > a:
-            _, starts = _segment_order(dst, ev, cond, run_of, a, b)
-            n_seg = starts.shape[0] - 1
-        fwd_ptr[s + 1] = fwd_ptr[s] + n_seg
-    g = fwd_ptr[n]
-    seg_src = np.empty(g, dtype=np.int32)
-    seg_t0 = np.empty(g, dtype=np.int32)
-    seg_n = np.empty(g, dtype=np.int32)
-    seg_ev = np.empty(g, dtype=np.int32)
-    seg_code = np.empty(g, dtype=np.int64)
-    codes = np.empty(cross_ptr[n], dtype=np.int32)
-    for s in range(n):
-        a, b = cross_ptr[s], cross_ptr[s + 1]
-        if b == a:
-            continue
-        order, starts = _segment_order(dst, ev, cond, run_of, a, b)
-        n_seg = starts.shape[0] - 1
-        first = np.empty(n_seg, dtype=np.int64)
-        for q in range(n_seg):
-            first[q] = cond[order[starts[q]]]
-        by_first = np.argsort(first, kind="mergesort")
-        w = a  # each source's codes stay within its own share of the moves
-        for q in range(n_seg):
-            h = by_first[q]
-            out = fwd_ptr[s] + q
-            lo, hi = starts[h], starts[h + 1]
-            seg_src[out] = s
-            seg_t0[out] = dst[order[lo]]
-            seg_n[out] = hi - lo
-            seg_ev[out] = ev[order[lo]]
-            seg_code[out] = w
-            for x in range(lo, hi):
-                codes[w] = cond[order[x]]
-                w += 1
-    return fwd_ptr, seg_src, seg_t0, seg_n, seg_ev, seg_code, codes
-
-
-
-@njit(cache=True)
-def build_blocks(fwd_ptr, seg_src, seg_t0, seg_n, seg_ev, seg_code, codes, run_of, n_runs):
-    """The segments (each source's crossings into one run with one evidence code) grouped into blocks: one per
-    source run, target run, evidence code and rank (a source's second range into the same run and code goes to a
-    second block), one row per source from the block's first to its last.
-
-    Returns (fwd_ptr by source run, blk_src0, blk_rows, blk_ev, blk_first, blk_row, blk_monotone, blk_into (its
-    target run), row_t0, row_n, row_first, row_code, codes in row order).
-    """
-    g = seg_src.shape[0]
-    rank = np.zeros(g, dtype=np.int64)
-    for s in range(fwd_ptr.shape[0] - 1):
-        for a in range(fwd_ptr[s], fwd_ptr[s + 1]):
-            for b in range(fwd_ptr[s], a):
-                if run_of[seg_t0[b]] == run_of[seg_t0[a]] and seg_ev[b] == seg_ev[a]:
-                    rank[a] += 1
-    # order: source run, target run, evidence code, rank, source
-    key = np.empty((g, 5), dtype=np.int64)
-    for q in range(g):
-        key[q, 0], key[q, 1], key[q, 2] = run_of[seg_src[q]], run_of[seg_t0[q]], seg_ev[q]
-        key[q, 3], key[q, 4] = rank[q], seg_src[q]
-    order = np.arange(g)
-    for col in range(4, -1, -1):  # a stable sort per key column, least significant first
-        order = order[np.argsort(key[order, col], kind="mergesort")]
-    # blocks: runs of equal (source run, target run, code, rank)
-    n_blk = 0
-    for i in range(g):
-        q = order[i]
-        if i == 0 or key[q, 0] != key[order[i - 1], 0] or key[q, 1] != key[order[i - 1], 1] or \
-                key[q, 2] != key[order[i - 1], 2] or key[q, 3] != key[order[i - 1], 3]:
-            n_blk += 1
-    blk_start = np.empty(n_blk + 1, dtype=np.int64)
-    b = 0
-    for i in range(g):
-        q = order[i]
-        if i == 0 or key[q, 0] != key[order[i - 1], 0] or key[q, 1] != key[order[i - 1], 1] or \
-                key[q, 2] != key[order[i - 1], 2] or key[q, 3] != key[order[i - 1], 3]:
-            blk_start[b] = i
-            b += 1
-    blk_start[n_blk] = g
-    blk_src0 = np.empty(n_blk, dtype=np.int32)
-    blk_rows = np.empty(n_blk, dtype=np.int32)
-    blk_ev = np.empty(n_blk, dtype=np.int32)
-    blk_first = np.empty(n_blk, dtype=np.int32)
-    blk_row = np.empty(n_blk, dtype=np.int64)
-    blk_monotone = np.ones(n_blk, dtype=np.bool_)
-    blk_into = np.empty(n_blk, dtype=np.int32)
-    n_rows = 0
-    for b in range(n_blk):
-        first_src, last_src = seg_src[order[blk_start[b]]], seg_src[order[blk_start[b + 1] - 1]]
-        n_rows += last_src - first_src + 1
-    row_t0 = np.zeros(n_rows, dtype=np.int32)
-    row_n = np.zeros(n_rows, dtype=np.int32)
-    row_first = np.full(n_rows, NO_CODE, dtype=np.int32)
-    row_code = np.zeros(n_rows, dtype=np.int64)
-    out_codes = np.empty(codes.shape[0], dtype=np.int32)
-    r_at, c_at = 0, 0
-    blk_fwd = np.zeros(n_runs + 1, dtype=np.int64)
-    for b in range(n_blk):
-        q0 = order[blk_start[b]]
-        s0 = seg_src[q0]
-        n_r = seg_src[order[blk_start[b + 1] - 1]] - s0 + 1
-        blk_src0[b], blk_rows[b], blk_ev[b], blk_row[b] = s0, n_r, seg_ev[q0], r_at
-        blk_into[b] = run_of[seg_t0[q0]]
-        blk_fwd[run_of[s0] + 1] += 1
-        lowest = NO_CODE
-        for i in range(blk_start[b], blk_start[b + 1]):
-            q = order[i]
-            row = r_at + seg_src[q] - s0
-            row_t0[row], row_n[row], row_first[row] = seg_t0[q], seg_n[q], codes[seg_code[q]]
-            lowest = min(lowest, codes[seg_code[q]])
-        blk_first[b] = lowest
-        prev = NO_CODE
-        for row in range(r_at, r_at + n_r):  # codes in row order; empty rows keep NO_CODE
-            row_code[row] = c_at
-            if row_n[row] == 0:
-                blk_monotone[b] = False
-                continue
-            if row_first[row] > prev:
-                blk_monotone[b] = False
-            prev = row_first[row]
-        for i in range(blk_start[b], blk_start[b + 1]):
-            q = order[i]
-            row = r_at + seg_src[q] - s0
-            row_code[row] = c_at
-            for x in range(seg_n[q]):
-                out_codes[c_at] = codes[seg_code[q] + x]
-                c_at += 1
-        r_at += n_r
-    for r in range(n_runs):
-        blk_fwd[r + 1] += blk_fwd[r]
-    return (blk_fwd, blk_src0, blk_rows, blk_ev, blk_first, blk_row, blk_monotone, blk_into, row_t0, row_n,
-            row_first, row_code, out_codes)
+def monotone_runs(run_start, fx_ptr, fx_cond):
+    """(R,) whether each run's sources' first (smallest) crossing codes never grow from one source to the next."""
+    none = np.iinfo(np.int32).max
+    out = np.ones(run_start.shape[0] - 1, dtype=np.bool_)
+    for r in range(run_start.shape[0] - 1):
+        prev = none
+        for s in range(run_start[r], run_start[r + 1]):
+            first = fx_cond[fx_ptr[s]] if fx_ptr[s + 1] > fx_ptr[s] else none
+            if first > prev:
+                out[r] = False
+                break
+            prev = first
+    return out
 
 
 @njit(cache=True)
@@ -383,10 +233,8 @@ def move_mass_per_code(road, weight, n_codes):
                 continue
             for k in range(min(k_run, hi - s)):
                 out[road.kern_ev[kp + k]] += w
-        for b in range(road.fwd_ptr[r], road.fwd_ptr[r + 1]):
-            s0 = road.blk_src0[b]
-            for i in range(road.blk_rows[b]):
-                out[road.blk_ev[b]] += weight[s0 + i] * road.inv_count[s0 + i] * road.row_n[road.blk_row[b] + i]
+            for c in range(road.fx_ptr[s], road.fx_ptr[s + 1]):
+                out[road.fx_ev[c]] += w
     return out
 
 
@@ -423,26 +271,11 @@ def _kernel_tables(road, ev_tab, cond_tab, cond_limit):
 
 
 @njit(cache=True)
-def _first_live_row(road, b, cond_limit):
-    """The first row of block ``b`` whose first code is within the cut-off (its rows from there on are, when the
-    block is monotone), or the block's row count when none is."""
-    n_r = road.blk_rows[b]
-    if road.blk_first[b] > cond_limit:
-        return n_r
-    if not road.blk_monotone[b]:
-        return 0
-    row0 = road.blk_row[b]
-    i = n_r
-    while i > 0 and road.row_first[row0 + i - 1] <= cond_limit:
-        i -= 1
-    return i
-
-
-@njit(cache=True)
 def _kernel_run(g, nb, lo, hi, kw, base, kc):
-    """``nb[j] += Σ_k g[j - k] · kw[base + k]`` over the run ``lo .. hi-1`` (``j - k`` within it), the sources of
-    each state in ascending order (``k`` descending). Four states at a time: the run is short (tens of states),
-    so a sweep per offset would spend more on loop overhead than on the sums."""
+    """The kernel as a convolution along one run: ``nb[j] += Σ_k g[j - k] · kw[base + k]`` for ``j`` in
+    ``lo .. hi-1`` (``j - k`` within the run). Four states at a time, each summing its offsets in registers: a
+    run is tens of states long, so one sweep over the run per offset would spend more on loop overhead than on
+    the sums."""
     j = lo
     while j < hi:
         if j + 3 < hi and j - lo >= kc - 1:
@@ -464,23 +297,18 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
 
 
 @njit(cache=True)
-def _pull_block(road, q, g, ev_tab, cond_tab, cond_limit, nb):
-    """Add block ``q``'s crossings into ``nb`` (its rows within the cut-off, each source's in turn)."""
-    e_w = ev_tab[road.blk_ev[q]]
-    if e_w == 0.0:
-        return
-    s0, row0 = road.blk_src0[q], road.blk_row[q]
-    row_t0, row_n, row_first, row_code, codes = road.row_t0, road.row_n, road.row_first, road.row_code, road.codes
-    for i in range(_first_live_row(road, q, cond_limit), road.blk_rows[q]):
-        gs = g[s0 + i]
-        if gs == 0.0 or row_first[row0 + i] > cond_limit:
-            continue
-        t0, c0 = row_t0[row0 + i], row_code[row0 + i]
-        for x in range(row_n[row0 + i]):
-            cc = codes[c0 + x]
-            if cc > cond_limit:
-                break
-            nb[t0 + x] += gs * (e_w * cond_tab[cc])
+def _near_end(fx_ptr, fx_cond, lo, hi, kc, monotone, cond_limit):
+    """The first source of run ``lo .. hi-1`` from which on a source's normaliser is not the whole kernel's (its
+    kernel is cut by the run's end, or a crossing is within the cut-off)."""
+    if not monotone:
+        return lo
+    e = hi
+    while e > lo:
+        s = e - 1
+        if hi - s >= kc and (fx_ptr[s + 1] == fx_ptr[s] or fx_cond[fx_ptr[s]] > cond_limit):
+            break
+        e -= 1
+    return e
 
 
 @njit(cache=True)
@@ -491,8 +319,8 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     Each source moves ``g = b · (b_scale / z)`` with a conditional model
     (``z``: its moves' conditional weights; a source at or below ``floor`` does
     not move), else ``b · inv_count`` (then scaled by ``b_scale``). Codes above
-    ``cond_limit`` weigh 0 and end a kernel or a row. ``g``: (N,) scratch
-    (written for the runs with a source that moves).
+    ``cond_limit`` weigh 0 and end a kernel or a list of crossings. ``g``: (N,)
+    scratch.
 
     With ``fuse`` each run's states are updated as soon as they are predicted
     (``v = pred · lik``, the likelihood linear or ``exp(lik - hi_ll)``) and the
@@ -500,103 +328,68 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     states above ``threshold`` × the largest value so far. Without it ``nb``
     holds the prediction and only ``moved`` (with ``need_moved``) is summed.
     """
-    run_start, run_kernel, kern_ptr, inv_count = road.run_start, road.run_kernel, road.kern_ptr, road.inv_count
-    fwd_ptr, blk_src0, blk_rows, blk_row = road.fwd_ptr, road.blk_src0, road.blk_rows, road.blk_row
-    row_n, row_first, row_code, codes = road.row_n, road.row_first, road.row_code, road.codes
-    pull_ptr, pull_blk = road.pull_ptr, road.pull_blk
+    # (the arrays are taken out of the tuple here: a helper given the whole tuple would copy it at every call)
+    run_start, run_kernel, run_monotone, kern_ptr = road.run_start, road.run_kernel, road.run_monotone, road.kern_ptr
+    fx_ptr, fx_cond, inv_count = road.fx_ptr, road.fx_cond, road.inv_count
+    px_ptr, px_src, px_ev, px_cond = road.px_ptr, road.px_src, road.px_ev, road.px_cond
     n_runs = run_start.shape[0] - 1
     kc_u, kw, zp = _kernel_tables(road, ev_tab, cond_tab, cond_limit)
-    moving = np.zeros(n_runs, dtype=np.bool_)  # runs with a source that moves (the others' g is not written)
-    zl = np.empty(road.max_run)
-    # ---------------------------------------------------------------- 1. the weight of every source that moves
+    # ---------------------------------------------------------------- 1. every source's weight
     for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
-        any_live = False
-        for s in range(lo, hi):
-            any_live |= b[s] > floor
-        if not any_live:
-            continue
-        moving[r] = True
         if not has_cond:
             for s in range(lo, hi):
                 g[s] = b[s] * inv_count[s]
             continue
         u = run_kernel[r]
         kc, zb = kc_u[u], kern_ptr[u] + u
-        # sources before ``e`` have the whole kernel and no crossing within the cut-off
-        e = max(hi - kc, lo)
-        for q in range(fwd_ptr[r], fwd_ptr[r + 1]):
-            i0 = _first_live_row(road, q, cond_limit)
-            if i0 < blk_rows[q]:
-                e = min(e, blk_src0[q] + i0)
+        e = _near_end(fx_ptr, fx_cond, lo, hi, kc, run_monotone[r], cond_limit)
         inv = b_scale / zp[zb + kc] if zp[zb + kc] > 0.0 else 0.0
         for s in range(lo, e):
             v = b[s]
             g[s] = v * inv if v > floor else 0.0
         for s in range(e, hi):
-            zl[s - lo] = zp[zb + min(kc, hi - s)]
-        for q in range(fwd_ptr[r], fwd_ptr[r + 1]):  # the crossings' share, block by block, in sequence
-            s0, row0 = blk_src0[q], blk_row[q]
-            for i in range(_first_live_row(road, q, cond_limit), blk_rows[q]):
-                if row_first[row0 + i] > cond_limit or not b[s0 + i] > floor:
-                    continue
-                z = zl[s0 + i - lo]
-                c0 = row_code[row0 + i]
-                for c in range(c0, c0 + row_n[row0 + i]):
-                    cc = codes[c]
-                    if cc > cond_limit:
-                        break
-                    z += cond_tab[cc]
-                zl[s0 + i - lo] = z
-        for s in range(e, hi):
             v = b[s]
-            z = zl[s - lo]
-            g[s] = v * (b_scale / z) if v > floor and z > 0.0 else 0.0
-    # ---------------------------------------------------------------- 2. every run pulls (and is updated)
+            if not v > floor:
+                g[s] = 0.0
+                continue
+            z = zp[zb + min(kc, hi - s)]
+            for c in range(fx_ptr[s], fx_ptr[s + 1]):  # by code: stop at the cut-off
+                cc = fx_cond[c]
+                if cc > cond_limit:
+                    break
+                z += cond_tab[cc]
+            g[s] = v * (b_scale / z) if z > 0.0 else 0.0
+    # ---------------------------------------------------------------- 2. predict and update, run by run
     post = 1.0 if has_cond else b_scale
     moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
     for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
             nb[j] = 0.0
-        # the blocks from sources numbered below the run, the kernel, then the other blocks: every state sums its
-        # sources in ascending order, as the active set's push does
-        p, p_end = pull_ptr[r], pull_ptr[r + 1]
-        inflow = moving[r]
-        while p < p_end and blk_src0[pull_blk[p]] < lo:
-            q = pull_blk[p]
-            if moving[road.blk_run[q]] and road.blk_first[q] <= cond_limit:
-                _pull_block(road, q, g, ev_tab, cond_tab, cond_limit, nb)
-                inflow = True
-            p += 1
-        if moving[r]:
-            u = run_kernel[r]
-            _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
-        while p < p_end:
-            q = pull_blk[p]
-            if moving[road.blk_run[q]] and road.blk_first[q] <= cond_limit:
-                _pull_block(road, q, g, ev_tab, cond_tab, cond_limit, nb)
-                inflow = True
-            p += 1
-        if not inflow:
-            continue  # nothing arrives: zeros, which change none of the sums
-        if fuse:
-            for j in range(lo, hi):
+        u = run_kernel[r]
+        _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
+        for j in range(lo, hi):
+            acc = nb[j]
+            for c in range(px_ptr[j], px_ptr[j + 1]):  # the crossings into j, by code
+                cc = px_cond[c]
+                if cc > cond_limit:
+                    break
+                gs = g[px_src[c]]
+                if gs != 0.0:
+                    acc += gs * (ev_tab[px_ev[c]] * cond_tab[cc])
+            if fuse:
                 lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
-                v = nb[j] * post * lj
+                v = acc * post * lj
                 nb[j] = v
                 kept += v
                 if v > best_v:
                     best, best_v = j, v
                 n_big += v > threshold * best_v
-        elif need_moved:
-            for j in range(lo, hi):
-                v = nb[j] * post
+            else:
+                v = acc * post
                 nb[j] = v
                 moved += v
-        elif post != 1.0:
-            for j in range(lo, hi):
-                nb[j] *= post
     return moved, kept, best, best_v, n_big
 
 
@@ -606,11 +399,10 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
     not listed), listing each state reached once in ``nact``. Returns (states listed, mass moved); the mass is
     ``b · b_scale`` moved with a conditional model, else ``b`` moved (the caller scales by ``b_scale``).
 
-    The weights and sums are :func:`predict_dense`'s, in the same order.
+    The weights are :func:`predict_dense`'s (its normalisers summed in the same order).
     """
     run_start, kern_ptr, kern_ev, kern_cond = road.run_start, road.kern_ptr, road.kern_ev, road.kern_cond
-    fwd_ptr, blk_src0, blk_rows, blk_ev, blk_row = road.fwd_ptr, road.blk_src0, road.blk_rows, road.blk_ev, road.blk_row
-    row_t0, row_n, row_first, row_code, codes = road.row_t0, road.row_n, road.row_first, road.row_code, road.codes
+    fx_ptr, fx_dst, fx_ev, fx_cond = road.fx_ptr, road.fx_dst, road.fx_ev, road.fx_cond
     n_new = 0
     moved = 0.0
     r = 0
@@ -630,15 +422,11 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
             z = 0.0
             for k in range(m):
                 z += cond_tab[kern_cond[kp + k]]
-            for q in range(fwd_ptr[r], fwd_ptr[r + 1]):
-                row = blk_row[q] + s - blk_src0[q]
-                if not (0 <= s - blk_src0[q] < blk_rows[q]) or row_first[row] > cond_limit:
-                    continue
-                for c in range(row_code[row], row_code[row] + row_n[row]):
-                    cc = codes[c]
-                    if cc > cond_limit:
-                        break
-                    z += cond_tab[cc]
+            for c in range(fx_ptr[s], fx_ptr[s + 1]):
+                cc = fx_cond[c]
+                if cc > cond_limit:
+                    break
+                z += cond_tab[cc]
             if not z > 0.0:
                 continue
             f = b[s] * (b_scale / z)
@@ -653,24 +441,16 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
                     n_new += 1
                 nb[j] += v
                 moved += v
-        for q in range(fwd_ptr[r], fwd_ptr[r + 1]):
-            row = blk_row[q] + s - blk_src0[q]
-            if not (0 <= s - blk_src0[q] < blk_rows[q]) or row_first[row] > cond_limit:
-                continue
-            e = ev_tab[blk_ev[q]]
-            if e == 0.0:
-                continue
-            t0, c0 = row_t0[row], row_code[row]
-            for x in range(row_n[row]):
-                cc = codes[c0 + x]
-                if cc > cond_limit:
-                    break
-                v = f * (e * cond_tab[cc])
-                if v > 0.0:
-                    j = t0 + x
-                    if nb[j] == 0.0:
-                        nact[n_new] = j
-                        n_new += 1
-                    nb[j] += v
-                    moved += v
+        for c in range(fx_ptr[s], fx_ptr[s + 1]):
+            cc = fx_cond[c]
+            if cc > cond_limit:
+                break
+            v = f * (ev_tab[fx_ev[c]] * cond_tab[cc])
+            if v > 0.0:
+                j = fx_dst[c]
+                if nb[j] == 0.0:
+                    nact[n_new] = j
+                    n_new += 1
+                nb[j] += v
+                moved += v
     return n_new, moved

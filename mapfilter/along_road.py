@@ -184,22 +184,14 @@ class RoadSetup:
     n_demoted: int
 
     @property
-    def n_blocks(self) -> int:
-        return int(self.tables.blk_src0.shape[0])
-
-    @property
-    def n_rows(self) -> int:
-        return int(self.tables.row_n.shape[0])
-
-    @property
     def nbytes(self) -> int:
         return int(sum(a.nbytes for a in self.tables if isinstance(a, np.ndarray)))
 
     def streamed(self) -> list[np.ndarray]:
-        """The arrays a dense step reads in full beside the belief and the likelihood: the blocks' records (their
-        rows and codes only where the odometry reaches)."""
+        """The arrays a dense step reads in full beside the belief and the likelihood: the pointers of each state's
+        crossings (the crossings themselves only within the odometry's cut-off)."""
         t = self.tables
-        return [t.fwd_ptr, t.pull_ptr, t.pull_blk, t.blk_src0, t.blk_rows, t.blk_ev, t.blk_first, t.blk_row]
+        return [t.px_ptr]
 
 
 def codes_available(models: Sequence[Any], graph: LocationGraph) -> bool:
@@ -252,40 +244,35 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     n_demoted = 0
     if cut.size:
         cross_ptr, cross_dst, cross_len, n_demoted = _demote(road, ksize, cut)
-    # ---- crossing codes, then segments
+    # ---- crossing codes; the crossings by source and by target, each sorted by conditional code
     n = road.n_states
     c_ev = np.empty(cross_dst.shape[0], dtype=np.int32)
     c_cond = np.empty(cross_dst.shape[0], dtype=np.int32)
-    src_of = np.repeat(np.arange(n, dtype=np.int64), np.diff(cross_ptr))
+    src_of = np.repeat(np.arange(n, dtype=np.int32), np.diff(cross_ptr))
     for lo in range(0, cross_dst.shape[0], CHUNK_MOVES):
         hi = min(lo + CHUNK_MOVES, cross_dst.shape[0])
-        c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi], cross_dst[lo:hi].astype(np.int64),
-                                                 cross_len[lo:hi]))
-    del src_of
-    run_of = np.repeat(np.arange(road.n_runs, dtype=np.int32), np.diff(road.run_start))
-    segments = K.build_segments(cross_ptr, cross_dst, c_ev, c_cond, run_of)
+        c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi].astype(np.int64),
+                                                 cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi]))
+    by_dst = np.argsort(cross_dst, kind="stable")
+    px_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
+    px_src, px_ev, px_cond = K.crossings_by_code(px_ptr, src_of[by_dst], c_ev[by_dst], c_cond[by_dst])
+    del by_dst, src_of
+    fx_dst, fx_ev, fx_cond = K.crossings_by_code(cross_ptr, cross_dst.astype(np.int32), c_ev, c_cond)
     del c_ev, c_cond
-    (fwd_ptr, blk_src0, blk_rows, blk_ev, blk_first, blk_row, blk_monotone, blk_into, row_t0, row_n, row_first,
-     row_code, codes) = K.build_blocks(*segments, run_of, road.n_runs)
-    del segments, run_of
-    # ---- the blocks into each run, by first source (a dense step pulls them in that order)
-    pull_blk = np.lexsort((blk_src0, blk_into)).astype(np.int32)
-    pull_ptr = np.concatenate([[0], np.cumsum(np.bincount(blk_into, minlength=road.n_runs))]).astype(np.int64)
     # ---- the kernels, cut, and shared by the runs with the same codes
     keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
         if cut.size else np.arange(road.kern_len.shape[0])
     run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
     ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
     lengths = np.diff(road.run_start)
-    tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr, kern_ev=kern_ev,
-                        kern_cond=kern_cond, fwd_ptr=fwd_ptr, blk_src0=blk_src0,
-                        blk_run=np.repeat(np.arange(road.n_runs, dtype=np.int32), np.diff(fwd_ptr)), blk_rows=blk_rows, blk_ev=blk_ev,
-                        blk_first=blk_first, blk_row=blk_row, blk_monotone=blk_monotone, row_t0=row_t0, row_n=row_n,
-                        row_first=row_first, row_code=row_code, codes=codes, pull_ptr=pull_ptr, pull_blk=pull_blk,
+    tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel,
+                        run_monotone=K.monotone_runs(road.run_start, cross_ptr, fx_cond), kern_ptr=kern_ptr,
+                        kern_ev=kern_ev, kern_cond=kern_cond, fx_ptr=cross_ptr, fx_dst=fx_dst, fx_ev=fx_ev,
+                        fx_cond=fx_cond, px_ptr=px_ptr, px_src=px_src, px_ev=px_ev, px_cond=px_cond,
                         inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
                         max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
-                     n_crossing=int(codes.shape[0]), n_demoted=n_demoted)
+                     n_crossing=int(fx_cond.shape[0]), n_demoted=n_demoted)
 
 
 def _shared_kernels(ksize: np.ndarray, kern_ev: np.ndarray, kern_cond: np.ndarray

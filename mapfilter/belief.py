@@ -10,11 +10,24 @@ vector is only built when asked for (:attr:`Belief.probabilities`).
 from __future__ import annotations
 
 import functools
+import weakref
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from maps.geodesy import offset_latlon
 from maps.location_graph import LocationGraph
+
+
+_TREES: weakref.WeakKeyDictionary[LocationGraph, cKDTree] = weakref.WeakKeyDictionary()
+
+
+def _tree(graph: LocationGraph) -> cKDTree:
+    """The k-d tree of a graph's positions (built once per graph)."""
+    tree = _TREES.get(graph)
+    if tree is None:
+        tree = _TREES[graph] = cKDTree(graph.xy)
+    return tree
 
 
 class Belief:
@@ -69,6 +82,7 @@ class Belief:
         self._dense = probabilities
         self._scale = float(scale)
         self._support = support
+        self._modes: dict[float, tuple[np.ndarray, np.ndarray]] = {}
         if support is not None:
             n = n_states if n_states is not None else (graph.n_states if graph is not None else None)
             if n is None:
@@ -155,15 +169,37 @@ class Belief:
         return float(-(p * np.log(p)).sum())
 
     # ------------------------------------------------------------------ positions
+    def _near_head(self, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+        """The states with mass within ``radius_m`` of the most probable one (ascending) and their probabilities.
+
+        A dense belief asks the graph's k-d tree for the states near the head
+        instead of reading the whole map; the exact test (squared distance ≤
+        r²) is then the same as on the support, so both give the same states.
+        """
+        hit = self._modes.get(radius_m)
+        if hit is not None:
+            return hit
+        g = self._graph()
+        head = self.argmax
+        if self._dense is not None and self._support is None:
+            cand = np.sort(np.asarray(_tree(g).query_ball_point(g.xy[head], radius_m * (1 + 1e-9) + 1e-9),
+                                      dtype=np.int64))
+            p = self._dense[cand] * self._scale if self._scale != 1.0 else self._dense[cand]
+            cand, p = cand[p != 0], p[p != 0]
+        else:
+            cand, p = self.support
+        near = np.sum((g.xy[cand] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
+        self._modes[radius_m] = hit = (cand[near], p[near])
+        return hit
+
     def mode(self, radius_m: float = 10.0) -> tuple[np.ndarray, float]:
         """States of the best mode (within ``radius_m`` of the most probable one, holding mass) and its mass."""
         g = self._graph()
         head = self.argmax
         if radius_m <= 0 or not g.positions_known:
             return np.array([head]), self.max_probability
-        idx, p = self.support
-        near = np.sum((g.xy[idx] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
-        return idx[near], float(p[near].sum())
+        idx, w = self._near_head(radius_m)
+        return idx, float(w.sum())
 
     def mode_xy(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) posterior mean position (metres) of the best mode.
@@ -175,12 +211,10 @@ class Belief:
         head = self.argmax
         if radius_m <= 0 or not g.positions_known:
             return g.xy[head].copy()
-        idx, p = self.support
-        near = np.sum((g.xy[idx] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
-        w = p[near]
+        idx, w = self._near_head(radius_m)
         if not w.sum() > 0:
             return g.xy[head].copy()
-        return (g.xy[idx[near]] * w[:, None]).sum(axis=0) / w.sum()
+        return (g.xy[idx] * w[:, None]).sum(axis=0) / w.sum()
 
     def mode_position(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) latitude/longitude of the best mode's mean when the graph has them, else its metric xy."""
