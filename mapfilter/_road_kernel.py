@@ -7,9 +7,12 @@ run's *kernel* (one pair of codes per offset ``k``, the same for every source
 of the run; runs with the same codes share one). Every other move is a
 *crossing* — through a junction, a junction area's shortcut, a bend — and
 only the sources within reach of a run's end have any. Crossings are listed
-twice, each list sorted by conditional code so a step stops at the
-odometry's cut-off: by source (``fx_*``: the normaliser and the active set's
-push) and by target (``px_*``: the dense pull).
+twice: by source (``fx``: the normaliser and the active set's push) and by
+target (``px``: the dense pull), each crossing one int64 (the far end, its
+evidence code, its conditional code: one stream to read), in *tiers* of
+conditional codes (tier ``t`` from ``tier_lo[t]``: 32, 64, 128 m … of odometry)
+and by code within each, so a step reads only the tiers below the odometry's
+cut-off, contiguously, and stops there.
 
 :func:`predict_dense` moves the whole belief. It is shaped as it is because a
 dense step is bound by what it reads, and the pairs were most of that:
@@ -42,10 +45,11 @@ class RoadTables(NamedTuple):
     ``run_start`` (R+1,) int64: run ``r`` is states ``run_start[r] .. run_start[r+1]-1``; ``run_kernel`` (R,)
     int32 its kernel; ``run_monotone`` (R,) bool: its sources' first crossing codes never grow along it (the
     sources with a crossing within a cut-off are then a suffix of the run). Kernels: ``kern_ptr`` (U+1,) int64,
-    ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at offsets ``0 .. K_u - 1``. Crossings by source:
-    ``fx_ptr`` (N+1,) int64, ``fx_dst`` / ``fx_ev`` / ``fx_cond`` (C,) int32, by conditional code; by target:
-    ``px_ptr``, ``px_src`` / ``px_ev`` / ``px_cond``, the same. ``inv_count`` (N,): the prior weight of each move
-    of a source (1 / its number of moves). ``max_kernel``, ``max_run``: the longest kernel and run.
+    ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at offsets ``0 .. K_u - 1``. Crossings: ``tier_lo`` (T,)
+    int64, the smallest conditional code of each tier; by source ``fx_ptr`` (T, N+1) int64 into ``fx`` (C,)
+    int64 (:func:`pack`: target, evidence code, conditional code), by code within each tier; by target
+    ``px_ptr`` / ``px`` (the source instead of the target). ``inv_count`` (N,): the prior weight of each move of
+    a source (1 / its number of moves). ``max_kernel``, ``max_run``: the longest kernel and run.
     """
 
     run_start: np.ndarray
@@ -54,25 +58,46 @@ class RoadTables(NamedTuple):
     kern_ptr: np.ndarray
     kern_ev: np.ndarray
     kern_cond: np.ndarray
+    tier_lo: np.ndarray
     fx_ptr: np.ndarray
-    fx_dst: np.ndarray
-    fx_ev: np.ndarray
-    fx_cond: np.ndarray
+    fx: np.ndarray
     px_ptr: np.ndarray
-    px_src: np.ndarray
-    px_ev: np.ndarray
-    px_cond: np.ndarray
+    px: np.ndarray
     inv_count: np.ndarray
     max_kernel: int
     max_run: int
 
 
+#: a crossing packed in one int64: the far end's state above bit 32, the evidence code in bits 16-31, the
+#: conditional code in bits 0-15 (codes must be below :data:`CODE_LIMIT`)
+CODE_LIMIT = 1 << 16
+_LOW = np.int64(0xFFFF)
+#: the first tier holds conditional codes below this (32 m of odometry), each next one twice as far
+FIRST_TIER = 2048
+_NONE = np.iinfo(np.int64).max
+
+
 def empty_tables() -> RoadTables:
     """Tables of no along-road motion (what the kernels get for a pairwise chain)."""
-    i64, i32 = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+    i64, i32, ptr = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((1, 1), dtype=np.int64)
     return RoadTables(run_start=i64, run_kernel=i32, run_monotone=np.zeros(0, dtype=np.bool_), kern_ptr=i64,
-                      kern_ev=i32, kern_cond=i32, fx_ptr=i64, fx_dst=i32, fx_ev=i32, fx_cond=i32, px_ptr=i64,
-                      px_src=i32, px_ev=i32, px_cond=i32, inv_count=np.zeros(0), max_kernel=0, max_run=0)
+                      kern_ev=i32, kern_cond=i32, tier_lo=i64, fx_ptr=ptr, fx=np.zeros(0, dtype=np.int64),
+                      px_ptr=ptr, px=np.zeros(0, dtype=np.int64), inv_count=np.zeros(0), max_kernel=0, max_run=0)
+
+
+@njit(cache=True, inline="always")
+def _cond(x):
+    return x & _LOW
+
+
+@njit(cache=True, inline="always")
+def _ev(x):
+    return (x >> 16) & _LOW
+
+
+@njit(cache=True, inline="always")
+def _far(x):
+    return x >> 32
 
 
 # ============================================================================ building
@@ -187,30 +212,69 @@ def first_mismatch(run, off, ev, cond, kern_ptr, rep_ev, rep_cond, ksize):
             ksize[r] = k
 
 
-@njit(cache=True)
-def crossings_by_code(ptr, other, ev, cond):
-    """Each row of a CSR of crossings (``other``: the far end) sorted by conditional code, then far end."""
-    out_other, out_ev, out_cond = other.copy(), ev.copy(), cond.copy()
-    for s in range(ptr.shape[0] - 1):
-        a, b = ptr[s], ptr[s + 1]
-        if b - a < 2:
-            continue
-        key = cond[a:b].astype(np.int64) * (np.int64(1) << 32) + other[a:b].astype(np.int64)
-        order = np.argsort(key) + a
-        for i in range(b - a):
-            out_other[a + i], out_ev[a + i], out_cond[a + i] = other[order[i]], ev[order[i]], cond[order[i]]
-    return out_other, out_ev, out_cond
+def tier_bounds(max_code: int) -> np.ndarray:
+    """(T,) the smallest conditional code of each tier: 0, :data:`FIRST_TIER`, twice that, … up to ``max_code``."""
+    bounds = [0]
+    while bounds[-1] * 2 <= max_code and (bounds[-1] or FIRST_TIER) <= max_code:
+        bounds.append(FIRST_TIER if bounds[-1] == 0 else 2 * bounds[-1])
+    return np.asarray(bounds, dtype=np.int64)
 
 
 @njit(cache=True)
-def monotone_runs(run_start, fx_ptr, fx_cond):
+def tiered(owner, other, ev, cond, n_owners, tier_lo):
+    """The crossings (each with its owner: its source, or its target) as (T, n_owners + 1) pointers and packed
+    int64 entries, tier by tier, owner by owner, by conditional code (then far end) within each."""
+    n = owner.shape[0]
+    n_tiers = tier_lo.shape[0]
+    tier = np.zeros(n, dtype=np.int64)
+    for i in range(n):
+        t = 0
+        while t + 1 < n_tiers and cond[i] >= tier_lo[t + 1]:
+            t += 1
+        tier[i] = t
+    count = np.zeros((n_tiers, n_owners), dtype=np.int64)
+    for i in range(n):
+        count[tier[i], owner[i]] += 1
+    ptr = np.empty((n_tiers, n_owners + 1), dtype=np.int64)
+    at = 0
+    for t in range(n_tiers):
+        for o in range(n_owners):
+            ptr[t, o] = at
+            at += count[t, o]
+        ptr[t, n_owners] = at
+    fill = ptr[:, :n_owners].copy()
+    packed = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        t, o = tier[i], owner[i]
+        packed[fill[t, o]] = (np.int64(other[i]) << 32) | (np.int64(ev[i]) << 16) | np.int64(cond[i])
+        fill[t, o] += 1
+    for t in range(n_tiers):  # by code within each owner's list (the code is the low bits: sort by it)
+        for o in range(n_owners):
+            a, b = ptr[t, o], ptr[t, o + 1]
+            if b - a > 1:
+                seg = packed[a:b]
+                key = (seg & _LOW) * (np.int64(1) << 32) + (seg >> 32)
+                packed[a:b] = seg[np.argsort(key)]
+    return ptr, packed
+
+
+@njit(cache=True)
+def _first_code(ptr, packed, s):
+    """The smallest conditional code of owner ``s``'s crossings (none: the largest int64)."""
+    for t in range(ptr.shape[0]):
+        if ptr[t, s + 1] > ptr[t, s]:
+            return _cond(packed[ptr[t, s]])
+    return _NONE
+
+
+@njit(cache=True)
+def monotone_runs(run_start, fx_ptr, fx):
     """(R,) whether each run's sources' first (smallest) crossing codes never grow from one source to the next."""
-    none = np.iinfo(np.int32).max
     out = np.ones(run_start.shape[0] - 1, dtype=np.bool_)
     for r in range(run_start.shape[0] - 1):
-        prev = none
+        prev = _NONE
         for s in range(run_start[r], run_start[r + 1]):
-            first = fx_cond[fx_ptr[s]] if fx_ptr[s + 1] > fx_ptr[s] else none
+            first = _first_code(fx_ptr, fx, s)
             if first > prev:
                 out[r] = False
                 break
@@ -233,8 +297,9 @@ def move_mass_per_code(road, weight, n_codes):
                 continue
             for k in range(min(k_run, hi - s)):
                 out[road.kern_ev[kp + k]] += w
-            for c in range(road.fx_ptr[s], road.fx_ptr[s + 1]):
-                out[road.fx_ev[c]] += w
+            for t in range(road.fx_ptr.shape[0]):
+                for c in range(road.fx_ptr[t, s], road.fx_ptr[t, s + 1]):
+                    out[_ev(road.fx[c])] += w
     return out
 
 
@@ -297,7 +362,7 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
 
 
 @njit(cache=True)
-def _near_end(fx_ptr, fx_cond, lo, hi, kc, monotone, cond_limit):
+def _near_end(fx_ptr, fx, lo, hi, kc, monotone, cond_limit):
     """The first source of run ``lo .. hi-1`` from which on a source's normaliser is not the whole kernel's (its
     kernel is cut by the run's end, or a crossing is within the cut-off)."""
     if not monotone:
@@ -305,10 +370,24 @@ def _near_end(fx_ptr, fx_cond, lo, hi, kc, monotone, cond_limit):
     e = hi
     while e > lo:
         s = e - 1
-        if hi - s >= kc and (fx_ptr[s + 1] == fx_ptr[s] or fx_cond[fx_ptr[s]] > cond_limit):
+        if hi - s >= kc and _first_code(fx_ptr, fx, s) > cond_limit:
             break
         e -= 1
     return e
+
+
+@njit(cache=True)
+def _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, z):
+    """``z`` plus the conditional weights of source ``s``'s crossings within the cut-off (tier by tier, by code)."""
+    for t in range(tier_lo.shape[0]):
+        if tier_lo[t] > cond_limit:
+            break
+        for c in range(fx_ptr[t, s], fx_ptr[t, s + 1]):
+            cc = _cond(fx[c])
+            if cc > cond_limit:
+                break
+            z += cond_tab[cc]
+    return z
 
 
 @njit(cache=True)
@@ -330,8 +409,9 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     """
     # (the arrays are taken out of the tuple here: a helper given the whole tuple would copy it at every call)
     run_start, run_kernel, run_monotone, kern_ptr = road.run_start, road.run_kernel, road.run_monotone, road.kern_ptr
-    fx_ptr, fx_cond, inv_count = road.fx_ptr, road.fx_cond, road.inv_count
-    px_ptr, px_src, px_ev, px_cond = road.px_ptr, road.px_src, road.px_ev, road.px_cond
+    tier_lo, fx_ptr, fx, px_ptr, px = road.tier_lo, road.fx_ptr, road.fx, road.px_ptr, road.px
+    inv_count = road.inv_count
+    n_tiers = tier_lo.shape[0]
     n_runs = run_start.shape[0] - 1
     kc_u, kw, zp = _kernel_tables(road, ev_tab, cond_tab, cond_limit)
     # ---------------------------------------------------------------- 1. every source's weight
@@ -343,7 +423,7 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
             continue
         u = run_kernel[r]
         kc, zb = kc_u[u], kern_ptr[u] + u
-        e = _near_end(fx_ptr, fx_cond, lo, hi, kc, run_monotone[r], cond_limit)
+        e = _near_end(fx_ptr, fx, lo, hi, kc, run_monotone[r], cond_limit)
         inv = b_scale / zp[zb + kc] if zp[zb + kc] > 0.0 else 0.0
         for s in range(lo, e):
             v = b[s]
@@ -353,12 +433,7 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
             if not v > floor:
                 g[s] = 0.0
                 continue
-            z = zp[zb + min(kc, hi - s)]
-            for c in range(fx_ptr[s], fx_ptr[s + 1]):  # by code: stop at the cut-off
-                cc = fx_cond[c]
-                if cc > cond_limit:
-                    break
-                z += cond_tab[cc]
+            z = _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, zp[zb + min(kc, hi - s)])
             g[s] = v * (b_scale / z) if z > 0.0 else 0.0
     # ---------------------------------------------------------------- 2. predict and update, run by run
     post = 1.0 if has_cond else b_scale
@@ -371,13 +446,17 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
         _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
         for j in range(lo, hi):
             acc = nb[j]
-            for c in range(px_ptr[j], px_ptr[j + 1]):  # the crossings into j, by code
-                cc = px_cond[c]
-                if cc > cond_limit:
+            for t in range(n_tiers):  # the crossings into j, tier by tier, by code
+                if tier_lo[t] > cond_limit:
                     break
-                gs = g[px_src[c]]
-                if gs != 0.0:
-                    acc += gs * (ev_tab[px_ev[c]] * cond_tab[cc])
+                for c in range(px_ptr[t, j], px_ptr[t, j + 1]):
+                    x = px[c]
+                    cc = _cond(x)
+                    if cc > cond_limit:
+                        break
+                    gs = g[_far(x)]
+                    if gs != 0.0:
+                        acc += gs * (ev_tab[_ev(x)] * cond_tab[cc])
             if fuse:
                 lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
                 v = acc * post * lj
@@ -402,7 +481,7 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
     The weights are :func:`predict_dense`'s (its normalisers summed in the same order).
     """
     run_start, kern_ptr, kern_ev, kern_cond = road.run_start, road.kern_ptr, road.kern_ev, road.kern_cond
-    fx_ptr, fx_dst, fx_ev, fx_cond = road.fx_ptr, road.fx_dst, road.fx_ev, road.fx_cond
+    tier_lo, fx_ptr, fx = road.tier_lo, road.fx_ptr, road.fx
     n_new = 0
     moved = 0.0
     r = 0
@@ -422,11 +501,7 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
             z = 0.0
             for k in range(m):
                 z += cond_tab[kern_cond[kp + k]]
-            for c in range(fx_ptr[s], fx_ptr[s + 1]):
-                cc = fx_cond[c]
-                if cc > cond_limit:
-                    break
-                z += cond_tab[cc]
+            z = _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, z)
             if not z > 0.0:
                 continue
             f = b[s] * (b_scale / z)
@@ -441,16 +516,20 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
                     n_new += 1
                 nb[j] += v
                 moved += v
-        for c in range(fx_ptr[s], fx_ptr[s + 1]):
-            cc = fx_cond[c]
-            if cc > cond_limit:
+        for t in range(tier_lo.shape[0]):
+            if tier_lo[t] > cond_limit:
                 break
-            v = f * (ev_tab[fx_ev[c]] * cond_tab[cc])
-            if v > 0.0:
-                j = fx_dst[c]
-                if nb[j] == 0.0:
-                    nact[n_new] = j
-                    n_new += 1
-                nb[j] += v
-                moved += v
+            for c in range(fx_ptr[t, s], fx_ptr[t, s + 1]):
+                x = fx[c]
+                cc = _cond(x)
+                if cc > cond_limit:
+                    break
+                v = f * (ev_tab[_ev(x)] * cond_tab[cc])
+                if v > 0.0:
+                    j = _far(x)
+                    if nb[j] == 0.0:
+                        nact[n_new] = j
+                        n_new += 1
+                    nb[j] += v
+                    moved += v
     return n_new, moved

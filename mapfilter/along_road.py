@@ -191,7 +191,7 @@ class RoadSetup:
         """The arrays a dense step reads in full beside the belief and the likelihood: the pointers of each state's
         crossings (the crossings themselves only within the odometry's cut-off)."""
         t = self.tables
-        return [t.px_ptr]
+        return [t.fx_ptr[0], t.px_ptr[0]]
 
 
 def codes_available(models: Sequence[Any], graph: LocationGraph) -> bool:
@@ -253,12 +253,13 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         hi = min(lo + CHUNK_MOVES, cross_dst.shape[0])
         c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi].astype(np.int64),
                                                  cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi]))
-    by_dst = np.argsort(cross_dst, kind="stable")
-    px_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
-    px_src, px_ev, px_cond = K.crossings_by_code(px_ptr, src_of[by_dst], c_ev[by_dst], c_cond[by_dst])
-    del by_dst, src_of
-    fx_dst, fx_ev, fx_cond = K.crossings_by_code(cross_ptr, cross_dst.astype(np.int32), c_ev, c_cond)
-    del c_ev, c_cond
+    if max(int(c_ev.max(initial=0)), int(c_cond.max(initial=0))) >= K.CODE_LIMIT:
+        return None  # a crossing packs each of its codes in 16 bits: more codes, the pairwise chain
+    tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
+    fx_ptr, fx = K.tiered(src_of, cross_dst, c_ev, c_cond, n, tier_lo)
+    px_ptr, px = K.tiered(cross_dst, src_of, c_ev, c_cond, n, tier_lo)
+    n_crossing = int(c_cond.shape[0])
+    del src_of, c_ev, c_cond
     # ---- the kernels, cut, and shared by the runs with the same codes
     keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
         if cut.size else np.arange(road.kern_len.shape[0])
@@ -266,13 +267,13 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
     lengths = np.diff(road.run_start)
     tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel,
-                        run_monotone=K.monotone_runs(road.run_start, cross_ptr, fx_cond), kern_ptr=kern_ptr,
-                        kern_ev=kern_ev, kern_cond=kern_cond, fx_ptr=cross_ptr, fx_dst=fx_dst, fx_ev=fx_ev,
-                        fx_cond=fx_cond, px_ptr=px_ptr, px_src=px_src, px_ev=px_ev, px_cond=px_cond,
+                        run_monotone=K.monotone_runs(road.run_start, fx_ptr, fx), kern_ptr=kern_ptr,
+                        kern_ev=kern_ev, kern_cond=kern_cond, tier_lo=tier_lo, fx_ptr=fx_ptr, fx=fx, px_ptr=px_ptr,
+                        px=px,
                         inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
                         max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
-                     n_crossing=int(fx_cond.shape[0]), n_demoted=n_demoted)
+                     n_crossing=n_crossing, n_demoted=n_demoted)
 
 
 def _shared_kernels(ksize: np.ndarray, kern_ev: np.ndarray, kern_cond: np.ndarray
