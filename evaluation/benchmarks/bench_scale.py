@@ -166,12 +166,28 @@ def timed_batch(filt: Any, case: dict[str, Any]) -> float:
 
 
 def streamed_arrays(filt: Any, graph: Any) -> list[np.ndarray]:
-    """What one dense step must read: the belief, a likelihood per state, the chain's CSR and weights."""
+    """What one dense step must read: the belief, a likelihood per state, and the motion's arrays — the chain's
+    CSR and weights, or for a motion stepped along the roads its run and crossing arrays (every crossing, as a
+    step at the full reach reads them; the kernels are a few KiB)."""
     c = filt.setup.chain
+    road = getattr(filt.setup, "road", None)
+    if road is not None:
+        t = road.tables
+        return [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), t.run_start, t.fx_ptr, t.fx, t.px_ptr,
+                t.px]
     arrays = [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), c.indptr, c.indices, c.weight]
     if c.n_states != graph.n_states:
         arrays.append(c.loc)
     return arrays
+
+
+def motion_size(filt: Any) -> dict[str, Any]:
+    """The motion's size: its moves, and along the roads the crossings among them and the tables' MiB."""
+    road = getattr(filt.setup, "road", None)
+    if road is None:
+        return {"n_transitions": filt.setup.chain.n_transitions, "representation": "pairs"}
+    return {"n_transitions": road.n_moves, "n_crossing": road.n_crossing, "road_tables_mib": road.nbytes / 2**20,
+            "representation": "along the roads"}
 
 
 def histogram_rows(graph: Any, motion: str, case: dict[str, Any], long_case: dict[str, Any], q: float
@@ -180,10 +196,11 @@ def histogram_rows(graph: Any, motion: str, case: dict[str, Any], long_case: dic
     t0 = time.perf_counter()
     exact = make_filter(graph, motion, q, exact=True)
     row: dict[str, Any] = {"setup_s": time.perf_counter() - t0, "n_filter_states": exact.setup.chain.n_states,
-                           "n_transitions": exact.setup.chain.n_transitions}
+                           **motion_size(exact)}
     e = timed_steps(exact, case)
     row.update({f"exact_{k}": v for k, v in e.items()})
     row["exact_batch_seconds_per_step"] = timed_batch(exact, case)
+    row["exact_peak_mib"] = peak_mib()  # the map and this one filter (the caller reset the peak)
     if active_supported():
         active = make_filter(graph, motion, q, exact=False)
         row.update(timed_steps(active, case, reference=exact))
@@ -456,17 +473,21 @@ def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = 
     """The markdown tables: maps (build, memory); time per step before → after; the new filters in detail."""
     ok = _ok(results)
     lines = ["| map | states | transitions | build s (CPU s) | RSS before build MiB | build peak MiB | map RSS MiB |"
-             " + histogram (uniform) peak MiB | + odometry peak MiB | process peak MiB | load avg |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             " + histogram (uniform) peak MiB | + odometry peak MiB | odometry filter alone MiB | process peak MiB |"
+             " load avg |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in ok:
         m = r["methods"]
         odo = m.get("odometry", {}).get("peak_mib")
+        alone = m.get("odometry", {}).get("exact_peak_mib")
+        alone_cell = "–" if alone is None else f"{alone - r['map_rss_mib']:,.0f}"
         cpu = f"{r['build_cpu_s']:.1f}" if "build_cpu_s" in r else "–"  # not recorded by the first runs
         peak = r.get("process_peak_mib")
         lines.append(f"| {r['name']} | {r['n_states']:,} | {r['n_edges']:,} | {r['build_s']:.1f} ({cpu}) |"
                      f" {r['rss_before_build_mib']:,.0f} | {r['build_peak_mib']:,.0f} |"
                      f" {r['map_rss_mib']:,.0f} | {m['uniform']['peak_mib']:,.0f} | {'–' if odo is None else f'{odo:,.0f}'} |"
-                     f" {'–' if peak is None else f'{peak:,.0f}'} | {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
+                     f" {alone_cell} | {'–' if peak is None else f'{peak:,.0f}'} |"
+                     f" {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
     for r in results:
         if "error" in r:
             lines.append(f"| {r['spec']} | error: {r['error']} |")
