@@ -44,22 +44,17 @@ class RoadTables(NamedTuple):
 
     ``run_start`` (R+1,) int64: run ``r`` is states ``run_start[r] .. run_start[r+1]-1``; ``run_kernel`` (R,)
     int32 its kernel; ``run_monotone`` (R,) bool: its sources' first crossing codes never grow along it (the
-    sources with a crossing within a cut-off are then a suffix of the run); ``run_order`` (R,) int32 the runs in
-    the order of a space-filling curve and ``run_pos`` (R,) int64 where each run's sources' weights sit in the
-    step's scratch laid out in that order (a state's crossings come from nearby runs: their weights are then
-    nearby in memory). Kernels: ``kern_ptr`` (U+1,) int64,
+    sources with a crossing within a cut-off are then a suffix of the run). Kernels: ``kern_ptr`` (U+1,) int64,
     ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at offsets ``0 .. K_u - 1``. Crossings: ``tier_lo`` (T,)
     int64, the smallest conditional code of each tier; by source ``fx_ptr`` (T, N+1) int64 into ``fx`` (C,)
     int64 (:func:`pack`: target, evidence code, conditional code), by code within each tier; by target
-    ``px_ptr`` / ``px`` (the source's place in the scratch, ``run_pos``, instead of the target). ``inv_count`` (N,): the prior weight of each move of
+    ``px_ptr`` / ``px`` (the source instead of the target). ``inv_count`` (N,): the prior weight of each move of
     a source (1 / its number of moves). ``max_kernel``, ``max_run``: the longest kernel and run.
     """
 
     run_start: np.ndarray
     run_kernel: np.ndarray
     run_monotone: np.ndarray
-    run_order: np.ndarray
-    run_pos: np.ndarray
     kern_ptr: np.ndarray
     kern_ev: np.ndarray
     kern_cond: np.ndarray
@@ -85,8 +80,7 @@ _NONE = np.iinfo(np.int64).max
 def empty_tables() -> RoadTables:
     """Tables of no along-road motion (what the kernels get for a pairwise chain)."""
     i64, i32, ptr = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((1, 1), dtype=np.int64)
-    return RoadTables(run_start=i64, run_kernel=i32, run_monotone=np.zeros(0, dtype=np.bool_), run_order=i32,
-                      run_pos=np.zeros(0, dtype=np.int64), kern_ptr=i64,
+    return RoadTables(run_start=i64, run_kernel=i32, run_monotone=np.zeros(0, dtype=np.bool_), kern_ptr=i64,
                       kern_ev=i32, kern_cond=i32, tier_lo=i64, fx_ptr=ptr, fx=np.zeros(0, dtype=np.int64),
                       px_ptr=ptr, px=np.zeros(0, dtype=np.int64), inv_count=np.zeros(0), max_kernel=0, max_run=0)
 
@@ -342,28 +336,27 @@ def _kernel_tables(road, ev_tab, cond_tab, cond_limit):
 
 
 @njit(cache=True)
-def _kernel_run(g, at, nb, lo, hi, kw, base, kc):
-    """The kernel as a convolution along one run: ``nb[j] += Σ_k g[at + j - lo - k] · kw[base + k]`` for ``j`` in
-    ``lo .. hi-1`` (``j - k`` within the run; the run's weights start at ``g[at]``). Four states at a time, each
-    summing its offsets in registers: a run is tens of states long, so one sweep over the run per offset would
-    spend more on loop overhead than on the sums."""
+def _kernel_run(g, nb, lo, hi, kw, base, kc):
+    """The kernel as a convolution along one run: ``nb[j] += Σ_k g[j - k] · kw[base + k]`` for ``j`` in
+    ``lo .. hi-1`` (``j - k`` within the run). Four states at a time, each summing its offsets in registers: a
+    run is tens of states long, so one sweep over the run per offset would spend more on loop overhead than on
+    the sums."""
     j = lo
     while j < hi:
-        i = at + j - lo
         if j + 3 < hi and j - lo >= kc - 1:
             a0, a1, a2, a3 = nb[j], nb[j + 1], nb[j + 2], nb[j + 3]
             for k in range(kc - 1, -1, -1):
                 w = kw[base + k]
-                a0 += g[i - k] * w
-                a1 += g[i + 1 - k] * w
-                a2 += g[i + 2 - k] * w
-                a3 += g[i + 3 - k] * w
+                a0 += g[j - k] * w
+                a1 += g[j + 1 - k] * w
+                a2 += g[j + 2 - k] * w
+                a3 += g[j + 3 - k] * w
             nb[j], nb[j + 1], nb[j + 2], nb[j + 3] = a0, a1, a2, a3
             j += 4
         else:
             acc = nb[j]
             for k in range(min(kc, j - lo + 1) - 1, -1, -1):
-                acc += g[i - k] * kw[base + k]
+                acc += g[j - k] * kw[base + k]
             nb[j] = acc
             j += 1
 
@@ -406,9 +399,7 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     (``z``: its moves' conditional weights; a source at or below ``floor`` does
     not move), else ``b · inv_count`` (then scaled by ``b_scale``). Codes above
     ``cond_limit`` weigh 0 and end a kernel or a list of crossings. ``g``: (N,)
-    scratch for the weights, laid out by ``run_pos``; the runs are predicted in
-    ``run_order`` (then the largest value's ties go to the lowest state, as in
-    state order, and ``n_big`` is counted in state order).
+    scratch.
 
     With ``fuse`` each run's states are updated as soon as they are predicted
     (``v = pred · lik``, the likelihood linear or ``exp(lik - hi_ll)``) and the
@@ -418,7 +409,6 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     """
     # (the arrays are taken out of the tuple here: a helper given the whole tuple would copy it at every call)
     run_start, run_kernel, run_monotone, kern_ptr = road.run_start, road.run_kernel, road.run_monotone, road.kern_ptr
-    run_order, run_pos = road.run_order, road.run_pos
     tier_lo, fx_ptr, fx, px_ptr, px = road.tier_lo, road.fx_ptr, road.fx, road.px_ptr, road.px
     inv_count = road.inv_count
     n_tiers = tier_lo.shape[0]
@@ -427,10 +417,9 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     # ---------------------------------------------------------------- 1. every source's weight
     for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
-        at = run_pos[r] - lo  # g[at + s]: source s's weight
         if not has_cond:
             for s in range(lo, hi):
-                g[at + s] = b[s] * inv_count[s]
+                g[s] = b[s] * inv_count[s]
             continue
         u = run_kernel[r]
         kc, zb = kc_u[u], kern_ptr[u] + u
@@ -438,24 +427,23 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
         inv = b_scale / zp[zb + kc] if zp[zb + kc] > 0.0 else 0.0
         for s in range(lo, e):
             v = b[s]
-            g[at + s] = v * inv if v > floor else 0.0
+            g[s] = v * inv if v > floor else 0.0
         for s in range(e, hi):
             v = b[s]
             if not v > floor:
-                g[at + s] = 0.0
+                g[s] = 0.0
                 continue
             z = _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, zp[zb + min(kc, hi - s)])
-            g[at + s] = v * (b_scale / z) if z > 0.0 else 0.0
+            g[s] = v * (b_scale / z) if z > 0.0 else 0.0
     # ---------------------------------------------------------------- 2. predict and update, run by run
     post = 1.0 if has_cond else b_scale
     moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
-    for i_run in range(n_runs):
-        r = run_order[i_run]
+    for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
             nb[j] = 0.0
         u = run_kernel[r]
-        _kernel_run(g, run_pos[r], nb, lo, hi, kw, kern_ptr[u], kc_u[u])
+        _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
         for j in range(lo, hi):
             acc = nb[j]
             for t in range(n_tiers):  # the crossings into j, tier by tier, by code
@@ -474,18 +462,13 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
                 v = acc * post * lj
                 nb[j] = v
                 kept += v
-                if v > best_v or (v == best_v and j < best):
+                if v > best_v:
                     best, best_v = j, v
+                n_big += v > threshold * best_v
             else:
                 v = acc * post
                 nb[j] = v
                 moved += v
-    if fuse and threshold > 0.0:  # the running count of the dense update, in state order
-        running = 0.0
-        for j in range(nb.shape[0]):
-            v = nb[j]
-            running = max(running, v)
-            n_big += v > threshold * running
     return moved, kept, best, best_v, n_big
 
 

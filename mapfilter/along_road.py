@@ -256,12 +256,8 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     if max(int(c_ev.max(initial=0)), int(c_cond.max(initial=0))) >= K.CODE_LIMIT:
         return None  # a crossing packs each of its codes in 16 bits: more codes, the pairwise chain
     tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
-    run_order, run_pos = _curve_order(graph, road.run_start)
-    run_of = np.repeat(np.arange(road.n_runs, dtype=np.int64), np.diff(road.run_start))
     fx_ptr, fx = K.tiered(src_of, cross_dst, c_ev, c_cond, n, tier_lo)
-    place = run_pos[run_of[src_of]] + (src_of - road.run_start[run_of[src_of]])  # each source's weight's place
-    px_ptr, px = K.tiered(cross_dst, place, c_ev, c_cond, n, tier_lo)
-    del run_of, place
+    px_ptr, px = K.tiered(cross_dst, src_of, c_ev, c_cond, n, tier_lo)
     n_crossing = int(c_cond.shape[0])
     del src_of, c_ev, c_cond
     # ---- the kernels, cut, and shared by the runs with the same codes
@@ -271,47 +267,13 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
     lengths = np.diff(road.run_start)
     tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel,
-                        run_monotone=K.monotone_runs(road.run_start, fx_ptr, fx), run_order=run_order,
-                        run_pos=run_pos, kern_ptr=kern_ptr,
+                        run_monotone=K.monotone_runs(road.run_start, fx_ptr, fx), kern_ptr=kern_ptr,
                         kern_ev=kern_ev, kern_cond=kern_cond, tier_lo=tier_lo, fx_ptr=fx_ptr, fx=fx, px_ptr=px_ptr,
                         px=px,
                         inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
                         max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
                      n_crossing=n_crossing, n_demoted=n_demoted)
-
-
-def _curve_order(graph: LocationGraph, run_start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The runs in the order of a Hilbert curve through their midpoints, and where each run's states start when
-    laid out in that order (nearby runs, whose states' crossings meet, come close)."""
-    mid = 0.5 * (graph.xy[run_start[:-1]] + graph.xy[run_start[1:] - 1])
-    lo = mid.min(axis=0)
-    span = max(float((mid.max(axis=0) - lo).max()), 1e-9)
-    order_bits = 16
-    cells = np.minimum(((mid - lo) / span * ((1 << order_bits) - 1)).astype(np.int64), (1 << order_bits) - 1)
-    order = np.argsort(_hilbert(cells[:, 0], cells[:, 1], order_bits), kind="stable").astype(np.int32)
-    lengths = np.diff(run_start)
-    pos = np.empty(order.size, dtype=np.int64)
-    pos[order] = np.concatenate([[0], np.cumsum(lengths[order])[:-1]]) if order.size else np.zeros(0, np.int64)
-    return order, pos
-
-
-def _hilbert(x: np.ndarray, y: np.ndarray, bits: int) -> np.ndarray:
-    """Index along the Hilbert curve of cells ``(x, y)`` of a ``2^bits`` grid (vectorised xy → d)."""
-    x, y = x.astype(np.int64).copy(), y.astype(np.int64).copy()
-    d = np.zeros_like(x)
-    s = 1 << (bits - 1)
-    while s > 0:
-        rx = ((x & s) > 0).astype(np.int64)
-        ry = ((y & s) > 0).astype(np.int64)
-        d += s * s * ((3 * rx) ^ ry)
-        # rotate the quadrant
-        flip = ry == 0
-        swap_x = np.where(flip & (rx == 1), s - 1 - x, x)
-        swap_y = np.where(flip & (rx == 1), s - 1 - y, y)
-        x, y = np.where(flip, swap_y, swap_x), np.where(flip, swap_x, swap_y)
-        s >>= 1
-    return d
 
 
 def _shared_kernels(ksize: np.ndarray, kern_ev: np.ndarray, kern_cond: np.ndarray
