@@ -73,7 +73,7 @@ class FilterBase:
         """Linear evidence and conditional tables of one step (ones when nothing is measured)."""
         tr = self.setup.trans
         if between is None or not tr.models:
-            return np.ones(tr.fwd["evidence"].max(initial=0) + 1), np.ones(tr.fwd["conditional"].max(initial=0) + 1), 0.0
+            return np.ones(tr.table_size("evidence")), np.ones(tr.table_size("conditional")), 0.0
         logs = tr.log_tables(tr.measurements(between))
         ev, ev_hi = scaled_exp(logs["evidence"])
         cond, _ = scaled_exp(logs["conditional"])

@@ -265,7 +265,16 @@ class TransitionSetup:
         self.coded = {g: True for g in self.groups}
         self.has_conditional = bool(self.groups["conditional"])
         self.cond_sorted = bool(cond_sorted and self.has_conditional)
+        self._table_sizes = {g: int(np.prod([self.n_codes[k] for k in ks])) if ks else 1
+                             for g, ks in self.groups.items()}
         return self
+
+    def table_size(self, group: str) -> int:
+        """Entries of a step's table of ``group`` (a table of ones when nothing is measured has this many)."""
+        sizes = getattr(self, "_table_sizes", None)
+        if sizes is not None:
+            return sizes[group]
+        return int(self.fwd[group].max(initial=0)) + 1
 
     def pull_order(self) -> np.ndarray:
         """Permutation of the transitions into pull order: by destination, then by conditional code."""
@@ -405,11 +414,18 @@ class FilterSetup:
         self.jump = float(getattr(self.motion, "jump_probability", 0.0))
         models = check_models(transitions, TransitionModel, "transitions")
         self.road: RoadSetup | None = None
+        #: how the motion is stepped: "along the roads" or "pairs" (with why, where along the roads was possible)
+        self.representation = "pairs"
         road_size = self._road_size(graph, models) if along_road else None
         if road_size is not None:
             self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what)
             self.road = road_setup(graph, self.motion.road_moves(graph), models, model_groups(models),
                                    _MAX_JOINT_CODES)
+            self.representation = ("along the roads" if self.road is not None else
+                                   "pairs (the transition models' joint codes exceed the along-road tables)")
+        elif along_road and callable(getattr(self.motion, "road_size_estimate", None)) \
+                and self.motion.road_size_estimate(graph) is not None:
+            self.representation = "pairs (a transition model has no move codes)"
         self.obs = ObservationSetup(graph, observations)
         if self.road is not None:
             self._along_road(graph, models)

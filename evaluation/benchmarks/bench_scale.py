@@ -92,11 +92,23 @@ def active_supported() -> bool:
     return "active_threshold" in inspect.signature(HistogramFilter).parameters
 
 
-def _motion(name: str) -> Any:
+def along_road_supported() -> bool:
+    """Whether these filters step odometry along the roads (``OdometryMotion(..., along_road=)``)."""
+    import inspect
+
+    from mapfilter.odometry import OdometryMotion
+
+    return "along_road" in inspect.signature(OdometryMotion).parameters
+
+
+def _motion(name: str, pairs: bool = False) -> Any:
+    """The motion of a row; ``pairs``: odometry on the pairwise chain (the representation before issue 18)."""
     from mapfilter.motion import motion_by_name
     from mapfilter.odometry import OdometryMotion
 
-    return OdometryMotion(max_distance_m=ODOMETRY_REACH_M) if name == "odometry" else motion_by_name(name)
+    if name != "odometry":
+        return motion_by_name(name)
+    return OdometryMotion(max_distance_m=ODOMETRY_REACH_M, **({"along_road": False} if pairs else {}))
 
 
 def _transitions(name: str) -> list[Any]:
@@ -107,13 +119,35 @@ def _transitions(name: str) -> list[Any]:
     return [OdometryModel(sigma_rel=0.15, sigma_min_m=2.0), turns] if name == "odometry" else [turns]
 
 
-def make_filter(graph: Any, motion: str, q: float, exact: bool) -> Any:
+def make_filter(graph: Any, motion: str, q: float, exact: bool, pairs: bool = False) -> Any:
     """The histogram filter of a row: BSD(q), hard binary turns (and odometry), ``exact``: active threshold 0."""
     from mapfilter import HistogramFilter
     from observation_models import BSDModel
 
     extra = {"active_threshold": 0.0} if exact and active_supported() else {}
-    return HistogramFilter(graph, BSDModel(q), _transitions(motion), _motion(motion), **extra)
+    return HistogramFilter(graph, BSDModel(q), _transitions(motion), _motion(motion, pairs), **extra)
+
+
+def timed_pairs(along: Any, pairs: Any, case: dict[str, Any]) -> dict[str, Any]:
+    """The exact filter along the roads and on the pairwise chain, step by step in turn on the same routes (the
+    same machine state for both: the before and after of issue 18 in one run), and the L1 distance of their
+    posteriors."""
+    obs = case["obs"]
+    t_along, t_pairs, l1 = [], [], []
+    for r in range(obs.shape[0]):
+        along.reset(), pairs.reset()
+        for m in range(obs.shape[1]):
+            between = None if m == 0 else _between(case, r, m)
+            t = time.perf_counter()
+            a = along.step(obs[r, m], between)
+            t_along.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            p = pairs.step(obs[r, m], between)
+            t_pairs.append(time.perf_counter() - t)
+            l1.append(float(np.abs(a.probabilities - p.probabilities).sum()))
+    ta, tp = np.array(t_along[2:]), np.array(t_pairs[2:])  # the first steps compile
+    return {"along_seconds_per_step": float(np.median(ta)), "pairs_seconds_per_step": float(np.median(tp)),
+            "speedup": float(np.median(tp) / np.median(ta)), "l1_max": max(l1)}
 
 
 def _between(case: dict[str, Any], r: int, m: int) -> Any:
@@ -384,6 +418,11 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
         r = histogram_rows(graph, motion, case, long_case, q)
         r["peak_mib"] = peak_mib()  # map + this filter (+ the observation table) + the exact one beside it
         r["bound_s"], r["bound_bytes"] = stream_seconds(r.pop("streamed"))
+        if motion == "odometry" and r.get("representation") == "along the roads" and along_road_supported():
+            # after the peak: the pairwise filter's memory is not this row's
+            r["versus_pairs"] = timed_pairs(make_filter(graph, motion, q, exact=True),
+                                            make_filter(graph, motion, q, exact=True, pairs=True), case)
+            gc.collect()
         if methods == "all" and motion in ("uniform", "odometry"):
             reset_peak()
             r["particle"] = particle_rows(graph, motion, case, q, N_PARTICLES)
@@ -509,6 +548,19 @@ def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = 
         bounds = " / ".join(_ms(m[k]["bound_s"]) if k in m else "–" for k in ("uniform", "no-uturn", "odometry"))
         cells = " | ".join(_pair(prev.get(c), after.get(c)) if before else _ms(after.get(c)) for c in cols)
         lines.append(f"| {r['n_states']:,} ({r['name']}) | {cells} | {bounds} |")
+    ab = [(r, r["methods"]["odometry"]["versus_pairs"]) for r in ok
+          if "versus_pairs" in r["methods"].get("odometry", {})]
+    if ab:
+        lines += ["", "The exact odometry step along the roads against the pairwise chain (the representation before "
+                  "issue 18), stepped in turn on the same routes in the same process (ms, median; × the along-road "
+                  "step's bound; L1: the largest distance between their posteriors):", "",
+                  "| states | along the roads | pairs | speed-up | bound (along the roads) | L1 max |",
+                  "|---|---|---|---|---|---|"]
+        for r, x in ab:
+            bound = r["methods"]["odometry"]["bound_s"]
+            lines.append(f"| {r['n_states']:,} ({r['name']}) | {_cell(x['along_seconds_per_step'], bound)} |"
+                         f" {_ms(x['pairs_seconds_per_step'])} | {x['speedup']:.1f}× | {_ms(bound)} |"
+                         f" {x['l1_max']:.1e} |")
     if not any(r.get("active_set") for r in ok):
         return "\n".join(lines)
     lines += ["", "The histogram filter in detail (ms; × the bound of that motion): the exact filter "

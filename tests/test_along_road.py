@@ -1,0 +1,198 @@
+"""The odometry motion stepped along the roads is the pairwise step: same moves, same posterior.
+
+The reference is the same filter on the pairwise chain (``OdometryMotion(along_road=False)``): every
+check runs both on the same observations (bits, turns, odometry, heading change) and compares the
+posteriors step by step, on the project's synthetic cities and (slow) on the lower-Manhattan 2 m map.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evaluation.simulate import dense_walks
+from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
+from mapfilter import _road_kernel as RK
+from maps.synthetic import CityParams, synthetic_city
+from observation_models import BSDModel, TurnModel
+from observation_models.base import Moves, TransitionModel
+from observation_models.heading_change import HeadingChangeModel
+from observation_models.odometry import OdometryModel
+
+TOLERANCE = 1e-9  # L1 between the two posteriors, at every step
+
+
+@pytest.fixture(scope="module")
+def city():
+    return synthetic_city(seed=1, params=CityParams(blocks_x=4, blocks_y=3), spacing=2.0)
+
+
+def _models():
+    return BSDModel(0.8), [OdometryModel(0.15, 2.0), TurnModel("lr", 0.1, 30.0), HeadingChangeModel(10.0, 0.05)]
+
+
+def _walks(graph, n_routes, n_steps, reach, seed=0):
+    """Routes of virtual users: bits at q = 0.8, odometry with 10 % noise, the turn code, the heading change."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for w in dense_walks(graph, n_routes, n_steps, rng):
+        st = w["states"]
+        moves = Moves(graph, st[:-1], st[1:], np.asarray(w["steps_m"]))
+        between = list(zip(np.minimum(OdometryModel(0.1, 0.0).simulate(moves, rng), 0.7 * reach),
+                           TurnModel("lr", 0.0, 30.0).simulate(moves, rng), HeadingChangeModel(5.0).simulate(moves, rng)))
+        out.append((BSDModel(0.8).simulate_many(st, graph, rng), between))
+    return out
+
+
+def _worst_l1(graph, walks, threshold=0.0, **motion):
+    bits, trans = _models()
+    along = HistogramFilter(graph, bits, trans, OdometryMotion(**motion), active_threshold=threshold)
+    pairs = HistogramFilter(graph, bits, trans, OdometryMotion(**motion, along_road=False), active_threshold=threshold)
+    assert along.setup.road is not None and pairs.setup.road is None
+    worst = 0.0
+    for obs, between in walks:
+        along.reset(), pairs.reset()
+        for a, p in zip(along.run(obs, between), pairs.run(obs, between)):
+            worst = max(worst, float(np.abs(a.probabilities - p.probabilities).sum()))
+    return worst, along, pairs
+
+
+def test_along_road_moves_are_the_chains_moves(city):
+    """Kernel moves and crossings together are the pairwise chain's moves, with its lengths (bit for bit)."""
+    for area in (0.0, 3.0):
+        motion = OdometryMotion(30.0, junction_area_m=area)
+        road, chain = motion.road_moves(city), motion.chain(city)
+        src, dst, run, off = RK.kernel_moves(road.run_start, road.kern_ptr, 0, road.n_runs)
+        length = road.kern_len[road.kern_ptr[run] + off]
+        cross_src = np.repeat(np.arange(city.n_states), np.diff(road.cross_ptr))
+        a_src, a_dst = np.concatenate([src, cross_src]), np.concatenate([dst, road.cross_dst])
+        a_len = np.concatenate([length, road.cross_len])
+        mine, theirs = np.lexsort((a_dst, a_src)), np.lexsort((chain.moves.dst, chain.moves.src))
+        np.testing.assert_array_equal(a_src[mine], chain.moves.src[theirs])
+        np.testing.assert_array_equal(a_dst[mine], chain.moves.dst[theirs])
+        np.testing.assert_array_equal(a_len[mine], chain.moves.length_m[theirs])
+        np.testing.assert_array_equal(road.n_moves, np.diff(chain.indptr))
+        assert road.n_crossing < 0.6 * chain.n_transitions  # most moves are along a run: no pair stored
+
+
+@pytest.mark.parametrize(("area", "jump", "threshold"), [(0.0, 0.0, 0.0), (3.0, 1e-3, 0.0), (3.0, 1e-3, 1e-30)],
+                         ids=["exact", "junction-areas-and-jump", "active-set"])
+def test_posterior_equals_the_pairwise_step(city, area, jump, threshold):
+    walks = _walks(city, 3, 40, 30.0)
+    worst, _, _ = _worst_l1(city, walks, threshold, max_distance_m=30.0, junction_area_m=area, jump_probability=jump)
+    assert worst <= TOLERANCE
+
+
+def test_run_batch_equals_the_pairwise_batch(city):
+    walks = _walks(city, 4, 30, 30.0, seed=2)
+    obs = np.stack([w[0] for w in walks])
+    between = [np.array([[b[k] for b in w[1]] for w in walks]) for k in range(3)]
+    bits, trans = _models()
+    for threshold in (0.0, 1e-30):
+        a = HistogramFilter(city, bits, trans, OdometryMotion(30.0, junction_area_m=3.0), active_threshold=threshold)
+        p = HistogramFilter(city, bits, trans, OdometryMotion(30.0, junction_area_m=3.0, along_road=False),
+                            active_threshold=threshold)
+        ra, rp = a.run_batch(obs, between), p.run_batch(obs, between)
+        np.testing.assert_array_equal(ra.estimates, rp.estimates)
+        np.testing.assert_allclose(ra.max_probability, rp.max_probability, rtol=1e-9)
+
+
+def test_long_reach_reads_tiers(city):
+    """A reach far beyond the odometry (the trial's): the crossings come in tiers, the posterior is the same."""
+    walks = _walks(city, 2, 30, 30.0, seed=3)
+    worst, along, _ = _worst_l1(city, walks, 0.0, max_distance_m=140.0, junction_area_m=3.0)
+    assert along.setup.road.tables.tier_lo.size > 1
+    assert worst <= TOLERANCE
+
+
+class TargetBits(TransitionModel):
+    """A coded evidence model that looks at the target's bits (not a function of the length and the turn alone)."""
+
+    consumes = "a bit pattern code (int)"
+
+    def move_codes(self, moves):
+        bits = moves.graph.bsd[moves.dst]
+        return (bits[:, 0] * 2 + bits[:, 1]).astype(np.int64)
+
+    def code_log_likelihood(self, measurement, n_codes):
+        return np.log(np.where(np.arange(n_codes) == int(measurement), 0.6, 0.4 / max(n_codes - 1, 1)))
+
+    def log_likelihood(self, measurement, moves):
+        return self.code_log_likelihood(measurement, 4)[self.move_codes(moves)]
+
+    def simulate(self, moves, rng):
+        return self.move_codes(moves)
+
+
+def test_codes_that_vary_along_a_run_cut_its_kernel(city):
+    """A model whose codes differ between the sources of a run: those moves become crossings, the step stays exact."""
+    walks = _walks(city, 2, 25, 30.0, seed=4)
+    bits = BSDModel(0.8)
+    trans = [OdometryModel(0.15, 2.0), TargetBits()]
+    along = HistogramFilter(city, bits, trans, OdometryMotion(30.0), active_threshold=0.0)
+    pairs = HistogramFilter(city, bits, trans, OdometryMotion(30.0, along_road=False), active_threshold=0.0)
+    assert along.setup.road is not None and along.setup.road.n_demoted > 0
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for obs, between in walks:
+        meas = [(b[0], int(rng.integers(4))) for b in between]
+        along.reset(), pairs.reset()
+        for a, p in zip(along.run(obs, meas), pairs.run(obs, meas)):
+            worst = max(worst, float(np.abs(a.probabilities - p.probabilities).sum()))
+    assert worst <= TOLERANCE
+
+
+class Uncoded(TransitionModel):
+    """An evidence model without move codes: it scores the moves themselves (the general path)."""
+
+    consumes = "anything"
+
+    def log_likelihood(self, measurement, moves):
+        return -0.01 * np.asarray(moves.length_m, dtype=np.float64)
+
+    def simulate(self, moves, rng):
+        return np.zeros(len(moves))
+
+
+def test_a_model_without_codes_gets_the_pairwise_chain(city):
+    bits = BSDModel(0.8)
+    hf = HistogramFilter(city, bits, [OdometryModel(0.15, 2.0), Uncoded()], OdometryMotion(30.0))
+    assert hf.setup.road is None and hf.setup.chain.n_transitions > 0
+    assert hf.setup.representation == "pairs (a transition model has no move codes)"
+    assert HistogramFilter(city, bits, OdometryModel(0.15, 2.0), OdometryMotion(30.0)).setup.representation \
+        == "along the roads"
+    pf = ParticleFilter(city, bits, 500, [OdometryModel(0.15, 2.0)], OdometryMotion(30.0), seed=0)
+    assert pf.setup.road is None  # the particle filter draws moves one by one: pairs
+
+
+def test_repr_and_representation_choice():
+    assert repr(OdometryMotion(30.0)) == "OdometryMotion(max_distance_m=30)"
+    assert repr(OdometryMotion(30.0, along_road=False)) == "OdometryMotion(max_distance_m=30, along_road=False)"
+    assert OdometryMotion(30.0, along_road=False).road_moves(synthetic_city(seed=0, spacing=2.0)) is None
+
+
+@pytest.mark.slow
+def test_synthetic_city_of_1e5_states():
+    from maps.synthetic import params_for_states
+
+    graph = synthetic_city(seed=0, params=params_for_states(100_000, 2.0), spacing=2.0)
+    assert graph.n_states > 90_000
+    worst, _, _ = _worst_l1(graph, _walks(graph, 2, 40, 30.0), 0.0, max_distance_m=30.0, junction_area_m=3.0)
+    assert worst <= TOLERANCE
+
+
+@pytest.mark.slow
+def test_lower_manhattan_2m_map(streetlearn_dir, osm_dir, tmp_path_factory):
+    """The 36,594-state map of the live-localisation benchmark (built from the shipped extract)."""
+    from evaluation.trial_data import dense_map
+    from maps.streetlearn import StreetLearnArea
+
+    area = StreetLearnArea(streetlearn_dir / "wallstreet5k")
+    dense = dense_map(area.latlon, osm_dir / "manhattan_lower_financial_district.osm.pbf", 2.0, 30.0,
+                      tmp_path_factory.mktemp("dense"), progress=False)
+    graph = dense.graph
+    assert graph.n_states == 36_594
+    for kwargs in ({"max_distance_m": 60.0, "jump_probability": 1e-3},
+                   {"max_distance_m": 60.0, "junction_area_m": 3.0}):
+        worst, _, _ = _worst_l1(graph, _walks(graph, 2, 40, 30.0, seed=6), 0.0, **kwargs)
+        assert worst <= TOLERANCE
