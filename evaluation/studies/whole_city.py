@@ -61,9 +61,13 @@ def merge_extracts(paths: Sequence[Path], cache_dir: Path) -> tuple[Path, tuple[
         for p in paths:
             reader.add_file(str(p))
         with atomic_path(target, suffix=".osm.pbf") as tmp:
-            writer = osmium.WriteHandler(str(tmp))
-            reader.apply(writer, simplify=True)  # sorted, one version of each object
-            writer.close()
+            tmp.unlink()  # libosmium opens a new file only
+            try:
+                writer = osmium.WriteHandler(str(tmp))
+                reader.apply(writer, simplify=True)  # sorted, one version of each object
+                writer.close()
+            except RuntimeError as exc:  # libosmium reports unreadable input and failed writes so
+                raise DataError(f"merging {', '.join(map(str, paths))} into {target}: {exc}") from exc
     return target, union
 
 
