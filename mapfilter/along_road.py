@@ -1,8 +1,8 @@
-"""Dense odometry motion along the roads: runs of states, one kernel per run, the crossings as short segments.
+"""Dense odometry motion along the roads: runs of states with one kernel each, the other moves as crossings.
 
 On a dense map every state of :class:`mapfilter.odometry.OdometryMotion` may
 move to every state within ``max_distance_m`` along the roads — 19 per state
-at 2 m within 30 m, 150 within the trial's 136 m. Stored pair by pair (the
+at 2 m within 30 m, 151 within the trial's 136 m. Stored pair by pair (the
 :class:`~mapfilter.motion.Chain`), a step reads them all. Here they are
 grouped along the roads:
 
@@ -11,22 +11,26 @@ grouped along the roads:
   junctions, at junction-area shortcuts and at bends, where the heading
   changes. Within a run every move ``s → s + k`` has the same path length and,
   since the heading is constant, the same heading change (0): one **kernel**
-  over the offset ``k``, stored once per run, applied to the run's slice of the
-  belief as a 1-D convolution;
-* every other move — a move that leaves its run through a junction (with the
-  turn or heading change of that junction), a bend, a junction area's shortcut,
-  the mass that runs off the end of a piece into the pieces after it up to the
-  reach — is a **crossing**, listed per source as **segments** (consecutive
-  states of one run), each with its evidence code and one conditional code
-  per state.
+  over the offset ``k`` per run (shared by the runs with the same codes),
+  applied to the run's slice of the belief as a 1-D convolution;
+* every other move — the mass that runs off the end of a piece into the pieces
+  after it, through the junction (with the turn or heading change of that
+  junction) and on up to the reach, a bend, a junction area's shortcut — is a
+  **crossing**, one packed int64 each (far end, evidence code, conditional
+  code), listed by source and by target in tiers of conditional code, so a
+  step reads only those within its odometry's cut-off
+  (:mod:`mapfilter._road_kernel`).
 
 The moves, their lengths and therefore every model's codes are exactly the
 pairwise chain's: the reachable states and lengths come from the same search
 (:func:`mapfilter.odometry._reachable`), a kernel offset is kept only where
 *every* source of the run has that move with the run's length (float32, as the
 chain stores it) and where every transition model gives it the same codes at
-every source — anything else is a crossing. The step is then the pairwise
-step up to the rounding of its sums (tested: L1 ≤ 1e-9 after 40 steps).
+every source — anything else is a crossing. Lengths across a junction are not
+multiples of one spacing (each road piece has its own, and the step over the
+node is a chord), so crossings keep a code each rather than a shifted kernel.
+The step is then the pairwise step up to the rounding of its sums (tested:
+L1 ≤ 1e-9 after 40 steps; measured ≤ 4e-15).
 
 It needs every transition model to have move codes (the discrete fast path):
 a model scoring moves one by one in Python (``move_codes`` None) gets the
@@ -52,10 +56,10 @@ from observation_models.base import Moves
 
 #: moves per chunk while the representation is built (bounds the memory of the search and of the models' codes)
 CHUNK_MOVES = 1 << 20
-#: bytes of the along-road filter per state (run start, segment pointer, prior weight, the sources' weights) and
-#: per crossing move (its code, its share of the segment records and the pull order) once built, and per
-#: crossing move at the build's peak (targets, lengths, joint codes, the models' codes of a chunk); measured
-#: with tracemalloc (tests/test_filters_active.py checks the estimate stays above)
+#: bytes of the along-road filter per state (the crossings' pointers by source and by target, the prior weight,
+#: the sources' weights) and per crossing move (packed twice, and at the build's peak its target, length, joint
+#: codes and the models' codes of a chunk); tests/test_filters_active.py checks the estimate stays above what
+#: tracemalloc measures
 ROAD_BYTES_PER_STATE = 40
 ROAD_BYTES_PER_CROSSING = 40
 
@@ -171,7 +175,7 @@ class RoadSetup:
     n_codes
         Codes of each transition model (as the pairwise chain's :class:`~mapfilter._setup.TransitionSetup`).
     cond_sorted
-        Conditional codes ascend along every kernel and segment (a step may stop at the cut-off).
+        Conditional codes ascend along every kernel (a step may stop at the cut-off; crossings are sorted by code).
     n_moves, n_crossing, n_demoted
         All moves; the crossing ones; kernel moves the models' codes turned into crossings.
     """

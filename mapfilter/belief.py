@@ -18,7 +18,6 @@ from scipy.spatial import cKDTree
 from maps.geodesy import offset_latlon
 from maps.location_graph import LocationGraph
 
-
 _TREES: weakref.WeakKeyDictionary[LocationGraph, cKDTree] = weakref.WeakKeyDictionary()
 
 

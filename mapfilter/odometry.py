@@ -24,7 +24,7 @@ true track at about every second turn of the StreetLearn routes.
 
 The histogram filter does not step the pairs: it asks :meth:`OdometryMotion.road_moves`
 for the same moves grouped along the roads (a kernel per run of states, the
-crossings as segments; :mod:`mapfilter.along_road`), which it steps as a
+crossings by length; :mod:`mapfilter.along_road`), which it steps as a
 convolution along each run. The particle filter, which draws one move per
 particle, and ``along_road=False`` use the pairwise :meth:`~OdometryMotion.chain`.
 """
