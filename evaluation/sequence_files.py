@@ -1,7 +1,7 @@
 """Deprecated location of :mod:`evaluation.dense.sequence_files` (sequence files now live with the dense trial).
 
-``from evaluation.sequence_files import read_sequence`` and
-``python -m evaluation.sequence_files AREA --out DIR`` keep working; new code
+``from evaluation.dense.sequence_files import read_sequence`` and
+``python -m evaluation.dense.sequence_files AREA --out DIR`` keep working; new code
 imports :mod:`evaluation.dense.sequence_files`.
 """
 
@@ -16,7 +16,7 @@ from evaluation.dense.sequence_files import (  # noqa: F401
     write_sequence,
 )
 
-warnings.warn("evaluation.sequence_files moved to evaluation.dense.sequence_files", DeprecationWarning, stacklevel=2)
+warnings.warn("evaluation.dense.sequence_files moved to evaluation.dense.sequence_files", DeprecationWarning, stacklevel=2)
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -23,12 +23,15 @@ class FilterBase:
 
     #: memory the filter adds per filter state to its chain and setup (checked before anything is allocated)
     bytes_per_state: float = 0.0
+    #: whether the filter steps a motion's along-road moves where it has them (:mod:`mapfilter.along_road`)
+    along_road: bool = False
 
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
         self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
         self.setup = FilterSetup(graph, motion, observations, transitions, prior,
-                                 extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__)
+                                 extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__,
+                                 along_road=self.along_road)
         self.graph = graph
         self.reset()
 
@@ -76,7 +79,7 @@ class FilterBase:
         """Linear evidence and conditional tables of one step (ones when nothing is measured)."""
         tr = self.setup.trans
         if between is None or not tr.models:
-            return np.ones(tr.fwd["evidence"].max(initial=0) + 1), np.ones(tr.fwd["conditional"].max(initial=0) + 1), 0.0
+            return np.ones(tr.table_size("evidence")), np.ones(tr.table_size("conditional")), 0.0
         logs = tr.log_tables(tr.measurements(between))
         ev, ev_hi = scaled_exp(logs["evidence"])
         cond, _ = scaled_exp(logs["conditional"])

@@ -22,9 +22,11 @@ import time
 
 import numpy as np
 
+from evaluation.exits import script
 from maps.definition import MapDefinition
 
 
+@script("python -m evaluation.benchmarks.bench_localise")
 def main(argv: list[str] | None = None) -> int:
     from evaluation.dense.inputs import default_cache_dir, dense_map, streetlearn_sequences
     from evaluation.dense.live import LiveLocaliser, run_stream

@@ -63,6 +63,8 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.exits import script
+
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OSM = REPO / ".." / "shared" / "data" / "osm" / "manhattan_lower_financial_district.osm.pbf"
 DEFAULT_SIZES = (1e3, 1e4, 1e5, 1e6, 2e6)
@@ -92,11 +94,23 @@ def active_supported() -> bool:
     return "active_threshold" in inspect.signature(HistogramFilter).parameters
 
 
-def _motion(name: str) -> Any:
+def along_road_supported() -> bool:
+    """Whether these filters step odometry along the roads (``OdometryMotion(..., along_road=)``)."""
+    import inspect
+
+    from mapfilter.odometry import OdometryMotion
+
+    return "along_road" in inspect.signature(OdometryMotion).parameters
+
+
+def _motion(name: str, pairs: bool = False) -> Any:
+    """The motion of a row; ``pairs``: odometry on the pairwise chain (the representation before issue 18)."""
     from mapfilter.motion import motion_by_name
     from mapfilter.odometry import OdometryMotion
 
-    return OdometryMotion(max_distance_m=ODOMETRY_REACH_M) if name == "odometry" else motion_by_name(name)
+    if name != "odometry":
+        return motion_by_name(name)
+    return OdometryMotion(max_distance_m=ODOMETRY_REACH_M, **({"along_road": False} if pairs else {}))
 
 
 def _transitions(name: str) -> list[Any]:
@@ -107,13 +121,35 @@ def _transitions(name: str) -> list[Any]:
     return [OdometryModel(sigma_rel=0.15, sigma_min_m=2.0), turns] if name == "odometry" else [turns]
 
 
-def make_filter(graph: Any, motion: str, q: float, exact: bool) -> Any:
+def make_filter(graph: Any, motion: str, q: float, exact: bool, pairs: bool = False) -> Any:
     """The histogram filter of a row: BSD(q), hard binary turns (and odometry), ``exact``: active threshold 0."""
     from mapfilter import HistogramFilter
     from observation_models import BSDModel
 
     extra = {"active_threshold": 0.0} if exact and active_supported() else {}
-    return HistogramFilter(graph, BSDModel(q), _transitions(motion), _motion(motion), **extra)
+    return HistogramFilter(graph, BSDModel(q), _transitions(motion), _motion(motion, pairs), **extra)
+
+
+def timed_pairs(along: Any, pairs: Any, case: dict[str, Any]) -> dict[str, Any]:
+    """The exact filter along the roads and on the pairwise chain, step by step in turn on the same routes (the
+    same machine state for both: the before and after of issue 18 in one run), and the L1 distance of their
+    posteriors."""
+    obs = case["obs"]
+    t_along, t_pairs, l1 = [], [], []
+    for r in range(obs.shape[0]):
+        along.reset(), pairs.reset()
+        for m in range(obs.shape[1]):
+            between = None if m == 0 else _between(case, r, m)
+            t = time.perf_counter()
+            a = along.step(obs[r, m], between)
+            t_along.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            p = pairs.step(obs[r, m], between)
+            t_pairs.append(time.perf_counter() - t)
+            l1.append(float(np.abs(a.probabilities - p.probabilities).sum()))
+    ta, tp = np.array(t_along[2:]), np.array(t_pairs[2:])  # the first steps compile
+    return {"along_seconds_per_step": float(np.median(ta)), "pairs_seconds_per_step": float(np.median(tp)),
+            "speedup": float(np.median(tp) / np.median(ta)), "l1_max": max(l1)}
 
 
 def _between(case: dict[str, Any], r: int, m: int) -> Any:
@@ -166,12 +202,28 @@ def timed_batch(filt: Any, case: dict[str, Any]) -> float:
 
 
 def streamed_arrays(filt: Any, graph: Any) -> list[np.ndarray]:
-    """What one dense step must read: the belief, a likelihood per state, the chain's CSR and weights."""
+    """What one dense step must read: the belief, a likelihood per state, and the motion's arrays — the chain's
+    CSR and weights, or for a motion stepped along the roads its run and crossing arrays (every crossing, as a
+    step at the full reach reads them; the kernels are a few KiB)."""
     c = filt.setup.chain
+    road = getattr(filt.setup, "road", None)
+    if road is not None:
+        t = road.tables
+        return [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), t.run_start, t.fx_ptr, t.fx, t.px_ptr,
+                t.px]
     arrays = [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), c.indptr, c.indices, c.weight]
     if c.n_states != graph.n_states:
         arrays.append(c.loc)
     return arrays
+
+
+def motion_size(filt: Any) -> dict[str, Any]:
+    """The motion's size: its moves, and along the roads the crossings among them and the tables' MiB."""
+    road = getattr(filt.setup, "road", None)
+    if road is None:
+        return {"n_transitions": filt.setup.chain.n_transitions, "representation": "pairs"}
+    return {"n_transitions": road.n_moves, "n_crossing": road.n_crossing, "road_tables_mib": road.nbytes / 2**20,
+            "representation": "along the roads"}
 
 
 def histogram_rows(graph: Any, motion: str, case: dict[str, Any], long_case: dict[str, Any], q: float
@@ -180,10 +232,11 @@ def histogram_rows(graph: Any, motion: str, case: dict[str, Any], long_case: dic
     t0 = time.perf_counter()
     exact = make_filter(graph, motion, q, exact=True)
     row: dict[str, Any] = {"setup_s": time.perf_counter() - t0, "n_filter_states": exact.setup.chain.n_states,
-                           "n_transitions": exact.setup.chain.n_transitions}
+                           **motion_size(exact)}
     e = timed_steps(exact, case)
     row.update({f"exact_{k}": v for k, v in e.items()})
     row["exact_batch_seconds_per_step"] = timed_batch(exact, case)
+    row["exact_peak_mib"] = peak_mib()  # the map and this one filter (the caller reset the peak)
     if active_supported():
         active = make_filter(graph, motion, q, exact=False)
         row.update(timed_steps(active, case, reference=exact))
@@ -367,6 +420,11 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
         r = histogram_rows(graph, motion, case, long_case, q)
         r["peak_mib"] = peak_mib()  # map + this filter (+ the observation table) + the exact one beside it
         r["bound_s"], r["bound_bytes"] = stream_seconds(r.pop("streamed"))
+        if motion == "odometry" and r.get("representation") == "along the roads" and along_road_supported():
+            # after the peak: the pairwise filter's memory is not this row's
+            r["versus_pairs"] = timed_pairs(make_filter(graph, motion, q, exact=True),
+                                            make_filter(graph, motion, q, exact=True, pairs=True), case)
+            gc.collect()
         if methods == "all" and motion in ("uniform", "odometry"):
             reset_peak()
             r["particle"] = particle_rows(graph, motion, case, q, N_PARTICLES)
@@ -456,17 +514,21 @@ def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = 
     """The markdown tables: maps (build, memory); time per step before → after; the new filters in detail."""
     ok = _ok(results)
     lines = ["| map | states | transitions | build s (CPU s) | RSS before build MiB | build peak MiB | map RSS MiB |"
-             " + histogram (uniform) peak MiB | + odometry peak MiB | process peak MiB | load avg |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             " + histogram (uniform) peak MiB | + odometry peak MiB | odometry filter alone MiB | process peak MiB |"
+             " load avg |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in ok:
         m = r["methods"]
         odo = m.get("odometry", {}).get("peak_mib")
+        alone = m.get("odometry", {}).get("exact_peak_mib")
+        alone_cell = "–" if alone is None else f"{alone - r['map_rss_mib']:,.0f}"
         cpu = f"{r['build_cpu_s']:.1f}" if "build_cpu_s" in r else "–"  # not recorded by the first runs
         peak = r.get("process_peak_mib")
         lines.append(f"| {r['name']} | {r['n_states']:,} | {r['n_edges']:,} | {r['build_s']:.1f} ({cpu}) |"
                      f" {r['rss_before_build_mib']:,.0f} | {r['build_peak_mib']:,.0f} |"
                      f" {r['map_rss_mib']:,.0f} | {m['uniform']['peak_mib']:,.0f} | {'–' if odo is None else f'{odo:,.0f}'} |"
-                     f" {'–' if peak is None else f'{peak:,.0f}'} | {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
+                     f" {alone_cell} | {'–' if peak is None else f'{peak:,.0f}'} |"
+                     f" {r['load_average_start']:.1f}–{r['load_average_end']:.1f} |")
     for r in results:
         if "error" in r:
             lines.append(f"| {r['spec']} | error: {r['error']} |")
@@ -488,6 +550,19 @@ def tables(results: list[dict[str, Any]], before: list[dict[str, Any]] | None = 
         bounds = " / ".join(_ms(m[k]["bound_s"]) if k in m else "–" for k in ("uniform", "no-uturn", "odometry"))
         cells = " | ".join(_pair(prev.get(c), after.get(c)) if before else _ms(after.get(c)) for c in cols)
         lines.append(f"| {r['n_states']:,} ({r['name']}) | {cells} | {bounds} |")
+    ab = [(r, r["methods"]["odometry"]["versus_pairs"]) for r in ok
+          if "versus_pairs" in r["methods"].get("odometry", {})]
+    if ab:
+        lines += ["", "The exact odometry step along the roads against the pairwise chain (the representation before "
+                  "issue 18), stepped in turn on the same routes in the same process (ms, median; × the along-road "
+                  "step's bound; L1: the largest distance between their posteriors):", "",
+                  "| states | along the roads | pairs | speed-up | bound (along the roads) | L1 max |",
+                  "|---|---|---|---|---|---|"]
+        for r, x in ab:
+            bound = r["methods"]["odometry"]["bound_s"]
+            lines.append(f"| {r['n_states']:,} ({r['name']}) | {_cell(x['along_seconds_per_step'], bound)} |"
+                         f" {_ms(x['pairs_seconds_per_step'])} | {x['speedup']:.1f}× | {_ms(bound)} |"
+                         f" {x['l1_max']:.1e} |")
     if not any(r.get("active_set") for r in ok):
         return "\n".join(lines)
     lines += ["", "The histogram filter in detail (ms; × the bound of that motion): the exact filter "
@@ -602,6 +677,7 @@ def _sizes(values: list[str]) -> list[int]:
     return out
 
 
+@script("python -m evaluation.benchmarks.bench_scale")
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
     from maps.errors import DataError
@@ -631,27 +707,23 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker:
         print(json.dumps(run_map(json.loads(args.worker), args.methods)))
         return 0
-    try:
-        before = _load(args.before, "--before") if args.before else None
-        if args.from_json:
-            results = _load(args.from_json, "--from-json")
-            text = tables(results, before, args.before_label)
-            print(text)
-            if args.out:
-                _write_report(Path(args.out), results, before, text)
-            return 0
-        sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
-        dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
-                       [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)])
-        big = _sizes(args.big_sizes)
-        if args.osm_spacing <= 0:
-            raise DataError(f"--osm-spacing: expected a positive number of metres, got {args.osm_spacing}")
-        tree = Path(args.tree).resolve() if args.tree else None
-        if tree is not None and not (tree / "mapfilter" / "__init__.py").is_file():
-            raise DataError(f"--tree {args.tree}: expected a checkout of the project (no mapfilter/__init__.py there)")
-    except DataError as exc:
-        print(f"bench_scale: {exc}", file=sys.stderr)
-        return 2
+    before = _load(args.before, "--before") if args.before else None
+    if args.from_json:
+        results = _load(args.from_json, "--from-json")
+        text = tables(results, before, args.before_label)
+        print(text)
+        if args.out:
+            _write_report(Path(args.out), results, before, text)
+        return 0
+    sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
+    dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
+                   [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)])
+    big = _sizes(args.big_sizes)
+    if args.osm_spacing <= 0:
+        raise DataError(f"--osm-spacing: expected a positive number of metres, got {args.osm_spacing}")
+    tree = Path(args.tree).resolve() if args.tree else None
+    if tree is not None and not (tree / "mapfilter" / "__init__.py").is_file():
+        raise DataError(f"--tree {args.tree}: expected a checkout of the project (no mapfilter/__init__.py there)")
     specs: list[tuple[dict[str, Any], str]] = [
         ({"kind": "synthetic", "states": n, "spacing": 10.0, "seed": args.seed}, "all") for n in sizes]
     specs += [({"kind": "synthetic", "states": n, "spacing": DENSE_SPACING_M, "seed": args.seed}, "all") for n in dense]
