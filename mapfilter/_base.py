@@ -66,6 +66,8 @@ class FilterBase:
     @property
     def longest_move_m(self) -> float:
         """The longest path length of a move the motion model makes in one step, metres (NaN if unknown)."""
+        if self.setup.road is not None:  # the along-road motion holds its moves itself (the chain is the identity)
+            return self.setup.motion.road_moves(self.setup.graph).longest_m
         length = np.asarray(self.setup.chain.moves.length_m, dtype=np.float64)
         return float(np.nanmax(length)) if length.size and not np.isnan(length).all() else float("nan")
 

@@ -108,6 +108,12 @@ class RoadMoves:
     def kernel_sizes(self) -> np.ndarray:
         return np.diff(self.kern_ptr)
 
+    @property
+    def longest_m(self) -> float:
+        """The longest path length of any move, metres (0 with no moves)."""
+        lengths = [float(a.max()) for a in (self.kern_len, self.cross_len) if a.size]
+        return max(lengths, default=0.0)
+
 
 def runs_of(indptr: np.ndarray, indices: np.ndarray, heading: np.ndarray) -> np.ndarray:
     """(R+1,) starts of the runs of a successor graph: maximal ranges of consecutive states ``s → s + 1`` where
