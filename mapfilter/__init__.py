@@ -9,7 +9,7 @@ run on sparse (10–15 m) and dense (1–2 m) maps.
 from maps.errors import DataError
 from mapfilter.belief import Belief
 from mapfilter.collect import BatchResult, Collector, Entropy, Estimate, LogEvidence, MaxProbability, ModeMean, \
-    Reinitialised, TopK
+    Reinitialised, StateProbability, TopK
 from mapfilter.histogram import HistogramFilter
 from mapfilter.histogram_numpy import NumpyHistogramFilter
 from mapfilter.motion import Chain, MotionModel, NoUTurn, UniformSuccessors
@@ -22,5 +22,5 @@ __version__ = "0.2.0"
 
 __all__ = ["BatchResult", "Belief", "Chain", "Collector", "DataError", "EmbeddingRouteMatcher", "Entropy", "Estimate",
            "HammingRouteMatcher", "HistogramFilter", "LogEvidence", "MaxProbability", "ModeMean", "MotionModel",
-           "NoUTurn", "NumpyHistogramFilter", "OdometryMotion", "ParticleFilter", "Reinitialised", "RouteSearchMatcher", "RouteSearchResult", "TopK",
+           "NoUTurn", "NumpyHistogramFilter", "OdometryMotion", "ParticleFilter", "Reinitialised", "RouteSearchMatcher", "RouteSearchResult", "StateProbability", "TopK",
            "UniformSuccessors", "ViterbiMatcher", "ViterbiResult", "__version__"]

@@ -602,10 +602,23 @@ def _graph_best(nb, nact, n_new, inv, loc, identity, best, best_v, node):
     return g_best, g_v * inv
 
 
+@njit(cache=True)
+def _state_mass(nb, q, identity, loc_ptr, loc_members):
+    """Unnormalised mass of graph state ``q`` in the belief ``nb`` over filter states (lifted states summed through
+    ``loc_ptr`` / ``loc_members``: the filter states of each graph state, CSR)."""
+    if identity:
+        return nb[q]
+    acc = 0.0
+    for i in range(loc_ptr[q], loc_ptr[q + 1]):
+        acc += nb[loc_members[i]]
+    return acc
+
+
 @njit(cache=True, parallel=True)
 def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, cond_fwd, pred_indptr, pred_src,
                w_pull_rows, ev_pull, cond_pull, row_of, has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune,
-               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass):
+               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass, query, loc_ptr,
+               loc_members):
     """Whole routes of tabulated observations in parallel (``prange`` over routes), every step in the kernel.
 
     ``lik_t`` (K, N) likelihood of each outcome at each graph state (each row's
@@ -615,8 +628,11 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
     ``has_ev`` False), ``row_of`` (R, max(L-1, 1)) the row of each route and
     step; ``ev_tabs`` / ``cond_tabs`` (R, max(L-1, 1), C) the transition
     tables; ``ev_mass`` (C,) the prior-spread walker's move mass per evidence
-    code (size 0: bounded by 1). Returns estimates (R, L), their probability
-    (R, L), reinitialised (R, L).
+    code (size 0: bounded by 1); ``query`` (R, L) graph states whose posterior
+    probability is wanted at each step (size 0: none; e.g. the true states, for
+    the log score), summed over their filter states through ``loc_ptr`` /
+    ``loc_members``. Returns estimates (R, L), their probability (R, L),
+    reinitialised (R, L), the query states' probability (R, L; size 0 without a query).
     """
     n_routes, n_steps = codes.shape
     s_count = loc.shape[0]
@@ -624,6 +640,8 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
     est = np.empty((n_routes, n_steps), dtype=np.int64)
     pmax = np.empty((n_routes, n_steps))
     reinit = np.zeros((n_routes, n_steps), dtype=np.bool_)
+    asked = query.shape[0] > 0
+    pq = np.zeros((n_routes if asked else 0, n_steps if asked else 0))
     for r in prange(n_routes):
         b = np.zeros(s_count)
         nb = np.zeros(s_count)
@@ -651,24 +669,30 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
             materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share * best_v / z)
             reinit[r, m] = flag
             est[r, m], pmax[r, m] = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
-    return est, pmax, reinit
+            if asked:
+                pq[r, m] = _state_mass(b, query[r, m], identity, loc_ptr, loc_members) / kept
+    return est, pmax, reinit, pq
 
 
 @njit(cache=True, parallel=True)
 def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat, first, loc, start, start_idx,
                 fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull, cond_pull,
                 has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune, jump, ll, start_graph, n_graph, threshold,
-                push_limit, fallback_share, ev_mass):
+                push_limit, fallback_share, ev_mass, query, loc_ptr, loc_members):
     """One step of R routes in place (state (R, S) arrays and (R,) scalars), ``ll`` (R, N) log-likelihoods.
 
-    Returns estimates (R,), their probability (R,), reinitialised (R,); -1 in
-    the estimates of routes whose ``ll`` holds NaN or +inf (the caller raises).
+    Returns estimates (R,), their probability (R,), reinitialised (R,) and the
+    probability of the graph states ``query`` (R,) (size 0: none asked, as
+    :func:`run_routes`); -1 in the estimates of routes whose ``ll`` holds NaN
+    or +inf (the caller raises).
     """
     n_routes, s_count = bs.shape
     identity = s_count == n_graph
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
     reinit = np.zeros(n_routes, dtype=np.bool_)
+    asked = query.shape[0] > 0
+    pq = np.zeros(n_routes if asked else 0)
     for r in prange(n_routes):
         hi, bad_nan, bad_inf = check_log_likelihood(ll[r])
         if bad_nan >= 0 or bad_inf >= 0:
@@ -695,4 +719,6 @@ def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat,
         reinit[r] = flag
         node = np.zeros(0 if identity else n_graph)
         est[r], pmax[r] = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)
-    return est, pmax, reinit
+        if asked:
+            pq[r] = _state_mass(nb, query[r], identity, loc_ptr, loc_members) / kept
+    return est, pmax, reinit, pq

@@ -106,8 +106,9 @@ def _propagate(state, logw, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd
 
 @njit(cache=True)
 def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd,
-               cond_tab, jump, lik, uniforms, scheme, ess_frac, node):
-    """One step of one route in place. Returns (best graph state, its probability, reinitialised, resampled).
+               cond_tab, jump, lik, uniforms, scheme, ess_frac, node, query):
+    """One step of one route in place. Returns (best graph state, its probability, reinitialised, resampled, the
+    probability of graph state ``query``; 0 when ``query`` < 0).
 
     ``lik`` (N,) likelihood over graph states (exponentiated, maximum 1);
     ``start_cdf`` (S,) CDF of the start prior (for jumps); ``uniforms`` (3, P);
@@ -155,6 +156,7 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
         g = loc[state[i]]
         if node[g] > bestp or (node[g] == bestp and g < best):
             best, bestp = g, node[g]
+    p_query = node[query] if query >= 0 else 0.0
     for i in range(n_p):
         node[loc[state[i]]] = 0.0
     resampled = False
@@ -168,29 +170,34 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
     else:
         for i in range(n_p):
             logw[i] = np.log(w[i]) if w[i] > 0.0 else -np.inf
-    return best, bestp, reinit, resampled
+    return best, bestp, reinit, resampled, p_query
 
 
 @njit(cache=True, parallel=True)
 def run_many(states, logws, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tabs, cond_fwd,
-             cond_tabs, jump, lik_rows, row_of, scheme, ess_frac, seed, route_ids, m, nodes):
+             cond_tabs, jump, lik_rows, row_of, scheme, ess_frac, seed, route_ids, m, nodes, query):
     """:func:`route_step` for a chunk of routes (rows of ``states``); route ``k`` weighs by ``lik_rows[row_of[k]]``
     (a tabulated model's rows and the observed outcomes, or one row per route), ``*_tabs`` (R, C);
-    ``nodes`` (threads, N) zeroed scratch, left zeroed."""
+    ``nodes`` (threads, N) zeroed scratch, left zeroed; ``query`` (R,) graph states whose probability is
+    returned too (size 0: none)."""
     n_routes, n_p = states.shape
     est = np.empty(n_routes, dtype=np.int64)
     pmax = np.empty(n_routes)
     reinit = np.zeros(n_routes, dtype=np.bool_)
+    asked = query.shape[0] > 0
+    pq = np.zeros(n_routes if asked else 0)
     n_chunks = nodes.shape[0]
     for c in prange(n_chunks):  # one scratch per chunk of routes: no (N,) allocation per route and step
         for k in range(c, n_routes, n_chunks):
             u = np.empty((3, n_p))
             _fill_uniforms(seed, route_ids[k], m, u)
-            b, p, f, _ = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices, w_fwd,
-                                    ev_fwd, ev_tabs[k], cond_fwd, cond_tabs[k], jump, lik_rows[row_of[k]], u, scheme,
-                                    ess_frac, nodes[c])
+            b, p, f, _, p_q = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices,
+                                         w_fwd, ev_fwd, ev_tabs[k], cond_fwd, cond_tabs[k], jump, lik_rows[row_of[k]],
+                                         u, scheme, ess_frac, nodes[c], query[k] if asked else -1)
             est[k], pmax[k], reinit[k] = b, p, f
-    return est, pmax, reinit
+            if asked:
+                pq[k] = p_q
+    return est, pmax, reinit, pq
 
 
 @njit(cache=True)

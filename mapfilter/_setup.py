@@ -397,6 +397,20 @@ class FilterSetup:
         self.prior_version = getattr(self, "prior_version", -1) + 1
 
     @property
+    def loc_members(self) -> tuple[np.ndarray, np.ndarray]:
+        """The filter states of each graph state, CSR (``ptr`` (N+1,), ``members`` (S,)): a graph state's
+        probability sums theirs (built on first use; empty for a first-order chain)."""
+        if getattr(self, "_loc_members", None) is None:
+            if self.identity:
+                self._loc_members = (np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+            else:
+                loc = self.chain.loc
+                counts = np.bincount(loc, minlength=self.graph.n_states)
+                self._loc_members = (np.concatenate([[0], np.cumsum(counts)]).astype(np.int64),
+                                     np.argsort(loc, kind="stable").astype(np.int64))
+        return self._loc_members
+
+    @property
     def identity(self) -> bool:
         """Filter states are the graph states (a first-order chain)."""
         return self.chain.n_states == self.graph.n_states

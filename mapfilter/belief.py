@@ -134,6 +134,16 @@ class Belief:
         k = np.searchsorted(idx, self.argmax)
         return float(p[k]) if k < idx.size and idx[k] == self.argmax else 0.0
 
+    def probability_of(self, state: int) -> float:
+        """The posterior probability of one graph state (costs the support, not the map, when sparse)."""
+        if not 0 <= state < self._n:
+            raise IndexError(f"state {state} outside 0..{self._n - 1}")
+        if self._dense is not None:
+            return float(self._dense[state] * self._scale)
+        idx, p = self._support  # type: ignore[misc]
+        k = np.searchsorted(idx, state)
+        return float(p[k]) if k < idx.size and idx[k] == state else 0.0
+
     def top_k(self, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` most probable states (descending; lowest index first on ties) and their probabilities."""
         k = min(int(k), self._n)

@@ -3,9 +3,12 @@
 ``run_batch(..., collect=[Estimate(), ModeMean(10.0), Entropy()])`` returns a
 :class:`BatchResult` mapping each collector's name to an (R, L, ...) array.
 The default (estimate, its probability, reinitialised) is computed inside the
-numba kernels; any other collector needs the whole belief, so the routes then
-run step by step through the filter's :meth:`step`. A collector is one small
-class: a ``name``, and ``value(belief)`` for one step.
+numba kernels, and so is :class:`StateProbability` (the posterior of given
+states, e.g. the true ones: the log score a calibration maximises); any other
+collector needs the whole belief, so the routes then run step by step through
+the filter's :meth:`step`. A collector is one small class: a ``name``, and
+``value(belief)`` for one step (``value_at(belief, route, step)`` when it
+needs to know which).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from mapfilter.belief import Belief
+from maps.errors import DataError
 
 
 class BatchResult(dict):
@@ -43,6 +47,10 @@ class Collector:
 
     def value(self, belief: Belief) -> Any:  # pragma: no cover - abstract
         raise NotImplementedError
+
+    def value_at(self, belief: Belief, route: int, step: int) -> Any:
+        """The value at ``step`` of ``route`` (default: :meth:`value`, which needs only the belief)."""
+        return self.value(belief)
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -73,6 +81,52 @@ class Reinitialised(Collector):
 
     def value(self, belief: Belief) -> bool:
         return belief.reinitialised
+
+
+class StateProbability(Collector):
+    """The posterior probability of given graph states, one per route and step: ``states`` (R, L).
+
+    With the true states this is what a proper scoring rule scores: the mean
+    of its log over every step is the log score of the filter's posterior
+    (:mod:`evaluation.calibration.through_filter` fits models by it). The
+    histogram and particle filters compute it inside their batch kernels.
+
+    Examples
+    --------
+    >>> c = StateProbability(np.array([[0, 1]]))
+    >>> c.value_at(Belief(np.array([0.25, 0.75]), step=1), route=0, step=1)
+    0.75
+    """
+
+    name, in_kernel = "state_probability", True
+
+    def __init__(self, states: np.ndarray) -> None:
+        st = np.asarray(states)
+        if st.ndim != 2 or st.dtype.kind not in "iu" or (st.size and st.min() < 0):
+            raise DataError(f"StateProbability: expected (routes, steps) graph states >= 0, got {st.dtype} "
+                            f"{st.shape}")
+        self.states = np.ascontiguousarray(st, dtype=np.int64)
+
+    def value(self, belief: Belief) -> float:  # pragma: no cover - needs the route and step
+        raise TypeError("StateProbability needs the route and step: value_at(belief, route, step)")
+
+    def value_at(self, belief: Belief, route: int, step: int) -> float:
+        return belief.probability_of(int(self.states[route, step]))
+
+    def rows(self, rows: slice, n_routes: int, n_steps: int) -> np.ndarray:
+        """The states of the routes ``rows`` (checked against the batch's shape)."""
+        if self.states.shape != (n_routes, n_steps):
+            raise DataError(f"StateProbability: {self.states.shape} states for a batch of ({n_routes}, {n_steps}) "
+                            "observations")
+        return self.states[rows]
+
+
+def kernel_query(collect: Sequence[Collector] | None) -> StateProbability | None:
+    """The :class:`StateProbability` among in-kernel collectors, if asked (at most one)."""
+    asked = [c for c in (collect or ()) if isinstance(c, StateProbability)]
+    if len(asked) > 1:
+        raise DataError("collect: give at most one StateProbability")
+    return asked[0] if asked else None
 
 
 class ModeMean(Collector):
@@ -144,7 +198,7 @@ def collect_steps(filt: Any, observations: list[Any], between: list[Any] | None,
                 t = t[0] if single_trans else t
             belief = filt.step(o[0] if single_obs else o, t)
             for c in collectors:
-                rows[c.name].append(c.value(belief))
+                rows[c.name].append(c.value_at(belief, r, m))
         for c in collectors:
             values[c.name].append(rows[c.name])
     return BatchResult({name: np.asarray(v) for name, v in values.items()})

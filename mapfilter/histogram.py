@@ -47,7 +47,7 @@ import numpy as np
 from mapfilter import _histogram_kernel as K
 from mapfilter._base import FilterBase
 from mapfilter.belief import Belief
-from mapfilter.collect import BatchResult, Collector, collect_steps
+from mapfilter.collect import BatchResult, Collector, collect_steps, kernel_query
 from mapfilter.motion import MotionModel
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -61,6 +61,9 @@ ACTIVE_THRESHOLD = 1e-30
 FALLBACK_SHARE = 1.0
 #: active sets up to this share of the filter states push along their moves; larger ones pull, state by state
 PUSH_SHARE = 1 / 32
+
+_NO_QUERY = np.zeros((0, 0), dtype=np.int64)  # no StateProbability asked: the kernels skip it
+_NO_INDEX = np.zeros(0, dtype=np.int64)
 
 #: memory of the filter beyond its chain and setup (bytes per filter state): two beliefs, two active lists
 BYTES_PER_STATE = 8 + 8 + 4 + 4
@@ -243,27 +246,38 @@ class HistogramFilter(FilterBase):
             (R, L-1, ...) measurements of the transition model (a list with one per model), or None.
         collect
             Per-step summaries (:mod:`mapfilter.collect`); default: estimate,
-            max probability, reinitialised, computed inside the kernel. Others
-            need the whole belief and run route by route through :meth:`step`.
+            max probability, reinitialised, computed inside the kernel, as is
+            :class:`~mapfilter.collect.StateProbability`. Others need the whole
+            belief and run route by route through :meth:`step`.
         """
         s = self.setup
         obs, n_routes, n_steps = s.obs.check_batch(observations)
         trans = self._check_between(between, n_routes, n_steps)
         if collect is not None and any(not c.in_kernel for c in collect):
             return collect_steps(self, obs, trans, n_routes, n_steps, collect)
+        asked = kernel_query(collect)
         est = np.empty((n_routes, n_steps), dtype=np.int64)
         pmax = np.empty((n_routes, n_steps))
         reinit = np.zeros((n_routes, n_steps), dtype=bool)
+        p_query = np.empty((n_routes, n_steps)) if asked is not None else None
         width = max(s.trans.fwd["evidence"].shape[0], 1) if not all(s.trans.coded.values()) else 1
         per_route = 8 * width * max(n_steps, 1) + 24 * s.chain.n_states
         chunk = max(1, min(n_routes, _BATCH_BYTES // per_route))
         for lo in range(0, n_routes, chunk):
             rows = slice(lo, min(lo + chunk, n_routes))
-            est[rows], pmax[rows], reinit[rows] = self._run_chunk(obs, trans, rows, rows.stop - lo, n_steps)
-        return BatchResult({"estimates": est, "max_probability": pmax, "reinitialised": reinit})
+            query = _NO_QUERY if asked is None else asked.rows(rows, n_routes, n_steps)
+            est[rows], pmax[rows], reinit[rows], pq = self._run_chunk(obs, trans, rows, rows.stop - lo, n_steps, query)
+            if p_query is not None:
+                p_query[rows] = pq
+        out = {"estimates": est, "max_probability": pmax, "reinitialised": reinit}
+        if asked is not None:
+            out[asked.name] = p_query
+        return BatchResult(out)
 
-    def _run_chunk(self, obs: list[Any], trans: list[Any] | None, rows: slice, n_rows: int, n_steps: int):
+    def _run_chunk(self, obs: list[Any], trans: list[Any] | None, rows: slice, n_rows: int, n_steps: int,
+                   query: np.ndarray):
         s = self.setup
+        loc_ptr, loc_members = s.loc_members if query.size else (_NO_INDEX, _NO_INDEX)
         ev, cond = self._batch_tables(trans, rows, n_rows, n_steps)
         ev, cond = np.ascontiguousarray(ev), np.ascontiguousarray(cond)
         n = self.graph.n_states
@@ -289,7 +303,7 @@ class HistogramFilter(FilterBase):
                                 s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr, s.pred_src,
                                 w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
                                 s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, means,
-                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, query, loc_ptr, loc_members)
         bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
         acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
         n_acts = np.full(n_rows, -1, dtype=np.int64)
@@ -298,19 +312,24 @@ class HistogramFilter(FilterBase):
         est = np.empty((n_rows, n_steps), dtype=np.int64)
         pmax = np.empty((n_rows, n_steps))
         reinit = np.zeros((n_rows, n_steps), dtype=bool)
+        p_query = np.empty((n_rows, n_steps)) if query.size else np.zeros((0, 0))
         for m in range(n_steps):
             ll = np.ascontiguousarray(s.obs.log_likelihood_many(obs, rows, m, n_rows))
             mm = max(m - 1, 0)
-            est[:, m], pmax[:, m], reinit[:, m] = K.step_routes(
+            q_m = np.ascontiguousarray(query[:, m]) if query.size else _NO_INDEX
+            est[:, m], pmax[:, m], reinit[:, m], pq = K.step_routes(
                 bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat, m == 0, s.chain.loc, s.start,
                 s.start_idx, s.chain.indptr, s.chain.indices, s.w_fwd, s.trans.fwd["evidence"],
                 s.trans.fwd["conditional"], s.pred_indptr, s.pred_src, s.w_pull, s.trans.pull["evidence"],
                 s.trans.pull["conditional"], has_ev and m > 0, np.ascontiguousarray(ev[:, mm]),
                 s.trans.has_conditional, np.ascontiguousarray(cond[:, mm]), s.trans.cond_sorted, s.prune,
-                0.0 if m == 0 else s.jump, ll, s.start_graph, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass)
+                0.0 if m == 0 else s.jump, ll, s.start_graph, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, q_m,
+                loc_ptr, loc_members)
+            if query.size:
+                p_query[:, m] = pq
             bs, nbs = nbs, bs
             acts, nacts = nacts, acts
             if (est[:, m] < 0).any():  # a model's output held NaN / +inf: name it
                 r = int(np.flatnonzero(est[:, m] < 0)[0])
                 self._explain_bad_likelihood(obs, rows, m, r)
-        return est, pmax, reinit
+        return est, pmax, reinit, p_query

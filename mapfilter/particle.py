@@ -42,11 +42,14 @@ from mapfilter import _particle_kernel as K
 from mapfilter._base import FilterBase
 from mapfilter._setup import scaled_exp, scaled_exp_rows
 from mapfilter.belief import Belief
-from mapfilter.collect import BatchResult, Collector, collect_steps
+from mapfilter.collect import BatchResult, Collector, collect_steps, kernel_query
 from mapfilter.motion import MotionModel
 from mapfilter.resampling import check_scheme
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
+
+
+_NO_QUERY = np.zeros(0, dtype=np.int64)  # no StateProbability asked: the kernel skips it
 
 
 class ParticleFilter(FilterBase):
@@ -104,10 +107,10 @@ class ParticleFilter(FilterBase):
         lik = self._step_likelihood(observation)
         first = self.t == 0
         ev, cond, _ = self._step_tables(None if first else between)
-        best, _, reinit, resampled = K.route_step(
+        best, _, reinit, resampled, _ = K.route_step(
             self.state, self.logw, first, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
             s.w_fwd, s.trans.fwd["evidence"], ev, s.trans.fwd["conditional"], cond, 0.0 if first else s.jump, lik,
-            self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node)
+            self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node, -1)
         self.n_resampled += int(resampled)
         w = np.ones(self.n_particles) if resampled else np.exp(self.logw - self.logw.max())
         idx, p = K.particle_support(self.locations, w / w.sum(), self._node)
@@ -139,6 +142,8 @@ class ParticleFilter(FilterBase):
         trans = self._check_between(between, n_routes, n_steps)
         if collect is not None and any(not c.in_kernel for c in collect):
             return collect_steps(self, obs, trans, n_routes, n_steps, collect)
+        asked = kernel_query(collect)
+        p_query = np.empty((n_routes, n_steps)) if asked is not None else None
         seed = int(np.random.default_rng(self.seed).integers(2**62))
         n = self.graph.n_states
         est = np.empty((n_routes, n_steps), dtype=np.int64)
@@ -153,6 +158,7 @@ class ParticleFilter(FilterBase):
             states = np.zeros((k, self.n_particles), dtype=np.int64)
             logws = np.zeros((k, self.n_particles))
             ids = np.arange(lo, rows.stop, dtype=np.int64) + int(first_route)
+            query = None if asked is None else asked.rows(rows, n_routes, n_steps)
             if tabulated:  # the outcome's row of the linear table: no (R, N) likelihoods per step
                 m0 = s.obs.models[0]
                 codes = np.asarray(m0.encode(m0.select(obs[0], rows)), dtype=np.int64).reshape(k, n_steps)
@@ -167,10 +173,16 @@ class ParticleFilter(FilterBase):
                     lik_rows = scaled_exp_rows(ll)
                     row_of = np.arange(k, dtype=np.int64)
                 mm = max(m - 1, 0)
-                est[rows, m], pmax[rows, m], reinit[rows, m] = K.run_many(
+                q_m = _NO_QUERY if query is None else np.ascontiguousarray(query[:, m])
+                est[rows, m], pmax[rows, m], reinit[rows, m], pq = K.run_many(
                     states, logws, m == 0, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
                     s.w_fwd, s.trans.fwd["evidence"], np.ascontiguousarray(ev_all[:, mm]),
                     s.trans.fwd["conditional"], np.ascontiguousarray(cond_all[:, mm]), 0.0 if m == 0 else s.jump,
-                    lik_rows, row_of, self._scheme, self.ess_threshold, seed, ids, m, nodes)
-        return BatchResult({"estimates": est, "max_probability": pmax, "reinitialised": reinit})
+                    lik_rows, row_of, self._scheme, self.ess_threshold, seed, ids, m, nodes, q_m)
+                if p_query is not None:
+                    p_query[rows, m] = pq
+        out = {"estimates": est, "max_probability": pmax, "reinitialised": reinit}
+        if asked is not None:
+            out[asked.name] = p_query
+        return BatchResult(out)
 
