@@ -52,6 +52,29 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.turns import heading_change
+from observation_models.parameters import FreeParameter, construct_like, discovered_parameters
+
+
+class Parametrised:
+    """What a calibration may fit on a model (:mod:`observation_models.parameters`).
+
+    ``FREE_PARAMETERS`` declares them (None: discovered, a ``temperature`` or
+    ``scale`` constructor argument kept as an attribute); :meth:`with_parameters`
+    rebuilds the model with other values.
+    """
+
+    #: the constructor arguments a calibration may fit; None: discovered (``temperature`` / ``scale``)
+    FREE_PARAMETERS: tuple[FreeParameter, ...] | None = None
+
+    def free_parameters(self) -> tuple[FreeParameter, ...]:
+        """The parameters a calibration may fit (declared, else discovered)."""
+        if self.FREE_PARAMETERS is not None:
+            return tuple(self.FREE_PARAMETERS)
+        return discovered_parameters(self)
+
+    def with_parameters(self, **values: float) -> Any:
+        """The same model with ``values`` for some free parameters (rebuilt through the constructor)."""
+        return construct_like(self, values)
 
 
 class _Batched:
@@ -74,7 +97,7 @@ class _Batched:
         return np.asarray(batch)[route, step]
 
 
-class ObservationModel(_Batched, ABC):
+class ObservationModel(Parametrised, _Batched, ABC):
     """Abstract observation model ``p(observation | state)``.
 
     Subclasses implement :meth:`log_likelihood` and :meth:`simulate` and set
@@ -154,7 +177,7 @@ class Moves:
         return Moves(self.graph, self.src[index], self.dst[index], self.length_m[index])
 
 
-class TransitionModel(_Batched, ABC):
+class TransitionModel(Parametrised, _Batched, ABC):
     """Abstract model of a measurement taken between two observations, ``p(measurement | move)``.
 
     Subclasses implement :meth:`log_likelihood` and :meth:`simulate` and set
@@ -219,7 +242,12 @@ class Tempered(ObservationModel):
     --------
     >>> from observation_models import BSDModel
     >>> m = Tempered(BSDModel(0.8), 0.5)
+    >>> m.with_parameters(temperature=0.25).temperature
+    0.25
     """
+
+    #: the temperature only rescales the log-likelihood (a calibration caches it)
+    FREE_PARAMETERS = (FreeParameter("temperature", 1e-3, 1.0, search=(0.01, 1.0), rescale_power=1.0),)
 
     def __init__(self, model: ObservationModel, temperature: float) -> None:
         if not (0.0 < temperature <= 1.0) or not np.isfinite(temperature):

@@ -26,6 +26,7 @@ from maps.errors import DataError
 from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.parameters import FreeParameter
 
 
 
@@ -97,6 +98,8 @@ class BSDModel(_BitTableModel):
     >>> BSDModel(0.8).q
     0.8
     """
+
+    FREE_PARAMETERS = (FreeParameter("q", 0.5, 1.0, search=(0.501, 0.999), log=False),)
 
     def __init__(self, q: float = 0.8) -> None:
         if not (0.5 <= float(q) <= 1.0):

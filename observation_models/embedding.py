@@ -14,6 +14,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.parameters import FreeParameter
 
 
 class EmbeddingModel(ObservationModel):
@@ -45,6 +46,14 @@ class EmbeddingModel(ObservationModel):
             raise DataError(f"scale: expected a positive distance, got {scale}")
         self.x, self.scale = x, float(scale)
         self._x2 = np.einsum("nd,nd->n", x, x)
+
+    def free_parameters(self) -> tuple[FreeParameter, ...]:
+        """The distance scale: it only rescales the log-likelihood (power -1), searched ×/÷ 100 around its value."""
+        return (FreeParameter("scale", 1e-12, 1e12, search=(self.scale / 100.0, self.scale * 100.0),
+                              rescale_power=-1.0),)
+
+    def with_parameters(self, **values: float) -> EmbeddingModel:
+        return EmbeddingModel(self.x, float(values.get("scale", self.scale)))
 
     @staticmethod
     def fit_scale(query: np.ndarray, map_embeddings: np.ndarray) -> float:

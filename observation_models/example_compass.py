@@ -12,12 +12,15 @@ from scipy.special import i0e
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
+from observation_models.parameters import FreeParameter
 
 
 class Compass(ObservationModel):
     """Absolute heading (compass degrees, 0 = north, 90 = east) with von Mises noise of ``sigma_deg``."""
 
     consumes = "heading (float): compass degrees, 0 = north, 90 = east"
+    #: σ rescales the log-likelihood as κ = 1/σ² does: power -2 (a calibration caches it)
+    FREE_PARAMETERS = (FreeParameter("sigma_deg", 1e-3, 360.0, search=(0.5, 120.0), rescale_power=-2.0),)
 
     def __init__(self, sigma_deg: float = 15.0) -> None:
         if not (np.isfinite(sigma_deg) and sigma_deg > 0):

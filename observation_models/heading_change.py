@@ -21,6 +21,7 @@ from scipy.special import i0e
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
+from observation_models.parameters import FreeParameter
 
 BIN_DEG = 0.25  # move codes: the map's heading change in quarter degrees (error <= 0.125°)
 N_BINS = int(round(360.0 / BIN_DEG)) + 1
@@ -50,6 +51,8 @@ class HeadingChangeModel(TransitionModel):
     """
 
     consumes = "heading change (float, degrees, positive = right) since the previous observation"
+    FREE_PARAMETERS = (FreeParameter("sigma_deg", 1e-3, 360.0, search=(0.5, 90.0)),
+                       FreeParameter("outlier_weight", 0.0, 0.999, search=(1e-5, 0.5)))
 
     def __init__(self, sigma_deg: float = 10.0, outlier_weight: float = 0.0) -> None:
         if not (np.isfinite(sigma_deg) and sigma_deg > 0):

@@ -23,6 +23,7 @@ import numpy as np
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
+from observation_models.parameters import FreeParameter
 
 BINS_PER_M = 64.0  # move codes: path length in 1/64 m (about 2 % error at 4σ, far less near the peak)
 
@@ -48,6 +49,8 @@ class OdometryModel(TransitionModel):
 
     consumes = "distance travelled (float, metres >= 0) since the previous observation"
     conditional = True
+    FREE_PARAMETERS = (FreeParameter("sigma_rel", 0.0, 10.0, search=(0.01, 1.0)),
+                       FreeParameter("sigma_min_m", 0.0, 1000.0, search=(0.1, 20.0)))
 
     def __init__(self, sigma_rel: float = 0.15, sigma_min_m: float = 2.0, cutoff_sigmas: float = 4.0) -> None:
         for name, v in (("sigma_rel", sigma_rel), ("sigma_min_m", sigma_min_m)):

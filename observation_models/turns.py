@@ -17,6 +17,7 @@ import numpy as np
 from maps.errors import DataError
 from maps.turns import PUBLISHED_THRESHOLD_DEG, classify_turns
 from observation_models.base import Moves, TransitionModel
+from observation_models.parameters import FreeParameter
 
 TURN_CLASSES = {"binary": 2, "lr": 3}
 
@@ -43,6 +44,7 @@ class TurnModel(TransitionModel):
     """
 
     consumes = "turn code (int): binary 0 none / 1 turn, or lr 0 none / 1 left / 2 right"
+    FREE_PARAMETERS = (FreeParameter("eps", 0.0, 0.999, search=(1e-6, 0.5)),)
 
     def __init__(self, mode: str = "binary", eps: float = 0.0, threshold: float = PUBLISHED_THRESHOLD_DEG) -> None:
         if mode not in TURN_CLASSES:
