@@ -178,3 +178,62 @@ def dense_walks(graph: LocationGraph, n_routes: int, n_obs: int, rng: np.random.
         out.append({"states": walk[k], "latlon": ll[k] + frac[:, None] * (ll[k + 1] - ll[k]),  # linear: exact over 2 m
                     "steps_m": np.diff(at)})
     return out
+
+
+def chain_users(graph: LocationGraph, motion: Any, observation_models: Sequence[Any], transition_models: Sequence[Any],
+                n_routes: int, length: int, rng: np.random.Generator, prior: np.ndarray | None = None) -> VirtualUsers:
+    """Users drawn from a filter's own generative model: its prior, its motion's chain and its sensors.
+
+    Where :func:`virtual_users` walks routes without revisits (the thesis'
+    users), these walk the motion model's chain itself: the start from the
+    prior lifted onto the chain's start states, each move drawn by the
+    chain's transition weights, every measurement between observations drawn
+    through its transition model along the move made, every observation
+    through its observation model at the state reached. A *conditional*
+    transition model (a control input, e.g. odometry) is the filter's
+    ``p(move | state, measurement)``: the measurement is simulated along a
+    move drawn from the chain, then the move made is drawn in proportion to
+    the chain's weight times the model's likelihood of that measurement.
+    Filtering these users with the same models, the posterior is calibrated
+    by construction (the consistency check of the filters); the motion must
+    have no jump (a jump is not a generative move) and no dead end.
+
+    Raises
+    ------
+    DataError
+        A walk reaching a state the chain cannot leave, or a motion with a jump.
+    """
+    from mapfilter._setup import check_prior
+
+    if float(getattr(motion, "jump_probability", 0.0)) > 0:
+        raise DataError(f"chain_users: {motion!r} has a jump, which is not a move users can make")
+    chain = motion.chain(graph)
+    start = chain.lift_prior(check_prior(prior, graph.n_states))
+    k = rng.choice(chain.n_states, size=n_routes, p=start / start.sum())
+    states = np.empty((n_routes, length), dtype=np.int64)
+    states[:, 0] = chain.loc[k]
+    between = [np.empty((n_routes, max(length - 1, 0)), dtype=object) for _ in transition_models]
+    conditional = [i for i, m in enumerate(transition_models) if m.conditional]
+    for r in range(n_routes):
+        for t in range(1, length):
+            lo, hi = int(chain.indptr[k[r]]), int(chain.indptr[k[r] + 1])
+            w = np.asarray(chain.weight[lo:hi], dtype=np.float64)
+            if not w.sum() > 0:
+                raise DataError(f"chain_users: {graph.name}: state {chain.loc[k[r]]} has no way on under {motion!r}")
+            moves = chain.moves.take(np.arange(lo, hi))
+            if conditional:
+                proposal = moves.take(np.array([rng.choice(hi - lo, p=w / w.sum())]))
+                log_w = np.log(np.maximum(w, 1e-300))
+                for i in conditional:
+                    m = transition_models[i]
+                    between[i][r, t - 1] = np.asarray(m.simulate(proposal, rng))[0]
+                    log_w = log_w + np.asarray(m.log_likelihood(between[i][r, t - 1], moves), dtype=np.float64)
+                w = np.exp(log_w - log_w.max())
+            j = int(rng.choice(hi - lo, p=w / w.sum()))
+            for i, m in enumerate(transition_models):
+                if not m.conditional:
+                    between[i][r, t - 1] = np.asarray(m.simulate(moves.take(np.array([j])), rng))[0]
+            k[r] = chain.indices[lo + j]
+            states[r, t] = chain.loc[k[r]]
+    obs = simulate_observations(observation_models, graph, states, rng)
+    return VirtualUsers(states, obs, [np.asarray(b.tolist()) for b in between])

@@ -115,7 +115,7 @@ class FilterBase:
             log_t = np.asarray(s.obs.tables[k])
             hi = log_t.max(axis=0)
             hi = np.where(np.isfinite(hi), hi, 0.0)
-            lik_t = np.ascontiguousarray(log_t.T)
+            lik_t = np.array(log_t.T, dtype=np.float64, order="C")  # a copy: the model's table stays its own
             lik_t -= hi[:, None]
             np.exp(lik_t, out=lik_t)
             hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]))

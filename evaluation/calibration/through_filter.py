@@ -1,0 +1,470 @@
+"""Fit models' free parameters by a proper scoring rule, through the filter itself.
+
+The score of a setting θ of the free parameters is the **log score of the
+filter's posterior at the truth**, averaged over every step of every route
+of the calibration data::
+
+    S(θ) = mean over routes r, steps t of  log max(p_θ(x_t = true state | z_1..t), FLOOR)
+
+where ``p_θ`` is what the filter reports: the same filter, motion, transition
+models and prior as the evaluation uses (whatever ``make_filter`` builds).
+The log score is a proper scoring rule: it is maximised in expectation by the
+true posterior, so a fit by it makes the reported probabilities mean what
+they say, which no per-model fit (a confusion counted, a mean distance)
+does once the filter chains the evidence of many correlated steps. ``FLOOR``
+(1e-30, the histogram filter's active-set threshold) bounds the penalty of a
+step whose true state the filter dropped.
+
+What is fitted is generic: every free parameter a model declares or has
+discovered (:mod:`observation_models.parameters`: a temperature, the
+embedding's distance scale, a turn error rate, the heading-change σ and
+outlier weight, a compass' σ, the odometry σ...) and, with
+``joint_exponents``, one tempering exponent per observation model of a fused
+set (a product of likelihoods counts the information the sensors share twice;
+the exponents discount it). Nothing here knows a model's class.
+
+Cost: parameters that only rescale a model's log-likelihood are applied to
+log-likelihoods computed once (:mod:`evaluation.calibration.cached`), so a
+trial is one batch run of the filter; other parameters rebuild their model.
+The search runs in log space where declared (bounded Brent for one
+parameter, bounded Nelder–Mead for several); a fit that stops before its
+tolerance says so (``converged`` False and the optimiser's message), and a
+value at the edge of its search range is listed in ``at_bounds``. A
+parameter whose valid range starts at 0 below a log search (a turn error
+rate: 0 is the hard constraint) is also tried at 0 when the search ends at
+its lower edge.
+
+Any filter works that has ``run_batch(observations, between, collect=[...])``
+(the histogram and particle filters compute
+:class:`~mapfilter.collect.StateProbability` in their kernels; any other
+goes step by step through ``reset`` / ``step``), over any sequence of
+observations: :class:`Episodes` holds one batch per model and the true
+states.
+
+Examples
+--------
+>>> import numpy as np
+>>> from evaluation.simulate import virtual_users
+>>> from mapfilter import HistogramFilter
+>>> from maps.synthetic import synthetic_city
+>>> from observation_models import BSDModel
+>>> city = synthetic_city(seed=3)
+>>> users = virtual_users(city, 20, 15, [BSDModel(0.75)], [], np.random.default_rng(0))
+>>> fit = fit_through_filter(lambda obs, trans: HistogramFilter(city, obs, trans), city, [BSDModel(0.9)], [],
+...                          Episodes(users.observations, [], users.routes), progress=False)
+>>> 0.6 < fit.values["observations[0].q"] < 0.85
+True
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from evaluation.calibration.cached import CachedLikelihood, DistinctObservations, distinct_observations
+from mapfilter.collect import StateProbability, collect_steps
+from maps.errors import DataError
+from maps.location_graph import LocationGraph
+from observation_models.base import ObservationModel, Tempered, TransitionModel
+from observation_models.parameters import FreeParameter, free_parameters, rebuilt
+
+#: the probability a step's log score is floored at (the histogram filter's active-set threshold)
+FLOOR = 1e-30
+SCORE = "mean log posterior probability of the true state at every step (floored at 1e-30)"
+#: the joint tempering exponent of each model of a fused set
+EXPONENT = FreeParameter("exponent", 1e-3, 1.0, search=(0.02, 1.0), rescale_power=1.0)
+#: tolerances: of the parameters in search units (log: relative), of the score
+X_TOL, SCORE_TOL = 0.005, 1e-4
+#: a fitted value within this share of its search range (search units) of an edge is reported at the edge
+EDGE_SHARE = 0.01
+
+FilterFactory = Callable[[list[ObservationModel], list[TransitionModel]], Any]
+
+
+@dataclass
+class Episodes:
+    """Calibration data: what the filter sees and the truth.
+
+    Attributes
+    ----------
+    observations
+        One batch (R, L, ...) per observation model (the model's batch form).
+    between
+        One batch (R, L-1, ...) per transition model.
+    truth
+        (R, L) the true graph state at each step.
+    """
+
+    observations: list[Any]
+    between: list[Any]
+    truth: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.truth = np.asarray(self.truth, dtype=np.int64)
+        if self.truth.ndim != 2 or self.truth.size == 0:
+            raise DataError(f"calibration episodes: expected (routes, steps) true states, got {self.truth.shape}")
+
+
+@dataclass(frozen=True)
+class Target:
+    """One parameter a fit moves: of an observation or transition model, or a joint exponent."""
+
+    key: str
+    role: str
+    index: int
+    parameter: FreeParameter
+    start: float
+
+    def to_search(self, value: float) -> float:
+        return math.log(value) if self.parameter.log else value
+
+    def from_search(self, u: float) -> float:
+        return math.exp(u) if self.parameter.log else u
+
+    @property
+    def search_bounds(self) -> tuple[float, float]:
+        lo, hi = self.parameter.search_range
+        return self.to_search(lo), self.to_search(hi)
+
+
+@dataclass
+class FitResult:
+    """What a fit found, and how it got there.
+
+    Attributes
+    ----------
+    values, start
+        Fitted and starting value of each target (by key).
+    score, start_score
+        :data:`SCORE` at the fit and at the start.
+    converged, message
+        Whether the optimiser met its tolerance, and its message.
+    evaluations
+        Filter runs made.
+    at_bounds
+        Keys whose fitted value is at an edge of its search range.
+    observation_models, transition_models
+        The fitted models (each joint exponent applied as :class:`Tempered`).
+    exponents
+        The joint exponent of each observation model (None without ``joint_exponents``).
+    """
+
+    targets: list[Target]
+    values: dict[str, float]
+    start: dict[str, float]
+    score: float
+    start_score: float
+    converged: bool
+    message: str
+    evaluations: int
+    at_bounds: list[str]
+    observation_models: list[ObservationModel]
+    transition_models: list[TransitionModel]
+    exponents: list[float] | None = None
+    labels: dict[str, list[str]] = field(default_factory=dict)
+
+    def record(self) -> dict[str, Any]:
+        """The fit as JSON: what was fitted, by which score, the values, and whether it converged."""
+        return {"score": SCORE, "fitted": [t.key for t in self.targets],
+                "values": {k: round(v, 8) for k, v in self.values.items()},
+                "start": {k: round(v, 8) for k, v in self.start.items()},
+                "log_score": round(self.score, 6), "log_score_at_start": round(self.start_score, 6),
+                "converged": self.converged, "message": self.message, "evaluations": self.evaluations,
+                "at_bounds": list(self.at_bounds)}
+
+
+def log_score(filt: Any, episodes: Episodes) -> float:
+    """:data:`SCORE` of ``filt`` on ``episodes``: one batch run asking the posterior of the true states."""
+    obs = episodes.observations[0] if len(episodes.observations) == 1 else episodes.observations
+    between: Any = None
+    if episodes.between:
+        between = episodes.between[0] if len(episodes.between) == 1 else episodes.between
+    asked = StateProbability(episodes.truth)
+    result = filt.run_batch(obs, between, collect=[asked])
+    if asked.name in result:
+        p = np.asarray(result[asked.name])
+    else:  # a filter whose batch run ignores the collector: step by step
+        n_routes, n_steps = episodes.truth.shape
+        per_obs = list(episodes.observations)
+        per_between = list(episodes.between) if episodes.between else None
+        p = collect_steps(filt, per_obs, per_between, n_routes, n_steps, [asked])[asked.name]
+    if p.shape != episodes.truth.shape:
+        raise DataError(f"{type(filt).__name__}: posterior of the truth has shape {p.shape}, expected "
+                        f"{episodes.truth.shape}")
+    return float(np.mean(np.log(np.maximum(p, FLOOR))))
+
+
+def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[Any], joint_exponents: bool = False,
+                only: Sequence[str] | None = None, labels: dict[str, list[str]] | None = None) -> list[Target]:
+    """The parameters a fit moves: every free parameter of every model (or those named in ``only``).
+
+    Keys are ``<label>.<parameter>`` with ``labels["observations"][k]`` /
+    ``labels["transitions"][k]`` (default ``observations[k]`` / ``transitions[k]``),
+    and ``<label>.exponent`` for the joint exponents.
+    """
+    names = _labels(observation_models, transition_models, labels)
+    out: list[Target] = []
+    for role, models in (("observation", observation_models), ("transition", transition_models)):
+        for k, m in enumerate(models):
+            for p in free_parameters(m):
+                start = float(getattr(m, p.name))
+                out.append(Target(f"{names[role + 's'][k]}.{p.name}", role, k, p, start))
+    if joint_exponents and len(observation_models) > 1:
+        out += [Target(f"{names['observations'][k]}.exponent", "exponent", k, EXPONENT, 1.0)
+                for k in range(len(observation_models))]
+    if only is not None:
+        known = {t.key for t in out}
+        unknown = [k for k in only if k not in known]
+        if unknown:
+            raise DataError(f"fit: no free parameter {', '.join(unknown)}; the models have {', '.join(sorted(known))}")
+        out = [t for t in out if t.key in set(only)]
+    return out
+
+
+def _labels(observation_models: Sequence[Any], transition_models: Sequence[Any],
+            labels: dict[str, list[str]] | None) -> dict[str, list[str]]:
+    names = {"observations": [f"observations[{k}]" for k in range(len(observation_models))],
+             "transitions": [f"transitions[{k}]" for k in range(len(transition_models))]}
+    for key, given in (labels or {}).items():
+        if key not in names or len(given) != len(names[key]):
+            raise DataError(f"fit: labels[{key!r}]: expected {len(names.get(key, []))} names")
+        names[key] = list(given)
+    return names
+
+
+@dataclass
+class Problem:
+    """One calibration area: the filter it runs, its graph, the models at their starting values, its episodes.
+
+    Several problems are fitted together by pooling their steps (one area's
+    models are not another's: an embedding model holds its area's map tiles),
+    so each names its models with the same ``labels``.
+    """
+
+    make_filter: FilterFactory
+    graph: LocationGraph
+    observation_models: list[Any]
+    transition_models: list[Any]
+    episodes: Episodes
+
+    def __post_init__(self) -> None:
+        self.observation_models, self.transition_models = list(self.observation_models), list(self.transition_models)
+        e = self.episodes
+        if len(e.observations) != len(self.observation_models) or len(e.between) != len(self.transition_models):
+            raise DataError(f"fit: {len(e.observations)} observation and {len(e.between)} transition batches for "
+                            f"{len(self.observation_models)} and {len(self.transition_models)} models")
+
+    @property
+    def n_steps(self) -> int:
+        return int(self.episodes.truth.size)
+
+
+class _Trials:
+    """The filter of one problem at trial values: cached log-likelihoods where the targets only rescale them."""
+
+    def __init__(self, problem: Problem, targets: list[Target]) -> None:
+        self.problem, self.targets = problem, targets
+        episodes = problem.episodes
+        self.cache: list[DistinctObservations | None] = []
+        observations: list[Any] = []
+        for k, m in enumerate(problem.observation_models):
+            own = [t for t in targets if t.role == "observation" and t.index == k]
+            if all(t.parameter.rescale_power is not None for t in own):
+                d = distinct_observations(m, episodes.observations[k], problem.graph)
+                self.cache.append(d)
+                observations.append(d.ids)
+            else:
+                self.cache.append(None)
+                observations.append(episodes.observations[k])
+        self.cached_episodes = Episodes(observations, list(episodes.between), episodes.truth)
+
+    def _own(self, role: str, k: int, values: dict[str, float]) -> dict[str, float]:
+        return {t.parameter.name: values[t.key] for t in self.targets if t.role == role and t.index == k}
+
+    def exponent(self, k: int, values: dict[str, float]) -> float:
+        return next((values[t.key] for t in self.targets if t.role == "exponent" and t.index == k), 1.0)
+
+    def models(self, values: dict[str, float], cached: bool) -> tuple[list[Any], list[Any]]:
+        """The observation and transition models at ``values`` (with ``cached``: over the cached tables)."""
+        obs: list[Any] = []
+        for k, m in enumerate(self.problem.observation_models):
+            own, w = self._own("observation", k, values), self.exponent(k, values)
+            if cached and self.cache[k] is not None:
+                factor = w
+                for t in self.targets:
+                    if t.role == "observation" and t.index == k:
+                        factor *= t.parameter.factor(values[t.key], t.start)
+                obs.append(CachedLikelihood(self.cache[k].log_table, factor))  # type: ignore[union-attr]
+            else:
+                fitted = rebuilt(m, own) if own else m
+                obs.append(fitted if w == 1.0 else Tempered(fitted, w))
+        trans = [rebuilt(m, own) if (own := self._own("transition", k, values)) else m
+                 for k, m in enumerate(self.problem.transition_models)]
+        return obs, trans
+
+    def score(self, values: dict[str, float]) -> float:
+        obs, trans = self.models(values, cached=True)
+        return log_score(self.problem.make_filter(obs, trans), self.cached_episodes)
+
+
+def fit_through_filter(make_filter: FilterFactory, graph: LocationGraph, observation_models: Sequence[Any],
+                       transition_models: Sequence[Any], episodes: Episodes, **options: Any) -> FitResult:
+    """Maximise :data:`SCORE` over the models' free parameters on one calibration area (see :func:`fit_problems`).
+
+    Parameters
+    ----------
+    make_filter
+        ``(observation models, transition models) -> filter``: builds the filter
+        the evaluation uses (graph, motion, prior fixed inside).
+    graph
+        The calibration area's graph (the cached log-likelihoods are over its states).
+    observation_models, transition_models
+        The models at their starting values (e.g. the counted fits).
+    episodes
+        Observations (one batch per observation model), measurements (one
+        batch per transition model) and true states of the calibration area.
+    options
+        ``only``, ``joint_exponents``, ``labels``, ``max_evaluations``, ``progress``, ``desc`` of :func:`fit_problems`.
+    """
+    return fit_problems([Problem(make_filter, graph, list(observation_models), list(transition_models), episodes)],
+                        **options)[0]
+
+
+def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = None, joint_exponents: bool = False,
+                 labels: dict[str, list[str]] | None = None, max_evaluations: int = 200, progress: bool = True,
+                 desc: str = "fit") -> list[FitResult]:
+    """Maximise :data:`SCORE`, pooled over the steps of every problem, over the models' free parameters.
+
+    Parameters
+    ----------
+    problems
+        The calibration areas (one or several, pooled).
+    only
+        Keys of the targets to fit (:func:`fit_targets`); default: all.
+    joint_exponents
+        Also fit one tempering exponent per observation model (several models: fused sensors).
+    labels
+        Names of the models in the keys (``{"observations": [...], "transitions": [...]}``).
+    max_evaluations
+        Optimiser steps at most (each a filter run per problem); a fit stopped by it is not converged.
+
+    Returns
+    -------
+    list of FitResult
+        One per problem, with the same values (its models are that problem's), the pooled score.
+
+    Raises
+    ------
+    DataError
+        Episodes that do not fit the models, problems whose models differ in their parameters, or nothing to fit.
+    """
+    if not problems:
+        raise DataError("fit: expected at least one calibration problem")
+    per_problem = [fit_targets(p.observation_models, p.transition_models, joint_exponents, only, labels)
+                   for p in problems]
+    targets = per_problem[0]
+    if any([t.key for t in ts] != [t.key for t in targets] for ts in per_problem):
+        raise DataError("fit: the calibration areas' models differ in their free parameters")
+    if not targets:
+        raise DataError("fit: the models declare no free parameter to fit (give them FREE_PARAMETERS, or a "
+                        "temperature / scale constructor argument)")
+    names = _labels(problems[0].observation_models, problems[0].transition_models, labels)
+    trials = [_Trials(p, ts) for p, ts in zip(problems, per_problem)]
+    weights = np.array([p.n_steps for p in problems], dtype=np.float64)
+    weights /= weights.sum()
+    start = {t.key: min(max(t.start, t.parameter.search_range[0]), t.parameter.search_range[1]) for t in targets}
+    seen: dict[tuple[float, ...], float] = {}
+    bar = _progress(max_evaluations, desc, progress)
+
+    def pooled(values: dict[str, float]) -> float:
+        return float(sum(w * tr.score(values) for w, tr in zip(weights, trials)))
+
+    def values_of(u: Sequence[float]) -> dict[str, float]:
+        out = {}
+        for t, x in zip(targets, u):
+            lo, hi = t.search_bounds
+            out[t.key] = t.from_search(min(max(float(x), lo), hi))
+        return out
+
+    def loss(u: Sequence[float]) -> float:
+        key = tuple(round(float(x), 12) for x in u)
+        if key not in seen:
+            seen[key] = pooled(values_of(u))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(score=f"{max(seen.values()):.4f}")
+        return -seen[key]
+
+    u0 = [t.to_search(start[t.key]) for t in targets]
+    start_score = -loss(u0)
+    converged, message = _optimise(loss, targets, u0, max_evaluations)
+    best_key = max(seen, key=seen.get)  # type: ignore[arg-type]
+    values, best = values_of(best_key), seen[best_key]
+    runs = len(seen)
+    for t in targets:  # a rate whose hard limit 0 lies below its log search: try the limit itself
+        if t.parameter.log and t.parameter.low == 0.0 and _at_edge(t, values[t.key]) == "low":
+            trial = dict(values, **{t.key: 0.0})
+            s = pooled(trial)
+            runs += 1
+            if s >= best:
+                values, best = trial, s
+    if bar is not None:
+        bar.close()
+    at_bounds = [t.key for t in targets if values[t.key] != 0.0 and _at_edge(t, values[t.key])]
+    out = []
+    for tr, ts in zip(trials, per_problem):
+        obs, trans = tr.models(values, cached=False)
+        exponents = None
+        if joint_exponents and len(obs) > 1:
+            exponents = [tr.exponent(k, values) for k in range(len(obs))]
+        out.append(FitResult(targets=ts, values=dict(values), start=dict(start), score=best, start_score=start_score,
+                             converged=converged, message=message, evaluations=runs, at_bounds=at_bounds,
+                             observation_models=obs, transition_models=trans, exponents=exponents, labels=names))
+    return out
+
+
+def _at_edge(t: Target, value: float) -> str | None:
+    if value <= 0.0:
+        return "low"
+    lo, hi = t.search_bounds
+    u = t.to_search(value)
+    if u - lo <= EDGE_SHARE * (hi - lo):
+        return "low"
+    if hi - u <= EDGE_SHARE * (hi - lo):
+        return "high"
+    return None
+
+
+def _optimise(loss: Callable[[Sequence[float]], float], targets: list[Target], u0: list[float],
+              max_evaluations: int) -> tuple[bool, str]:
+    """Minimise ``loss`` in search units: bounded Brent (one target) or bounded Nelder–Mead; (converged, message)."""
+    from scipy.optimize import minimize, minimize_scalar
+
+    bounds = [t.search_bounds for t in targets]
+    if len(targets) == 1:
+        res = minimize_scalar(lambda x: loss([x]), bounds=bounds[0], method="bounded",
+                              options={"xatol": X_TOL, "maxiter": max_evaluations})
+        return bool(res.success), str(res.message)
+    # the first simplex spans a fifth of each search range from the start, inside the bounds
+    simplex = [list(u0)]
+    for i, (lo, hi) in enumerate(bounds):
+        step = 0.2 * (hi - lo)
+        v = list(u0)
+        v[i] = u0[i] - step if u0[i] + step > hi else u0[i] + step
+        simplex.append(v)
+    res = minimize(loss, np.asarray(u0), method="Nelder-Mead", bounds=bounds,
+                   options={"xatol": X_TOL, "fatol": SCORE_TOL, "maxfev": max_evaluations,
+                            "initial_simplex": np.asarray(simplex)})
+    return bool(res.success), str(res.message)
+
+
+def _progress(total: int, desc: str, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="run", leave=False)
