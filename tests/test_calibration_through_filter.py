@@ -114,6 +114,16 @@ def test_one_sensor_counted_twice_gets_exponents_summing_to_one(city):
     assert all(isinstance(m, Tempered) for m in fit.observation_models)
 
 
+def test_one_exponent_shared_by_exchangeable_sensors(city):
+    users = chain_users(city, UniformSuccessors(), [BSDModel(0.75)], [], 300, 20, np.random.default_rng(4))
+    bits = users.observations[0]
+    episodes = Episodes([bits, bits, bits], [], users.routes)  # one sensor counted three times
+    fit = fit_through_filter(_factory(city), city, [BSDModel(0.75)] * 3, [], episodes, only=["exponent"],
+                             joint_exponents="shared", progress=False)
+    assert list(fit.values) == ["exponent"] and abs(fit.values["exponent"] - 1 / 3) < 0.06
+    assert fit.exponents == [fit.values["exponent"]] * 3
+
+
 def test_a_particle_filter_is_fitted_the_same_way(city):
     episodes = _users(city, [BSDModel(0.75)], [], n_routes=100, length=15)
     fit = fit_through_filter(lambda obs, trans: ParticleFilter(city, obs, 2000, trans, UniformSuccessors(), seed=1),

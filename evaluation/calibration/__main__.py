@@ -1,5 +1,5 @@
-"""``python -m evaluation.calibration AREA...``: fit the shipped StreetLearn calibrations."""
+"""``python -m evaluation.calibration``: fit models through the filter and write calibration files."""
 
-from evaluation.calibration.shipped import main
+from evaluation.calibration.command import main
 
 raise SystemExit(main())

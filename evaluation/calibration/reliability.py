@@ -28,6 +28,7 @@ Examples
 from __future__ import annotations
 
 import os
+import textwrap
 from collections.abc import Mapping
 from typing import Any
 
@@ -119,7 +120,7 @@ def plot_reliability(curves: Mapping[str, Mapping[str, Any]], title: str, target
     ax.set_xlim(0, 1)
     ax.set_ylim(0, 1)
     ax.set_ylabel("accuracy of the estimate")
-    ax.set_title(title, fontsize=9)
+    ax.set_title("\n".join(textwrap.wrap(title, 60)), fontsize=8)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=7, loc="upper left")
     bx.set_xlabel("posterior probability reported for the estimate")

@@ -1,51 +1,69 @@
-"""Calibrations that ship with the project, and the rule that they never leak.
+"""Calibrations of the StreetLearn sources: the fits that ship, calibration files, and how a fit is chosen.
 
-The observation models of the six StreetLearn CNNs (``bsd:<net>``: a per-bit
-confusion, plain and conditioned on the raw map measurement) and the scales
-of the learned embeddings (``es:`` / ``mes:``) are fitted on the benchmark
-areas and shipped as package data (``observation_models/calibrations/
-streetlearn.json``): one fit per area, and one pooled over all of them. Every
-fit records which panoramas it saw.
+A fit holds, for one calibration area (or several pooled):
 
-On an area to evaluate, the fit used is one that saw none of that area's
-panoramas (:mod:`evaluation.calibration.leakage`): on a benchmark area,
-the other area's fit; on any other area, the pooled fit. Commands print and
-record which fit was used and where it was fitted. A calibration area given
-explicitly (``--calibrate-on``) that shares panoramas with the evaluated area
-is refused.
+* the *counted* models: per BSD network the per-bit confusion, plain and
+  conditioned on the raw map measurement; per embedding the mean distance
+  between a panorama and its own tile (a starting scale);
+* the fits *through the filter* (:mod:`evaluation.calibration.streetlearn_fit`):
+  per source its free parameters (the BSD temperature, the embedding's
+  distance scale), per shipped combination the joint exponents of its
+  sources, and the turn sensor's error rate, each maximising the log score
+  of the true state at every step on the area's published test routes, with
+  the filter ``evaluate --method bayes`` runs; each with its score and
+  whether it converged.
 
-Regenerate the file with::
+Every fit records which panoramas it saw. On an area to evaluate, the fit
+used is one that saw none of them (:mod:`evaluation.calibration.leakage`):
+on a benchmark area, the other area's; on any other area, the pooled fit.
+Commands print and record which fit was used and where it was fitted.
 
-    python -m evaluation.calibration ../shared/data/streetlearn/unionsquare5k ../shared/data/streetlearn/wallstreet5k
+Files: format ``mapfilter-streetlearn-calibration/2`` (``/1``, the counted
+models alone, is still read: its sources get no fit through the filter, and
+say so). The shipped one is ``observation_models/calibrations/streetlearn.json``;
+``python -m evaluation.calibration streetlearn AREA...`` regenerates it and
+``python -m evaluation.calibration fit --dataset AREA ...`` writes one that
+``evaluate --calibration-file`` takes.
 """
 
 from __future__ import annotations
 
-import argparse
 import functools
 import json
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from evaluation.calibration.leakage import leaks, refuse_leakage
-from evaluation.exits import script
-from maps.atomic import atomic_open
+from evaluation.calibration.leakage import leaks
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
 from observation_models.bsd import ConfusionBSDModel, RawConfusionBSDModel
-from observation_models.embedding import EmbeddingModel
 
-FORMAT = "mapfilter-streetlearn-calibration/1"
+FORMAT = "mapfilter-streetlearn-calibration/2"
+FORMAT_V1 = "mapfilter-streetlearn-calibration/1"
 SHIPPED = "streetlearn.json"
+
+
+def joint_key(sources: list[str] | tuple[str, ...]) -> str:
+    """The name a joint fit of several sources is stored under: the sources sorted, joined by ``+``."""
+    return "+".join(sorted(sources))
 
 
 @dataclass(frozen=True)
 class Calibration:
-    """One fit: where it was fitted, and per source its parameters."""
+    """One fit: where it was fitted, its counted models and its fits through the filter.
+
+    Attributes
+    ----------
+    through_filter
+        ``{"setup": ..., "turns": {"parameters": ..., "fit": ...}, "sources": {source: {"parameters": ...,
+        "fit": ...}}, "joint": {joint_key: {"spec", "exponents": {source: w}, "fit": ...}}}``; empty for a
+        counted-only (format 1) fit.
+    """
 
     name: str
     areas: tuple[str, ...]
@@ -53,6 +71,7 @@ class Calibration:
     bsd: dict[str, dict[str, Any]]
     embedding_scale: dict[str, float]
     origin: str
+    through_filter: dict[str, Any] = field(default_factory=dict)
 
     def leaks_into(self, area: StreetLearnArea) -> bool:
         """True when this fit saw any panorama of ``area``."""
@@ -65,6 +84,11 @@ class Calibration:
         entry = self._bsd(source)
         return ConfusionBSDModel(np.asarray(entry["tpr"]), np.asarray(entry["tnr"]))
 
+    def has(self, source: str) -> bool:
+        """Whether this fit holds a counted model of ``source``."""
+        kind, _, name = source.partition(":")
+        return name in self.bsd if kind == "bsd" else source in self.embedding_scale
+
     def _bsd(self, source: str) -> dict[str, Any]:
         net = source.partition(":")[2]
         if net not in self.bsd:
@@ -72,49 +96,104 @@ class Calibration:
                             f"it has bsd:{', bsd:'.join(sorted(self.bsd))}")
         return self.bsd[net]
 
+    def source_fit(self, source: str) -> dict[str, Any] | None:
+        """The fit through the filter of one source (``parameters``, ``fit``), or None."""
+        return self.through_filter.get("sources", {}).get(source)
+
+    def joint_fit(self, sources: list[str]) -> dict[str, Any] | None:
+        """The joint fit (``exponents`` by source) of a combination of sources, or None."""
+        return self.through_filter.get("joint", {}).get(joint_key(sources))
+
+    def turn_fit(self) -> dict[str, Any] | None:
+        """The turn sensor's fit (``parameters``: ``eps``), or None."""
+        return self.through_filter.get("turns")
+
+    def where(self, *path: str) -> str:
+        """How a message names an entry of this fit: the file and the path to it."""
+        return f"{self.origin}: fits[{self.name}]" + "".join(f".{p}" for p in path)
+
     def describe(self) -> str:
         return f"{self.name} (fitted on {', '.join(self.areas)}; {self.origin})"
 
 
-def fit_area_calibration(areas: list[StreetLearnArea], name: str) -> dict[str, Any]:
-    """One fit (as stored) on the given areas pooled: every BSD network and embedding they all provide."""
-    nets = sorted(set.intersection(*(set(a.bsd_networks()) for a in areas)))
-    bsd = {}
-    for net in nets:
-        pairs = [(a.graph, a.observations(f"bsd:{net}").query) for a in areas]
-        raw = RawConfusionBSDModel.fit_pooled(pairs)
-        plain = ConfusionBSDModel.fit(np.concatenate([g.bsd for g, _ in pairs]),
-                                      np.concatenate([q for _, q in pairs]))
-        bsd[net] = {"raw_p1": np.round(raw.p1, 6).tolist(), "tpr": np.round(plain.tpr, 6).tolist(),
-                    "tnr": np.round(plain.tnr, 6).tolist()}
-    scales = {}
-    emb = sorted(set.intersection(*({s for s in a.sources() if not s.startswith("bsd:")} for a in areas)))
-    for source in emb:
-        tables = [a.observations(source) for a in areas]
-        query = np.concatenate([t.query for t in tables])
-        values = np.concatenate([t.map_values for t in tables])  # type: ignore[misc]
-        scales[source] = round(EmbeddingModel.fit_scale(query, values), 8)
-    return {"name": name, "areas": [a.name for a in areas], "bsd": bsd, "embedding_scale": scales}
+def _finite_numbers(value: Any, where: str) -> None:
+    """Every number in ``value`` (nested dicts and lists) finite, else a DataError naming where."""
+    if isinstance(value, dict):
+        for k, v in value.items():
+            _finite_numbers(v, f"{where}.{k}")
+    elif isinstance(value, list):
+        for i, v in enumerate(value):
+            _finite_numbers(v, f"{where}[{i}]")
+    elif isinstance(value, bool) or value is None or isinstance(value, str):
+        return
+    elif isinstance(value, (int, float)):
+        if not math.isfinite(value):
+            raise DataError(f"{where} = {value!r}: expected a finite number")
+    else:
+        raise DataError(f"{where}: expected numbers, got {type(value).__name__}")
 
 
-def fit_calibrations(folders: list[str | Path]) -> dict[str, Any]:
-    """The shipped file's content: one fit per area and one pooled over all, with every area's fingerprint."""
-    areas = [StreetLearnArea(f) for f in folders]
-    if len({a.name for a in areas}) != len(areas):
-        raise DataError("calibration: give each area once")
-    fits = [fit_area_calibration([a], a.name) for a in areas]
-    if len(areas) > 1:
-        fits.append(fit_area_calibration(areas, "all"))
-    return {"format": FORMAT, "fingerprints": {a.name: a.fingerprint() for a in areas}, "fits": fits,
-            "how": "python -m evaluation.calibration " + " ".join(a.name for a in areas)}
+def _check_through_filter(tf: Any, where: str) -> dict[str, Any]:
+    if not isinstance(tf, dict):
+        raise DataError(f"{where}: expected an object")
+    for key in ("sources", "joint"):
+        if not isinstance(tf.get(key, {}), dict):
+            raise DataError(f"{where}.{key}: expected an object")
+    for source, entry in tf.get("sources", {}).items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("parameters"), dict):
+            raise DataError(f"{where}.sources.{source}.parameters: expected an object of parameter values")
+        _finite_numbers(entry["parameters"], f"{where}.sources.{source}.parameters")
+    for key, entry in tf.get("joint", {}).items():
+        if not isinstance(entry, dict) or not isinstance(entry.get("exponents"), dict):
+            raise DataError(f"{where}.joint.{key}.exponents: expected an object of exponents by source")
+        if sorted(entry["exponents"]) != sorted(key.split("+")):
+            raise DataError(f"{where}.joint.{key}.exponents: expected one exponent per source of {key}, got "
+                            f"{sorted(entry['exponents'])}")
+        _finite_numbers(entry["exponents"], f"{where}.joint.{key}.exponents")
+    if "turns" in tf:
+        if not isinstance(tf["turns"], dict) or not isinstance(tf["turns"].get("parameters"), dict):
+            raise DataError(f"{where}.turns.parameters: expected an object of parameter values")
+        _finite_numbers(tf["turns"]["parameters"], f"{where}.turns.parameters")
+    return tf
 
 
-def parse_calibrations(content: dict[str, Any], origin: str) -> list[Calibration]:
-    if content.get("format") != FORMAT:
-        raise DataError(f"{origin}: not a calibration file (format {content.get('format')!r}, expected {FORMAT!r})")
-    prints = content["fingerprints"]
-    return [Calibration(name=f["name"], areas=tuple(f["areas"]), fingerprints=tuple(prints[a] for a in f["areas"]),
-                        bsd=f["bsd"], embedding_scale=f["embedding_scale"], origin=origin) for f in content["fits"]]
+def parse_calibrations(content: Any, origin: str) -> list[Calibration]:
+    """The fits of a calibration file's content; a DataError naming ``origin`` and the field when malformed.
+
+    Parameter values are checked to be finite numbers here; their ranges and
+    names are checked against the models when the models are built.
+    """
+    if not isinstance(content, dict) or content.get("format") not in (FORMAT, FORMAT_V1):
+        got = content.get("format") if isinstance(content, dict) else type(content).__name__
+        raise DataError(f"{origin}: not a calibration file (format {got!r}, expected {FORMAT!r})")
+    prints, fits = content.get("fingerprints"), content.get("fits")
+    if not isinstance(prints, dict) or not isinstance(fits, list) or not fits:
+        raise DataError(f"{origin}: expected 'fingerprints' (an object) and 'fits' (a list of fits)")
+    out = []
+    for i, f in enumerate(fits):
+        where = f"{origin}: fits[{i}]"
+        if not isinstance(f, dict) or not {"name", "areas", "bsd", "embedding_scale"} <= set(f):
+            raise DataError(f"{where}: expected name, areas, bsd and embedding_scale")
+        missing = [a for a in f["areas"] if a not in prints]
+        if missing:
+            raise DataError(f"{where}: no fingerprint of area(s) {missing}: which panoramas it saw is unknown")
+        _finite_numbers(f["embedding_scale"], f"{origin}: fits[{f['name']}].embedding_scale")
+        for net, entry in f["bsd"].items():
+            _finite_numbers(entry, f"{origin}: fits[{f['name']}].bsd.{net}")
+        tf = _check_through_filter(f.get("through_filter", {}), f"{origin}: fits[{f['name']}].through_filter")
+        out.append(Calibration(name=f["name"], areas=tuple(f["areas"]), fingerprints=tuple(prints[a] for a in f["areas"]),
+                               bsd=f["bsd"], embedding_scale=f["embedding_scale"], origin=origin, through_filter=tf))
+    return out
+
+
+def read_calibrations(path: str | Path) -> list[Calibration]:
+    """The fits of a calibration file (``evaluate --calibration-file``)."""
+    path = Path(path)
+    try:
+        content = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: not a readable calibration file ({exc})") from exc
+    return parse_calibrations(content, str(path))
 
 
 @functools.lru_cache(maxsize=1)
@@ -128,39 +207,18 @@ def shipped_calibrations() -> tuple[Calibration, ...]:
     return tuple(parse_calibrations(content, f"shipped with mapfilter ({SHIPPED})"))
 
 
-def choose_calibration(area: StreetLearnArea, source: str) -> Calibration:
-    """The shipped fit to use on ``area`` for ``source``: one that saw none of its panoramas, the widest first."""
-    usable = [c for c in shipped_calibrations() if not c.leaks_into(area)]
-    kind = source.partition(":")[0]
-    usable = [c for c in usable if (source.partition(":")[2] in c.bsd if kind == "bsd" else source in c.embedding_scale)]
+def choose_calibration(area: StreetLearnArea, source: str, calibrations: tuple[Calibration, ...] | list[Calibration]
+                       | None = None) -> Calibration:
+    """The fit to use on ``area`` for ``source``: one that saw none of its panoramas, the widest first.
+
+    ``calibrations``: the fits of a calibration file (default: the shipped ones).
+    """
+    given = calibrations is not None
+    pool = list(calibrations) if given else list(shipped_calibrations())
+    usable = [c for c in pool if not c.leaks_into(area) and c.has(source)]
     if not usable:
-        raise DataError(f"no shipped calibration of {source!r} leaves out the panoramas of {area.name}: "
+        origin = pool[0].origin if pool else "the calibration file"
+        what = "in " + origin if given else "shipped"
+        raise DataError(f"no calibration of {source!r} {what} leaves out the panoramas of {area.name}: "
                         "give --calibrate-on with another area, or --q")
     return max(usable, key=lambda c: (len(c.areas), c.name))
-
-
-def calibration_on(folder: str | Path, evaluated: StreetLearnArea) -> Calibration:
-    """A fit on an explicitly given area, refused when it shares panoramas with the evaluated area."""
-    other = StreetLearnArea(folder)
-    refuse_leakage(evaluated, other, "--calibrate-on")
-    fit = fit_area_calibration([other], other.name)
-    return Calibration(name=fit["name"], areas=tuple(fit["areas"]), fingerprints=(other.fingerprint(),),
-                       bsd=fit["bsd"], embedding_scale=fit["embedding_scale"], origin=f"fitted on {other.folder}")
-
-
-@script("python -m evaluation.calibration")
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description="Fit the shipped StreetLearn calibrations (one per area + pooled).")
-    p.add_argument("areas", nargs="+", help="StreetLearn area folders")
-    p.add_argument("--out", default=str(Path(__file__).resolve().parents[2] / "observation_models" / "calibrations"
-                                        / SHIPPED))
-    args = p.parse_args(argv)
-    content = fit_calibrations(args.areas)
-    with atomic_open(args.out) as fh:  # compact: the fingerprints are long lists of integers
-        json.dump(content, fh, separators=(",", ":"))
-    print(f"wrote {len(content['fits'])} fits ({', '.join(f['name'] for f in content['fits'])}) to {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

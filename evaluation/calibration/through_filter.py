@@ -81,6 +81,8 @@ EXPONENT = FreeParameter("exponent", 1e-3, 1.0, search=(0.02, 1.0), rescale_powe
 X_TOL, SCORE_TOL = 0.005, 1e-4
 #: a fitted value within this share of its search range (search units) of an edge is reported at the edge
 EDGE_SHARE = 0.01
+#: cached models are merged into one table over their distinct combinations up to this size
+MERGED_BYTES = 1 << 30
 
 FilterFactory = Callable[[list[ObservationModel], list[TransitionModel]], Any]
 
@@ -198,13 +200,15 @@ def log_score(filt: Any, episodes: Episodes) -> float:
     return float(np.mean(np.log(np.maximum(p, FLOOR))))
 
 
-def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[Any], joint_exponents: bool = False,
+def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[Any],
+                joint_exponents: bool | str = False,
                 only: Sequence[str] | None = None, labels: dict[str, list[str]] | None = None) -> list[Target]:
     """The parameters a fit moves: every free parameter of every model (or those named in ``only``).
 
     Keys are ``<label>.<parameter>`` with ``labels["observations"][k]`` /
     ``labels["transitions"][k]`` (default ``observations[k]`` / ``transitions[k]``),
-    and ``<label>.exponent`` for the joint exponents.
+    ``<label>.exponent`` for the joint exponents, and ``exponent`` for one
+    exponent shared by every observation model (``joint_exponents="shared"``).
     """
     names = _labels(observation_models, transition_models, labels)
     out: list[Target] = []
@@ -213,7 +217,9 @@ def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[A
             for p in free_parameters(m):
                 start = float(getattr(m, p.name))
                 out.append(Target(f"{names[role + 's'][k]}.{p.name}", role, k, p, start))
-    if joint_exponents and len(observation_models) > 1:
+    if joint_exponents == "shared" and len(observation_models) > 1:
+        out.append(Target("exponent", "exponent", -1, EXPONENT, 1.0))
+    elif joint_exponents and len(observation_models) > 1:
         out += [Target(f"{names['observations'][k]}.exponent", "exponent", k, EXPONENT, 1.0)
                 for k in range(len(observation_models))]
     if only is not None:
@@ -264,42 +270,70 @@ class Problem:
 
 
 class _Trials:
-    """The filter of one problem at trial values: cached log-likelihoods where the targets only rescale them."""
+    """The filter of one problem at trial values: cached log-likelihoods where the targets only rescale them.
+
+    Several cached models whose observations come together (each step's
+    observations are functions of one panorama: the distinct combinations are
+    few) are merged into one table over those combinations, so the filter runs
+    its one-tabulated-model fast path; each trial sums the rescaled tables.
+    """
 
     def __init__(self, problem: Problem, targets: list[Target]) -> None:
         self.problem, self.targets = problem, targets
         episodes = problem.episodes
         self.cache: list[DistinctObservations | None] = []
-        observations: list[Any] = []
         for k, m in enumerate(problem.observation_models):
             own = [t for t in targets if t.role == "observation" and t.index == k]
-            if all(t.parameter.rescale_power is not None for t in own):
-                d = distinct_observations(m, episodes.observations[k], problem.graph)
-                self.cache.append(d)
-                observations.append(d.ids)
-            else:
-                self.cache.append(None)
-                observations.append(episodes.observations[k])
+            cacheable = all(t.parameter.rescale_power is not None for t in own)
+            self.cache.append(distinct_observations(m, episodes.observations[k], problem.graph) if cacheable
+                              else None)
+        cached = [k for k, d in enumerate(self.cache) if d is not None]
+        self.merged: list[int] = []
+        self.rows: np.ndarray | None = None
+        merged_ids = None
+        if len(cached) > 1:
+            stacked = np.stack([self.cache[k].ids.reshape(-1) for k in cached], axis=1)  # type: ignore[union-attr]
+            rows, inverse = np.unique(stacked, axis=0, return_inverse=True)
+            if rows.shape[0] * problem.graph.n_states * 8 <= MERGED_BYTES:
+                self.merged, self.rows = cached, rows
+                merged_ids = inverse.reshape(episodes.truth.shape).astype(np.int64)
+        observations: list[Any] = [merged_ids] if self.merged else []
+        for k in range(len(problem.observation_models)):
+            if k in self.merged:
+                continue
+            d = self.cache[k]
+            observations.append(d.ids if d is not None else episodes.observations[k])
         self.cached_episodes = Episodes(observations, list(episodes.between), episodes.truth)
 
     def _own(self, role: str, k: int, values: dict[str, float]) -> dict[str, float]:
         return {t.parameter.name: values[t.key] for t in self.targets if t.role == role and t.index == k}
 
     def exponent(self, k: int, values: dict[str, float]) -> float:
-        return next((values[t.key] for t in self.targets if t.role == "exponent" and t.index == k), 1.0)
+        return next((values[t.key] for t in self.targets if t.role == "exponent" and t.index in (k, -1)), 1.0)
+
+    def _factor(self, k: int, values: dict[str, float]) -> float:
+        factor = self.exponent(k, values)
+        for t in self.targets:
+            if t.role == "observation" and t.index == k:
+                factor *= t.parameter.factor(values[t.key], t.start)
+        return factor
 
     def models(self, values: dict[str, float], cached: bool) -> tuple[list[Any], list[Any]]:
         """The observation and transition models at ``values`` (with ``cached``: over the cached tables)."""
         obs: list[Any] = []
+        if cached and self.merged:
+            assert self.rows is not None
+            table = np.zeros((self.rows.shape[0], self.problem.graph.n_states))
+            for j, k in enumerate(self.merged):
+                table += self._factor(k, values) * self.cache[k].log_table[self.rows[:, j]]  # type: ignore[union-attr]
+            obs.append(CachedLikelihood(table))
         for k, m in enumerate(self.problem.observation_models):
-            own, w = self._own("observation", k, values), self.exponent(k, values)
+            if cached and k in self.merged:
+                continue
             if cached and self.cache[k] is not None:
-                factor = w
-                for t in self.targets:
-                    if t.role == "observation" and t.index == k:
-                        factor *= t.parameter.factor(values[t.key], t.start)
-                obs.append(CachedLikelihood(self.cache[k].log_table, factor))  # type: ignore[union-attr]
+                obs.append(CachedLikelihood(self.cache[k].log_table, self._factor(k, values)))  # type: ignore[union-attr]
             else:
+                own, w = self._own("observation", k, values), self.exponent(k, values)
                 fitted = rebuilt(m, own) if own else m
                 obs.append(fitted if w == 1.0 else Tempered(fitted, w))
         trans = [rebuilt(m, own) if (own := self._own("transition", k, values)) else m
@@ -334,7 +368,8 @@ def fit_through_filter(make_filter: FilterFactory, graph: LocationGraph, observa
                         **options)[0]
 
 
-def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = None, joint_exponents: bool = False,
+def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = None,
+                 joint_exponents: bool | str = False,
                  labels: dict[str, list[str]] | None = None, max_evaluations: int = 200, progress: bool = True,
                  desc: str = "fit") -> list[FitResult]:
     """Maximise :data:`SCORE`, pooled over the steps of every problem, over the models' free parameters.
@@ -346,7 +381,9 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
     only
         Keys of the targets to fit (:func:`fit_targets`); default: all.
     joint_exponents
-        Also fit one tempering exponent per observation model (several models: fused sensors).
+        Also fit one tempering exponent per observation model (several models:
+        fused sensors); ``"shared"``: one exponent for them all (many exchangeable
+        sensors, e.g. six CNNs on the same images).
     labels
         Names of the models in the keys (``{"observations": [...], "transitions": [...]}``).
     max_evaluations

@@ -19,6 +19,10 @@ from evaluation.arguments import (
     turn_threshold,
 )
 from evaluation.calibration.leakage import refuse_leakage
+from evaluation.calibration.model_fit import calibrated_task
+from evaluation.calibration.reliability import plot_reliability
+from evaluation.calibration.streetlearn_fit import calibration_on
+from evaluation.outputs import declare_file
 from evaluation.parallel import Runner
 from evaluation.routes.evaluate import TURN_CHOICES, dataset_task, evaluate_task, simulated_task
 from evaluation.routes.methods import available_methods, method_name
@@ -63,11 +67,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "fit shipped with mapfilter that saw none of the evaluated panoramas)")
     p.add_argument("--calibration", dest="calibration", type=existing_dir, action=deprecated_alias("--calibrate-on"),
                    help=argparse.SUPPRESS)
+    p.add_argument("--calibration-file", type=existing_file, default=None, metavar="FILE",
+                   help="bayes/particle: the fits of a calibration file (python -m evaluation.calibration fit ...): "
+                        "with --dataset one that saw none of the evaluated panoramas; with --map the fitted values "
+                        "of the --observations / --transitions specs")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="dask.distributed scheduler (e.g. tcp://host:8786): the routes run on its workers, with the "
                         "same results as here")
     p.add_argument("--json", type=output_file, help="write the scores here")
-    p.add_argument("--plot", type=output_figure, help="write the accuracy plot here (PNG)")
+    p.add_argument("--plot", type=output_figure,
+                   help="write the accuracy plot here (PNG); a filter's reliability diagram goes beside it "
+                        "(<plot>_reliability.png)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -76,16 +86,28 @@ def run(args: argparse.Namespace) -> int:
         return _run(args, runner)
 
 
+def reliability_path(plot: str) -> Path:
+    """Where the reliability diagram goes beside ``--plot``: ``<stem>_reliability<suffix>``."""
+    path = Path(plot)
+    return path.with_name(f"{path.stem}_reliability{path.suffix}")
+
+
 def _run(args: argparse.Namespace, runner: Runner) -> int:
+    if args.plot:
+        declare_file(reliability_path(args.plot), "--plot", figure=True)
     options = {"seed": args.seed}
     if args.q is not None:
         if not 0.5 < args.q <= 1.0:
             raise DataError(f"--q {args.q}: expected a classifier accuracy in (0.5, 1]")
         options["q"] = args.q
+    if args.calibration and args.calibration_file:
+        raise DataError("--calibration-file: give it or --calibrate-on, not both")
     if args.calibration:
         if args.dataset:  # refused before any work; the method checks again where it fits
             refuse_leakage(StreetLearnArea(args.dataset), StreetLearnArea(args.calibration), "--calibrate-on")
         options["calibration"] = args.calibration
+    if args.calibration_file and args.dataset:
+        options["calibration_file"] = args.calibration_file
     if args.particles is not None:
         if args.particles < 1:
             raise DataError(f"--particles {args.particles}: expected a positive count")
@@ -98,6 +120,9 @@ def _run(args: argparse.Namespace, runner: Runner) -> int:
             raise DataError("--transitions: only with --map (a dataset's measurements are its own)")
         source = args.observations[0] if args.observations else "bsd:resnet18"
         task, area = dataset_task(args.dataset, source, args.turns, args.routes, args.turn_threshold, options)
+        if args.calibration and args.method in ("bayes", "particle", "viterbi"):
+            # fitted once here, not again on every worker the routes are spread over
+            task.options["calibration_fit"] = calibration_on(args.calibration, area, source)
         ref = area.reference_for(source, args.turns) if task.turn_threshold == 30 else None
         published = None if ref is None else ref.top1_hits
         name, obs_name = area.name, source
@@ -105,6 +130,9 @@ def _run(args: argparse.Namespace, runner: Runner) -> int:
         n_routes = 200 if args.routes is None else args.routes
         task = simulated_task(args.map, args.alpha, args.turns, n_routes, args.length, args.seed,
                               args.turn_threshold, options, args.observations or ("bsd",), args.transitions)
+        if args.calibration_file:
+            task = calibrated_task(task, args.calibration_file, args.map, args.observations or ("bsd",),
+                                   args.transitions, args.seed)
         name, obs_name = Path(args.map).stem, task.tables[0].source
     result = evaluate_task(task, args.method, name, obs_name, published, runner=runner)
     payload = result.payload
@@ -120,6 +148,9 @@ def _run(args: argparse.Namespace, runner: Runner) -> int:
         title = f"{name} · {obs_name} · turns {args.turns} · {payload['n_routes']} routes"
         plot_accuracy_curves(curves, payload["route_length"], title, args.plot,
                              dashed=("published route search (last 5)",))
+        if payload.get("posterior_calibration"):
+            plot_reliability({f"{args.method}: {obs_name}": payload["posterior_calibration"]},
+                             f"reliability · {title}", reliability_path(args.plot))
     return 0
 
 
@@ -135,3 +166,9 @@ def _print_summary(payload: dict) -> None:
             print(label + " " + " ".join(f"{100 * payload[key][s - 1]:6.1f}" for s in steps))
     if "max_abs_diff_vs_published" in payload:
         print(f"max |ours - published| over all lengths: {payload['max_abs_diff_vs_published']:.4f}")
+    cal = payload.get("posterior_calibration")
+    if cal:
+        hi = cal["at_0.99"]
+        acc = "-" if hi["accuracy"] is None else f"{100 * hi['accuracy']:.1f} %"
+        print(f"posterior of the estimate: ECE {cal['ece']:.3f}, Brier {cal['brier']:.3f}, "
+              f"right at p >= 0.99: {acc} of {hi['count']}")

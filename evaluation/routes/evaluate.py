@@ -17,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.routes.methods import EvaluationTask, get_method
+from evaluation.calibration.reliability import posterior_calibration
+from evaluation.routes.methods import EvaluationTask, MethodOutput, get_method
 from evaluation.routes.metrics import last_k_hits, top1_current
 from evaluation.routes.sources import resolve_sources
 from evaluation.sensors import load_models
@@ -121,6 +122,21 @@ def simulated_task_on_graph(graph: LocationGraph, alpha: float, turn_mode: str, 
                                        "simulated_transitions": [repr(m) for m in [*turn_sensor, *user_between]]})
 
 
+def posterior_record(out: MethodOutput, routes: np.ndarray) -> dict[str, Any]:
+    """``per_step`` (R×L estimates and the probability the method gave each; None for a method without a
+    posterior) and, for a filter, ``posterior_calibration`` (:mod:`evaluation.calibration.reliability`)."""
+    est = np.asarray(out.estimates)
+    per_step: dict[str, Any] = {"estimate": est.tolist(), "probability": None}
+    record: dict[str, Any] = {"per_step": per_step}
+    if out.probability is not None:
+        p = np.asarray(out.probability, dtype=np.float64)
+        per_step["probability"] = [[float(f"{v:.6g}") for v in row] for row in p]
+        record["posterior_calibration"] = posterior_calibration(p, est == np.asarray(routes))
+    else:
+        record["posterior_calibration"] = None
+    return record
+
+
 def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observations: str,
                   published: np.ndarray | None = None, runner: Any = None) -> EvaluationResult:
     """Run ``method`` on ``task`` and score it (with a distributed ``runner``: routes spread over its workers)."""
@@ -144,6 +160,7 @@ def evaluate_task(task: EvaluationTask, method: str, dataset_name: str, observat
     if out.best_routes is not None:
         hits = last_k_hits(out.best_routes, task.routes)
         payload["top1_last5"] = [round(float(v), 6) for v in hits.mean(axis=0)]
+    payload.update(posterior_record(out, task.routes))
     payload["seconds"] = round(out.seconds, 4)
     payload["seconds_per_route"] = round(out.seconds / max(n_routes, 1), 6)
     if published is not None:

@@ -68,5 +68,9 @@ def run_method(task: EvaluationTask, method: str, runner: Any) -> MethodOutput:
     best = None
     if outputs[0].best_routes is not None:
         best = np.concatenate([o.best_routes for o in outputs])
+    probability = None
+    if outputs[0].probability is not None:
+        probability = np.concatenate([o.probability for o in outputs])
     return MethodOutput(estimates=np.concatenate([o.estimates for o in outputs]), best_routes=best,
-                        seconds=float(sum(o.seconds for o in outputs)), extra=_merge_extra([o.extra for o in outputs]))
+                        seconds=float(sum(o.seconds for o in outputs)), extra=_merge_extra([o.extra for o in outputs]),
+                        probability=probability)

@@ -6,33 +6,39 @@ Observation models:
   so a user's model is evaluated exactly like the project's;
 * a StreetLearn area, ``bsd:<net>`` → :class:`MixtureModel` (equal weights) of a
   :class:`RawConfusionBSDModel` (per-bit confusion conditioned on the raw map
-  measurement) and a plain :class:`ConfusionBSDModel`; ``es:`` / ``mes:`` →
-  :class:`EmbeddingModel` with a fitted scale; ``bsd:all`` / ``fused:...`` → one
-  model per component. The fits are the ones shipped with the package
-  (:mod:`evaluation.calibration`), picked so that none saw the evaluated
-  area's panoramas, or fitted on ``options["calibration"]`` (an area folder,
-  refused if it shares panoramas with the evaluated one). ``options["q"]``
-  forces the plain :class:`BSDModel` and ``options["bsd_model"]`` picks
-  ``"mixture"`` (default), ``"raw"`` or ``"confusion"``.
+  measurement) and a plain :class:`ConfusionBSDModel`, :class:`Tempered` by its
+  fitted temperature; ``es:`` / ``mes:`` → :class:`EmbeddingModel` with its
+  fitted scale; ``bsd:all`` / ``fused:...`` → one model per component, each
+  tempered by the combination's joint exponent. The counted models and the
+  fits through the filter (:mod:`evaluation.calibration.streetlearn_fit`) are
+  the ones shipped with the package, picked so that none saw the evaluated
+  area's panoramas; or those of ``options["calibration_file"]`` (the same
+  rule); or fitted on ``options["calibration"]`` (an area folder, refused if it
+  shares panoramas with the evaluated one). ``options["q"]`` forces the plain
+  :class:`BSDModel` and ``options["bsd_model"]`` picks ``"mixture"`` (default,
+  the one fitted through the filter), ``"raw"`` or ``"confusion"``.
 
 Transitions: the turn codes (:class:`TurnModel`, error ``options["turn_eps"]``,
-default 0: hard, as the published search) and the task's other transition
-models. Motion is :class:`NoUTurn` (``options["motion"]``). Where the area has
-``highway_flags.mat`` the prior excludes highway locations (pedestrians do not
-walk on them; the published test routes avoid them), unless
-``options["walkable"]`` is False.
+else the calibration's fitted rate, else 0: hard, as the published search)
+and the task's other transition models. Motion is :class:`NoUTurn`
+(``options["motion"]``). Where the area has ``highway_flags.mat`` the prior
+excludes highway locations (pedestrians do not walk on them; the published
+test routes avoid them), unless ``options["walkable"]`` is False.
+:func:`filter_factory` builds the filter of a method from its models: the
+calibration fits through exactly that filter.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import boolean, existing_dir, float_in, one_of, positive_int, seed
-from evaluation.calibration import Calibration, calibration_on, choose_calibration
+from evaluation.arguments import boolean, existing_dir, existing_file, float_in, one_of, positive_int, seed
+from evaluation.calibration.shipped import Calibration, choose_calibration, read_calibrations
 from evaluation.routes.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.histogram import HistogramFilter
 from mapfilter.motion import motion_by_name
@@ -40,7 +46,8 @@ from mapfilter.particle import ParticleFilter
 from mapfilter.viterbi import ViterbiMatcher
 from maps.errors import DataError
 from maps.streetlearn import ObservationTable, StreetLearnArea
-from observation_models import BSDModel, EmbeddingModel, MixtureModel, ObservationModel
+from observation_models import BSDModel, EmbeddingModel, MixtureModel, ObservationModel, Tempered
+from observation_models.parameters import rebuilt
 from observation_models.turns import TurnModel
 
 
@@ -54,13 +61,30 @@ def _area_folder(task: EvaluationTask) -> Path | None:
 
 
 def task_calibration(task: EvaluationTask, source: str) -> Calibration:
-    """The fit for ``source`` on the evaluated area: the explicit ``--calibration`` area, else a shipped one."""
+    """The fit for ``source`` on the evaluated area.
+
+    In order: a fit already made for this task (``options["calibration_fit"]``:
+    ``evaluate --calibrate-on`` fits once, before the routes are spread), a fit
+    on an explicit other area (``options["calibration"]``, refused where it
+    shares panoramas with the evaluated area), the fit of a calibration file
+    that left this area out (``options["calibration_file"]``), else the shipped one.
+    """
+    opts = task.options
+    if opts.get("calibration_fit") is not None:
+        return opts["calibration_fit"]
     folder = _area_folder(task)
     if folder is None:
         raise DataError(f"{task.graph.name}: {source!r} needs the StreetLearn area folder the graph came from")
     area = StreetLearnArea(folder)
-    if task.options.get("calibration"):
-        return calibration_on(task.options["calibration"], area)
+    if opts.get("calibration"):
+        from evaluation.calibration.streetlearn_fit import calibration_on  # the fit runs this module's filters
+
+        spec = "+".join(t.source for t in task.tables)
+        opts["calibration_fit"] = calibration_on(opts["calibration"], area,
+                                                 spec if len(task.tables) == 1 else f"fused:{spec}")
+        return opts["calibration_fit"]
+    if opts.get("calibration_file"):
+        return choose_calibration(area, source, read_calibrations(opts["calibration_file"]))
     return choose_calibration(area, source)
 
 
@@ -75,51 +99,141 @@ def walkable_prior(task: EvaluationTask) -> np.ndarray | None:
     return np.where(flags, 0.0, 1.0)
 
 
-def component_model(table: ObservationTable, task: EvaluationTask) -> tuple[ObservationModel, str]:
-    """The observation model of one dataset table and where its calibration came from."""
+def component_model(table: ObservationTable, task: EvaluationTask, calib: Calibration | None = None
+                    ) -> tuple[ObservationModel, str, dict[str, Any]]:
+    """The observation model of one dataset table, where its calibration came from, and what was fitted.
+
+    The counted model (``bsd``: a mixture of the raw-conditioned and the plain
+    confusion, or ``options["bsd_model"]``; an embedding: the exponential
+    kernel) with its fit through the filter applied (``Tempered`` by the BSD
+    temperature, the embedding's scale), as the calibration holds it.
+    """
     opts = task.options
+    if table.kind == "bsd" and opts.get("q") is not None:
+        return BSDModel(float(opts["q"])), f"q={float(opts['q']):g} for every bit (--q)", {"fitted": "no (--q)"}
+    if table.kind not in ("bsd", "embedding"):
+        raise DataError(f"observation table {table.source!r}: unknown kind {table.kind!r}")
+    calib = calib if calib is not None else task_calibration(task, table.source)
+    kind = str(opts.get("bsd_model", "mixture"))
     if table.kind == "bsd":
-        if opts.get("q") is not None:
-            return BSDModel(float(opts["q"])), f"q={float(opts['q']):g} for every bit (--q)"
-        calib = task_calibration(task, table.source)
-        kind = str(opts.get("bsd_model", "mixture"))
         choices = {"mixture": lambda: MixtureModel([calib.raw_confusion(table.source), calib.confusion(table.source)]),
                    "raw": lambda: calib.raw_confusion(table.source), "confusion": lambda: calib.confusion(table.source)}
         if kind not in choices:
             raise DataError(f"bsd_model {kind!r}: expected one of {sorted(choices)}")
-        return choices[kind](), calib.describe()
-    if table.kind == "embedding":
+        model: ObservationModel = Tempered(choices[kind](), 1.0)
+    else:
         assert table.map_values is not None
-        calib = task_calibration(task, table.source)
         if table.source not in calib.embedding_scale:
             raise DataError(f"calibration {calib.describe()} has no scale for {table.source!r}")
-        return EmbeddingModel(table.map_values, calib.embedding_scale[table.source]), calib.describe()
-    raise DataError(f"observation table {table.source!r}: unknown kind {table.kind!r}")
+        model = EmbeddingModel(table.map_values, calib.embedding_scale[table.source])
+    fit = calib.source_fit(table.source)
+    if fit is None or (table.kind == "bsd" and kind != "mixture"):
+        why = "the calibration holds none" if fit is None else "the fit is of the mixture"
+        return model, calib.describe(), {"fitted": f"counted only, no fit through the filter ({why})"}
+    try:
+        model = rebuilt(model, fit["parameters"])
+    except DataError as exc:
+        raise DataError(f"{calib.where('through_filter', 'sources', table.source, 'parameters')}: {exc}") from exc
+    return model, calib.describe(), {"fitted": dict(fit["parameters"]), "converged": fit["fit"]["converged"]
+                                     if isinstance(fit.get("fit"), dict) else None}
 
 
-def task_model(task: EvaluationTask) -> tuple[list[ObservationModel], list[Any], dict[str, Any]]:
+def joint_exponents(task: EvaluationTask, calib: Calibration, models: list[ObservationModel]
+                    ) -> tuple[list[ObservationModel], dict[str, Any]]:
+    """Several sources: each model tempered by its joint exponent from the calibration's fit of the combination.
+
+    A combination without a joint fit keeps exponent 1 (the sources multiplied
+    as they are), and says so: printed and recorded.
+    """
+    sources = [t.source for t in task.tables]
+    fit = calib.joint_fit(sources)
+    if fit is None:
+        note = f"not fitted: {calib.describe()} holds no joint fit of {'+'.join(sources)}; exponents 1"
+        print(f"calibration: {note}")
+        return models, {"joint_exponents": note}
+    where = calib.where("through_filter", "joint", "+".join(sorted(sources)), "exponents")
+    out = []
+    for table, model in zip(task.tables, models):
+        w = fit["exponents"][table.source]
+        try:
+            out.append(model if w == 1.0 else rebuilt(Tempered(model, 1.0), {"temperature": w}))
+        except DataError as exc:
+            raise DataError(f"{where}.{table.source}: {exc}") from exc
+    converged = fit["fit"]["converged"] if isinstance(fit.get("fit"), dict) else None
+    return out, {"joint_exponents": dict(fit["exponents"]), "joint_converged": converged}
+
+
+def task_model(task: EvaluationTask, quiet: bool = False) -> tuple[list[ObservationModel], list[Any], dict[str, Any]]:
     """The observation models, their observations in the filters' batch form, and a description."""
     obs = [task.observations(k) for k in range(task.n_sources)]
     if task.observation_models is not None:
         models = list(task.observation_models)
         return models, obs, {"model": [repr(m) for m in models], "calibration": "the virtual users' own models"}
-    built = [component_model(t, task) for t in task.tables]
-    models = [m for m, _ in built]
-    calibrations = sorted({c for _, c in built})
-    print(f"calibration of {', '.join(t.source for t in task.tables)}: {'; '.join(calibrations)}")
-    return models, obs, {"model": type(models[0]).__name__ if len(models) == 1 else f"{len(models)} models",
-                         "calibration": calibrations[0] if len(calibrations) == 1 else calibrations}
+    calibs = {t.source: None if (t.kind == "bsd" and task.options.get("q") is not None)
+              else task_calibration(task, t.source) for t in task.tables}
+    built = [component_model(t, task, calibs[t.source]) for t in task.tables]
+    models = [m for m, _, _ in built]
+    calibrations = sorted({c for _, c, _ in built})
+    info: dict[str, Any] = {"model": repr(models[0]) if len(models) == 1 else f"{len(models)} models",
+                            "calibration": calibrations[0] if len(calibrations) == 1 else calibrations,
+                            "fitted_through_filter": {t.source: f for t, (_, _, f) in zip(task.tables, built)}}
+    first = next((c for c in calibs.values() if c is not None), None)
+    if len(models) > 1 and first is not None:
+        models, joint = joint_exponents(task, first, models)
+        info.update(joint)
+    if not quiet:
+        print(f"calibration of {', '.join(t.source for t in task.tables)}: {'; '.join(calibrations)}")
+        fitted = {s: f["fitted"] for s, f in info["fitted_through_filter"].items()}
+        print(f"fitted through the filter: {fitted}"
+              + (f"; joint exponents {info['joint_exponents']}" if "joint_exponents" in info else ""))
+    return models, obs, info
 
 
-def task_transitions(task: EvaluationTask) -> tuple[list[Any], list[Any] | None]:
+def task_turn_eps(task: EvaluationTask, calib: Calibration | None = None) -> tuple[float, str]:
+    """The turn sensor's error rate and where it came from: ``--option turn_eps``, the calibration's fit, else 0."""
+    if task.options.get("turn_eps") is not None:
+        return float(task.options["turn_eps"]), "--option turn_eps"
+    dataset = task.observation_models is None and bool(task.tables)  # not virtual users: a StreetLearn area
+    if calib is None and dataset and not (task.options.get("q") is not None
+                                          and all(t.kind == "bsd" for t in task.tables)):
+        calib = task_calibration(task, task.tables[0].source)
+    fit = None if calib is None else calib.turn_fit()
+    if fit is None:
+        return 0.0, "0: the hard constraint of the published search (no fitted turn error rate)"
+    eps = fit["parameters"].get("eps")
+    try:
+        TurnModel(task.turn_mode if task.turn_mode != "none" else "binary", eps)
+    except (DataError, TypeError) as exc:
+        raise DataError(f"{calib.where('through_filter', 'turns', 'parameters', 'eps')}: {exc}") from exc  # type: ignore[union-attr]
+    return float(eps), f"fitted through the filter ({calib.describe()})"  # type: ignore[union-attr]
+
+
+def task_transitions(task: EvaluationTask, calib: Calibration | None = None) -> tuple[list[Any], list[Any] | None]:
     """Transition models (turns first) and their measurements."""
     models, between = [], []
     if task.turn_mode != "none":
-        models.append(TurnModel(task.turn_mode, float(task.options.get("turn_eps", 0.0)), task.turn_threshold))
+        eps, _ = task_turn_eps(task, calib)
+        models.append(TurnModel(task.turn_mode, eps, task.turn_threshold))
         between.append(task.turns)
     models += list(task.transition_models)
     between += list(task.between)
     return models, (between or None)
+
+
+def filter_factory(task: EvaluationTask, method: str = "bayes") -> Callable[[list[Any], list[Any]], Any]:
+    """The filter ``method`` runs on ``task``, as a function of its models: what a calibration fits through.
+
+    The graph, motion, prior, active-set threshold (and the particle count and
+    seed) are the task's; only the observation and transition models vary.
+    """
+    motion, prior = _motion(task), walkable_prior(task)
+    if method == "bayes":
+        return lambda obs, trans: HistogramFilter(task.graph, obs, trans, motion, prior=prior, **_active(task))
+    if method == "particle":
+        n_particles = int(task.options.get("particles") or 10000)
+        seed = int(task.options.get("seed", 0))
+        return lambda obs, trans: ParticleFilter(task.graph, obs, n_particles, trans, motion, seed=seed, prior=prior)
+    raise DataError(f"filter_factory: expected bayes or particle, got {method!r}")
 
 
 def _active(task: EvaluationTask) -> dict[str, float]:
@@ -136,6 +250,8 @@ def _filter_inputs(task: EvaluationTask):
     """Observation models, observations, report dict, transition models, measurements and prior of a task."""
     models, obs, info = task_model(task)
     trans, between = task_transitions(task)
+    if task.turn_mode != "none":
+        info["turn_eps"], info["turn_eps_from"] = task_turn_eps(task)
     prior = walkable_prior(task)
     info["walkable_prior"] = prior is not None
     return (models[0] if len(models) == 1 else models), (obs[0] if len(obs) == 1 else obs), info, \
@@ -145,6 +261,7 @@ def _filter_inputs(task: EvaluationTask):
 
 #: the ``--option`` keys of the filter methods (``calibration`` and ``q`` also come from their own flags)
 FILTER_OPTIONS = {"q": float_in(0.5, 1.0, what="a classifier accuracy in [0.5, 1]"), "calibration": existing_dir,
+                  "calibration_file": existing_file,
                   "bsd_model": one_of("mixture", "raw", "confusion"), "motion": one_of("uniform", "no-uturn"),
                   "turn_eps": float_in(0.0, 1.0, hi_open=True, what="a turn error rate in [0, 1)"),
                   "walkable": boolean,
@@ -156,12 +273,13 @@ PARTICLE_OPTIONS = {**FILTER_OPTIONS, "particles": positive_int, "seed": seed}
 def bayes_method(task: EvaluationTask) -> MethodOutput:
     """Histogram filter (exact Bayes filter over all states); estimate = most probable current state."""
     model, obs, info, trans, between, prior = _filter_inputs(task)
-    hf = HistogramFilter(task.graph, model, trans, _motion(task), prior=prior, **_active(task))
+    hf = filter_factory(task, "bayes")(model, trans)
     t0 = time.perf_counter()
     res = hf.run_batch(obs, between)
     seconds = time.perf_counter() - t0
     info["reinitialised_steps"] = int(res.reinitialised.sum())
-    return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
+    return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info,
+                        probability=res.max_probability)
 
 
 @register_method("particle", options=PARTICLE_OPTIONS)
@@ -169,13 +287,13 @@ def particle_method(task: EvaluationTask) -> MethodOutput:
     """Particle filter over graph states (``--particles``, ``--seed``); estimate = heaviest state."""
     model, obs, info, trans, between, prior = _filter_inputs(task)
     n_particles = int(task.options.get("particles") or 10000)
-    pf = ParticleFilter(task.graph, model, n_particles, trans, _motion(task), seed=int(task.options.get("seed", 0)),
-                        prior=prior)
+    pf = filter_factory(task, "particle")(model, trans)
     t0 = time.perf_counter()
     res = pf.run_batch(obs, between, first_route=int(task.options.get("first_route", 0)))
     seconds = time.perf_counter() - t0
     info.update(particles=n_particles, reinitialised_steps=int(res.reinitialised.sum()))
-    return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info)
+    return MethodOutput(estimates=res.estimates, best_routes=None, seconds=seconds, extra=info,
+                        probability=res.max_probability)
 
 
 @register_method("viterbi", options=FILTER_OPTIONS)

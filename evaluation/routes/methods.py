@@ -105,12 +105,15 @@ class MethodOutput:
         Wall time of the localisation itself (excluding data loading).
     extra
         Method-specific numbers worth reporting.
+    probability
+        (R, L) posterior probability the method gives its estimate (filters), or None.
     """
 
     estimates: np.ndarray
     best_routes: np.ndarray | None
     seconds: float
     extra: dict[str, Any] = field(default_factory=dict)
+    probability: np.ndarray | None = None
 
 
 MethodFn = Callable[[EvaluationTask], MethodOutput]
