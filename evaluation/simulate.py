@@ -192,8 +192,9 @@ def chain_users(graph: LocationGraph, motion: Any, observation_models: Sequence[
     through its observation model at the state reached. A *conditional*
     transition model (a control input, e.g. odometry) is the filter's
     ``p(move | state, measurement)``: the measurement is simulated along a
-    move drawn from the chain, then the move made is drawn in proportion to
-    the chain's weight times the model's likelihood of that measurement.
+    transition drawn anywhere on the chain (so it says nothing of the state:
+    a control input, not evidence), then the move made is drawn in
+    proportion to the chain's weight times the model's likelihood of it.
     Filtering these users with the same models, the posterior is calibrated
     by construction (the consistency check of the filters); the motion must
     have no jump (a jump is not a generative move) and no dead end.
@@ -222,12 +223,14 @@ def chain_users(graph: LocationGraph, motion: Any, observation_models: Sequence[
                 raise DataError(f"chain_users: {graph.name}: state {chain.loc[k[r]]} has no way on under {motion!r}")
             moves = chain.moves.take(np.arange(lo, hi))
             if conditional:
-                proposal = moves.take(np.array([rng.choice(hi - lo, p=w / w.sum())]))
+                proposal = chain.moves.take(np.array([rng.integers(chain.n_transitions)]))
                 log_w = np.log(np.maximum(w, 1e-300))
                 for i in conditional:
                     m = transition_models[i]
                     between[i][r, t - 1] = np.asarray(m.simulate(proposal, rng))[0]
                     log_w = log_w + np.asarray(m.log_likelihood(between[i][r, t - 1], moves), dtype=np.float64)
+                if not np.isfinite(log_w.max()):
+                    raise DataError(f"chain_users: no move of state {chain.loc[k[r]]} explains the control input")
                 w = np.exp(log_w - log_w.max())
             j = int(rng.choice(hi - lo, p=w / w.sum()))
             for i, m in enumerate(transition_models):

@@ -59,10 +59,15 @@ def dense_city() -> LocationGraph:
 
 class CappedOdometry(OdometryModel):
     """Odometry whose measured distance never exceeds the motion's longest move (a control input may be anything:
-    the filter conditions on it; beyond the longest move its fast path refuses it)."""
+    the filter conditions on it; beyond the longest move its fast path refuses it).
+
+    Its cut-off is 8σ, not 4σ: the filter codes move lengths in 1/64 m, so a
+    true move drawn within that of the cut-off could weigh 0 in the filter and
+    end the true track; at 8σ such a move is never drawn (weight e^-32).
+    """
 
     def __init__(self, sigma_rel: float, sigma_min_m: float, cap_m: float) -> None:
-        super().__init__(sigma_rel, sigma_min_m)
+        super().__init__(sigma_rel, sigma_min_m, cutoff_sigmas=8.0)
         self.cap_m = cap_m
 
     def simulate(self, moves: Any, rng: np.random.Generator) -> np.ndarray:
@@ -106,7 +111,7 @@ def sparse_case(kind: str, n_routes: int = 1000, length: int = 25, seed: int = 0
     return calibration_of(filters[kind](), users)
 
 
-def dense_case(n_routes: int = 400, length: int = 20, seed: int = 3) -> dict[str, Any]:
+def dense_case(n_routes: int = 800, length: int = 20, seed: int = 3) -> dict[str, Any]:
     """The dense-map case: odometry motion, the odometry control input, heading change and bits."""
     g, motion = dense_city(), OdometryMotion(max_distance_m=24.0)
     obs = [BSDModel(0.75)]
