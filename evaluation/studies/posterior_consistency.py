@@ -4,8 +4,11 @@ Users are drawn from each filter's generative model
 (:func:`evaluation.simulate.chain_users`: its prior, the motion's chain, the
 same sensor models), so the probability a filter reports for its estimate is
 calibrated by construction: the ECE (10 bins) over enough steps must be small
-(``tests/test_posterior_consistency.py`` asserts <= 0.02). A normalisation or
-double-counting bug in a filter shows here as a large ECE. Cases:
+(``tests/test_posterior_consistency.py`` asserts <= 0.02); and for the exact
+filters the whole posterior obeys the log-score identity (mean log
+probability of the truth = minus the mean entropy, within 4 standard errors:
+:func:`log_score_identity`). A normalisation or double-counting bug in a
+filter shows here as a large ECE or a gap of many standard errors. Cases:
 
 * ``histogram-exact`` / ``histogram-active``: the histogram filter, exact and on
   its active set (1e-30), BSD bits at 0.75, binary turns with error 0.1, uniform
@@ -45,6 +48,8 @@ from observation_models.heading_change import HeadingChangeModel
 from observation_models.odometry import OdometryModel
 
 ECE_LIMIT = 0.02
+#: routes whose whole posteriors are read for the log-score identity, and its tolerance in standard errors
+IDENTITY_ROUTES, IDENTITY_SE = 300, 4.0
 
 
 @functools.lru_cache(maxsize=None)
@@ -92,11 +97,43 @@ class Twice(ObservationModel):
         return self.model.simulate(state, graph, rng)
 
 
-def calibration_of(filt: Any, users: VirtualUsers) -> dict[str, Any]:
-    """The posterior calibration of ``filt``'s estimates on ``users``."""
+def _batches(users: VirtualUsers) -> tuple[Any, Any]:
     between = users.between[0] if len(users.between) == 1 else users.between
-    res = filt.run_batch(users.observations[0] if len(users.observations) == 1 else users.observations, between)
-    return posterior_calibration(res.max_probability, res.estimates == users.routes)
+    return (users.observations[0] if len(users.observations) == 1 else users.observations), between
+
+
+def calibration_of(filt: Any, users: VirtualUsers, identity_routes: int = 0) -> dict[str, Any]:
+    """The posterior calibration of ``filt``'s estimates on ``users``; with ``identity_routes``, also the
+    log-score identity on the first that many routes (:func:`log_score_identity`)."""
+    obs, between = _batches(users)
+    res = filt.run_batch(obs, between)
+    out = posterior_calibration(res.max_probability, res.estimates == users.routes)
+    if identity_routes:
+        out["log_score_identity"] = log_score_identity(filt, users, identity_routes)
+    return out
+
+
+def log_score_identity(filt: Any, users: VirtualUsers, n_routes: int) -> dict[str, float]:
+    """The whole posterior, not only its mode: ``E[log p(truth)] = -E[entropy]`` where the posterior is exact.
+
+    Where ``p`` is the true posterior, the expected log probability it gives
+    the truth is the expectation of ``Σ_s p_s log p_s``: the gap between the
+    mean log score and minus the mean entropy is zero up to sampling noise
+    (``se``: the standard error over routes). A filter whose posterior is wrong
+    anywhere (a move not normalised, evidence counted twice) shows a gap of
+    many standard errors, even where the mode's reliability stays fair.
+    """
+    from mapfilter import StateProbability
+    from mapfilter.collect import Entropy
+
+    part = VirtualUsers(users.routes[:n_routes], [np.asarray(o)[:n_routes] for o in users.observations],
+                        [np.asarray(b)[:n_routes] for b in users.between])
+    obs, between = _batches(part)
+    res = filt.run_batch(obs, between, collect=[StateProbability(part.routes), Entropy()])
+    per_route = (np.log(np.maximum(res.state_probability, 1e-300)) + res.entropy).mean(axis=1)
+    return {"mean_log_p_truth": float(np.log(np.maximum(res.state_probability, 1e-300)).mean()),
+            "mean_entropy": float(res.entropy.mean()), "gap": float(per_route.mean()),
+            "se": float(per_route.std(ddof=1) / np.sqrt(len(per_route))), "routes": int(n_routes)}
 
 
 def sparse_case(kind: str, n_routes: int = 1000, length: int = 25, seed: int = 0) -> dict[str, Any]:
@@ -108,7 +145,8 @@ def sparse_case(kind: str, n_routes: int = 1000, length: int = 25, seed: int = 0
                "histogram-active": lambda: HistogramFilter(g, obs, trans, motion, active_threshold=1e-30),
                "particle": lambda: ParticleFilter(g, obs, 20000, trans, motion, seed=2),
                "double-counted": lambda: HistogramFilter(g, [Twice(obs[0])], trans, motion)}
-    return calibration_of(filters[kind](), users)
+    # the identity needs whole posteriors (step by step): exact ones, so not the particles'
+    return calibration_of(filters[kind](), users, 0 if kind == "particle" else IDENTITY_ROUTES)
 
 
 def dense_case(n_routes: int = 800, length: int = 20, seed: int = 3) -> dict[str, Any]:
@@ -117,7 +155,7 @@ def dense_case(n_routes: int = 800, length: int = 20, seed: int = 3) -> dict[str
     obs = [BSDModel(0.75)]
     trans = [CappedOdometry(sigma_rel=0.1, sigma_min_m=1.5, cap_m=23.0), HeadingChangeModel(20.0)]
     users = chain_users(g, motion, obs, trans, n_routes, length, np.random.default_rng(seed))
-    return calibration_of(HistogramFilter(g, obs, trans, motion), users)
+    return calibration_of(HistogramFilter(g, obs, trans, motion), users, IDENTITY_ROUTES)
 
 
 CASES = {"histogram-exact": lambda: sparse_case("histogram-exact"),
@@ -146,8 +184,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             cal = CASES[name]()
             out[name] = cal
             hi = cal["at_0.99"]
+            ident = cal.get("log_score_identity")
+            extra = "" if ident is None else f"  log-score gap {ident['gap']:+.3f} ± {ident['se']:.3f}"
             print(f"{name:18s} ECE {cal['ece']:.4f}  Brier {cal['brier']:.4f}  accuracy {cal['accuracy']:.3f}  "
-                  f"n {cal['n']}  right at p >= 0.99: {hi['accuracy']} of {hi['count']}", flush=True)
+                  f"n {cal['n']}  right at p >= 0.99: {hi['accuracy']} of {hi['count']}{extra}", flush=True)
         if args.json:
             write_json(args.json, {"how": "python -m evaluation.studies.posterior_consistency", "ece_limit": ECE_LIMIT,
                                    "cases": out})
