@@ -27,12 +27,12 @@ Cost: parameters that only rescale a model's log-likelihood are applied to
 log-likelihoods computed once (:mod:`evaluation.calibration.cached`), so a
 trial is one batch run of the filter; other parameters rebuild their model.
 The search runs in log space where declared (bounded Brent for one
-parameter, bounded Nelder–Mead for several); a fit that stops before its
+parameter, Powell's bounded line searches for several); a fit that stops before its
 tolerance says so (``converged`` False and the optimiser's message), and a
 value at the edge of its search range is listed in ``at_bounds``. A
 parameter whose valid range starts at 0 below a log search (a turn error
-rate: 0 is the hard constraint) is also tried at 0 when the search ends at
-its lower edge.
+rate: 0 is the hard constraint) is also tried at 0, and kept where it
+scores at least as well.
 
 Any filter works that has ``run_batch(observations, between, collect=[...])``
 (the histogram and particle filters compute
@@ -80,7 +80,7 @@ EXPONENT = FreeParameter("exponent", 1e-3, 1.0, search=(0.02, 1.0), rescale_powe
 #: tolerances: of the parameters in search units (log: relative), of the score
 X_TOL, SCORE_TOL = 0.005, 1e-4
 #: a fitted value within this share of its search range (search units) of an edge is reported at the edge
-EDGE_SHARE = 0.01
+EDGE_SHARE = 0.005
 #: cached models are merged into one table over their distinct combinations up to this size
 MERGED_BYTES = 1 << 30
 
@@ -443,7 +443,7 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
     values, best = values_of(best_key), seen[best_key]
     runs = len(seen)
     for t in targets:  # a rate whose hard limit 0 lies below its log search: try the limit itself
-        if t.parameter.log and t.parameter.low == 0.0 and _at_edge(t, values[t.key]) == "low":
+        if t.parameter.log and t.parameter.low == 0.0:
             trial = dict(values, **{t.key: 0.0})
             s = pooled(trial)
             runs += 1
@@ -478,7 +478,9 @@ def _at_edge(t: Target, value: float) -> str | None:
 
 def _optimise(loss: Callable[[Sequence[float]], float], targets: list[Target], u0: list[float],
               max_evaluations: int) -> tuple[bool, str]:
-    """Minimise ``loss`` in search units: bounded Brent (one target) or bounded Nelder–Mead; (converged, message)."""
+    """Minimise ``loss`` in search units: bounded Brent (one target) or Powell's line searches within the bounds
+    (several: each a bounded Brent search, so a start on a bound, a joint exponent of 1, moves off it);
+    returns (converged, message)."""
     from scipy.optimize import minimize, minimize_scalar
 
     bounds = [t.search_bounds for t in targets]
@@ -486,16 +488,8 @@ def _optimise(loss: Callable[[Sequence[float]], float], targets: list[Target], u
         res = minimize_scalar(lambda x: loss([x]), bounds=bounds[0], method="bounded",
                               options={"xatol": X_TOL, "maxiter": max_evaluations})
         return bool(res.success), str(res.message)
-    # the first simplex spans a fifth of each search range from the start, inside the bounds
-    simplex = [list(u0)]
-    for i, (lo, hi) in enumerate(bounds):
-        step = 0.2 * (hi - lo)
-        v = list(u0)
-        v[i] = u0[i] - step if u0[i] + step > hi else u0[i] + step
-        simplex.append(v)
-    res = minimize(loss, np.asarray(u0), method="Nelder-Mead", bounds=bounds,
-                   options={"xatol": X_TOL, "fatol": SCORE_TOL, "maxfev": max_evaluations,
-                            "initial_simplex": np.asarray(simplex)})
+    res = minimize(loss, np.asarray(u0), method="Powell", bounds=bounds,
+                   options={"xtol": X_TOL, "ftol": SCORE_TOL, "maxfev": max_evaluations})
     return bool(res.success), str(res.message)
 
 
