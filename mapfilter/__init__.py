@@ -16,6 +16,7 @@ from mapfilter.collect import (
            MaxProbability,
            ModeMean,
            Reinitialised,
+           StateProbability,
            TopK,
 )
 from mapfilter.histogram import HistogramFilter
@@ -31,5 +32,5 @@ __version__ = "0.2.0"
 
 __all__ = ["BatchResult", "Belief", "Chain", "Collector", "DataError", "EmbeddingRouteMatcher", "Entropy", "Estimate",
            "HammingRouteMatcher", "HistogramFilter", "LogEvidence", "MaxProbability", "ModeMean", "MotionModel",
-           "NoUTurn", "NumpyHistogramFilter", "OdometryMotion", "ParticleFilter", "Reinitialised", "RouteSearchMatcher", "RouteSearchResult", "TopK",
+           "NoUTurn", "NumpyHistogramFilter", "OdometryMotion", "ParticleFilter", "Reinitialised", "RouteSearchMatcher", "RouteSearchResult", "StateProbability", "TopK",
            "UniformSuccessors", "ViterbiMatcher", "ViterbiResult", "__version__"]

@@ -29,6 +29,7 @@ from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
 from observation_models.values import numeric_array, real, shown
+from observation_models.parameters import FreeParameter
 
 
 class _BitTableModel(ObservationModel):
@@ -106,6 +107,8 @@ class BSDModel(_BitTableModel):
     >>> BSDModel(0.8).q
     0.8
     """
+
+    FREE_PARAMETERS = (FreeParameter("q", 0.5, 1.0, search=(0.501, 0.999), log=False),)
 
     def __init__(self, q: float = 0.8) -> None:
         self.q = real(q, "q", "a classifier accuracy in [0.5, 1]", lambda v: 0.5 <= v <= 1.0)

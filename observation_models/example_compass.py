@@ -13,12 +13,15 @@ from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
 from observation_models.values import real
+from observation_models.parameters import FreeParameter
 
 
 class Compass(ObservationModel):
     """Absolute heading (compass degrees, 0 = north, 90 = east) with von Mises noise of ``sigma_deg``."""
 
     consumes = "heading (float): compass degrees, 0 = north, 90 = east"
+    #: σ rescales the log-likelihood as κ = 1/σ² does: power -2 (a calibration caches it)
+    FREE_PARAMETERS = (FreeParameter("sigma_deg", 1e-3, 360.0, search=(0.5, 120.0), rescale_power=-2.0),)
 
     def __init__(self, sigma_deg: float = 15.0) -> None:
         sigma_deg = real(sigma_deg, "compass sigma_deg", "degrees > 0", lambda v: v > 0)

@@ -22,6 +22,7 @@ from scipy.special import i0e
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
 from observation_models.values import real
+from observation_models.parameters import FreeParameter
 
 BIN_DEG = 0.25  # move codes: the map's heading change in quarter degrees (error <= 0.125°)
 N_BINS = int(round(360.0 / BIN_DEG)) + 1
@@ -51,6 +52,8 @@ class HeadingChangeModel(TransitionModel):
     """
 
     consumes = "heading change (float, degrees, positive = right) since the previous observation"
+    FREE_PARAMETERS = (FreeParameter("sigma_deg", 1e-3, 360.0, search=(0.5, 90.0)),
+                       FreeParameter("outlier_weight", 0.0, 0.999, search=(1e-5, 0.5)))
 
     def __init__(self, sigma_deg: float = 10.0, outlier_weight: float = 0.0) -> None:
         self.sigma_deg = real(sigma_deg, "heading-change sigma", "degrees > 0", lambda v: v > 0)
