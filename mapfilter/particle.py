@@ -48,7 +48,6 @@ from mapfilter.resampling import check_scheme
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 
-
 _NO_QUERY = np.zeros(0, dtype=np.int64)  # no StateProbability asked: the kernel skips it
 
 

@@ -60,8 +60,8 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from maps.turns import heading_change
-from observation_models.values import real
 from observation_models.parameters import FreeParameter, construct_like, discovered_parameters
+from observation_models.values import real
 
 
 class Parametrised:

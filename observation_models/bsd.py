@@ -28,8 +28,8 @@ from maps.descriptors import N_BSD_BITS, PATTERN_BITS, bsd_codes, check_bsd
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
-from observation_models.values import numeric_array, real, shown
 from observation_models.parameters import FreeParameter
+from observation_models.values import numeric_array, real, shown
 
 
 class _BitTableModel(ObservationModel):

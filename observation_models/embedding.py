@@ -14,8 +14,8 @@ import numpy as np
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
-from observation_models.values import numeric_array, real
 from observation_models.parameters import FreeParameter
+from observation_models.values import numeric_array, real
 
 
 class EmbeddingModel(ObservationModel):

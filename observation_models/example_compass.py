@@ -12,8 +12,8 @@ from scipy.special import i0e
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel
-from observation_models.values import real
 from observation_models.parameters import FreeParameter
+from observation_models.values import real
 
 
 class Compass(ObservationModel):

@@ -21,8 +21,8 @@ from scipy.special import i0e
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
-from observation_models.values import real
 from observation_models.parameters import FreeParameter
+from observation_models.values import real
 
 BIN_DEG = 0.25  # move codes: the map's heading change in quarter degrees (error <= 0.125°)
 N_BINS = int(round(360.0 / BIN_DEG)) + 1

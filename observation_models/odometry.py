@@ -23,8 +23,8 @@ import numpy as np
 
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
-from observation_models.values import real
 from observation_models.parameters import FreeParameter
+from observation_models.values import real
 
 BINS_PER_M = 64.0  # move codes: path length in 1/64 m (about 2 % error at 4σ, far less near the peak)
 

@@ -17,8 +17,8 @@ import numpy as np
 from maps.errors import DataError
 from maps.turns import PUBLISHED_THRESHOLD_DEG, TURN_CLASSES, classify_turns
 from observation_models.base import Moves, TransitionModel
-from observation_models.values import is_real, real, shown
 from observation_models.parameters import FreeParameter
+from observation_models.values import is_real, real, shown
 
 
 class TurnModel(TransitionModel):

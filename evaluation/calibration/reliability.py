@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 import textwrap
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,6 +90,12 @@ def posterior_calibration(probability: Any, correct: Any, n_bins: int = N_BINS) 
     out["ece"], out["brier"] = round(out["ece"], 6), round(out["brier"], 6)
     out["accuracy"], out["mean_probability"] = round(out["accuracy"], 6), round(out["mean_probability"], 6)
     return out
+
+
+def reliability_path(plot: str | os.PathLike[str]) -> Path:
+    """Where the reliability diagram goes beside a command's ``--plot``: ``<stem>_reliability<suffix>``."""
+    path = Path(plot)
+    return path.with_name(f"{path.stem}_reliability{path.suffix}")
 
 
 def plot_reliability(curves: Mapping[str, Mapping[str, Any]], title: str, target: str | os.PathLike[str]) -> None:

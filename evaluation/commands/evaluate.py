@@ -22,7 +22,7 @@ from evaluation.arguments import (
 )
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.calibration.model_fit import calibrated_task
-from evaluation.calibration.reliability import plot_reliability
+from evaluation.calibration.reliability import plot_reliability, reliability_path
 from evaluation.calibration.streetlearn_fit import calibration_on
 from evaluation.outputs import declare_file
 from evaluation.parallel import Runner
@@ -87,12 +87,6 @@ def run(args: argparse.Namespace) -> int:
     """Run the evaluation and write/print the results (on ``--scheduler``'s workers when given)."""
     with Runner(scheduler=args.scheduler) as runner:  # an unreachable scheduler is refused before any work
         return _run(args, runner)
-
-
-def reliability_path(plot: str) -> Path:
-    """Where the reliability diagram goes beside ``--plot``: ``<stem>_reliability<suffix>``."""
-    path = Path(plot)
-    return path.with_name(f"{path.stem}_reliability{path.suffix}")
 
 
 def _run(args: argparse.Namespace, runner: Runner) -> int:

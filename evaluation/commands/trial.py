@@ -34,6 +34,7 @@ from evaluation.arguments import (
     text,
     turn_threshold,
 )
+from evaluation.calibration.reliability import plot_reliability, reliability_path
 from evaluation.dense.design import CHOSEN, METHODS, TrialDesign, TrialSetup, design_origin
 from evaluation.dense.inputs import default_cache_dir, prepare
 from evaluation.dense.plots import plot_trial
@@ -41,6 +42,7 @@ from evaluation.dense.recorded import RecordedTrial
 from evaluation.dense.run import run_trial
 from evaluation.dense.scores import format_scores
 from evaluation.dense.views import write_trial_views
+from evaluation.outputs import declare_file
 from evaluation.sensors import load_models
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -165,6 +167,8 @@ def run(args: argparse.Namespace) -> int:
     from evaluation.parallel import Runner
 
     t_start = time.perf_counter()
+    if args.plot:
+        declare_file(reliability_path(args.plot), "--plot", figure=True)
     design, design_source = design_from_args(args)
     setup = setup_from_args(args)
     _check_source_flags(args, setup)
@@ -201,6 +205,11 @@ def run(args: argparse.Namespace) -> int:
     write_json(args.json, payload)
     if args.plot and errors is not None:
         plot_trial(errors, travelled, payload, args.plot, smoothed_errors=smoothed)
+        if payload.get("posterior_calibration"):
+            label = f"{args.method}: mode within {design.mode_radius_m:g} m"
+            plot_reliability({label: payload["posterior_calibration"]},
+                             f"reliability · {payload['dataset']} · {payload['n_routes']} routes",
+                             reliability_path(args.plot))
     size = None
     if args.geojson or args.html:
         size = write_trial_views(dense.graph, runs, sequences, payload, args.html_route, geojson=args.geojson,
@@ -271,6 +280,12 @@ def _print(p: dict) -> None:
             print(line)
         rec = p["recovery"]
         print(f"  routes that lost a held track: {rec['lost']}, of which found it again: {rec['recovered']}")
+        cal, flag = p["posterior_calibration"], p["localised_flag"]
+        at = cal["at_0.9"]
+        print(f"  mode probability: ECE {cal['ece']:.3f}, Brier {cal['brier']:.3f}; at p >= 0.9 right "
+              + (f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)")
+              + f"; localised flag: {flag['flagged']} of {flag['observations']} observations, within 5 m "
+              + (f"{100 * flag['precision_within_5m']:.1f} %" if flag["flagged"] else "-"))
     else:
         print(f"  not scored: {p['scored']}")
     far = p.get("panoramas_far_from_road")

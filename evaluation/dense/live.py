@@ -49,6 +49,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from evaluation.dense.posterior import LOCALISED_HOLD, LOCALISED_MASS
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -151,8 +152,8 @@ class LiveLocaliser:
     graph: LocationGraph
     odometry_index: int | None = None
     mode_radius_m: float = 10.0
-    localised_mass: float = 0.5
-    hold: int = 5
+    localised_mass: float = LOCALISED_MASS
+    hold: int = LOCALISED_HOLD
     smoother_lag: int = 10
     _run: int = field(default=0, init=False)
     _smoother: FixedLagSmoother | None = field(default=None, init=False)

@@ -27,6 +27,7 @@ import numpy as np
 from evaluation.dense.design import TrialDesign, TrialSetup
 from evaluation.dense.filters import build_filter, with_error_runs
 from evaluation.dense.inputs import DenseMap, calibration_area, inside_box, map_around
+from evaluation.dense.posterior import posterior_record
 from evaluation.dense.run import filter_record, localise_routes
 from evaluation.dense.scores import score_runs
 from evaluation.dense.sequence import TrialSequence
@@ -251,6 +252,7 @@ class RecordedTrial:
         if bool(np.isfinite(np.concatenate([s.truth_latlon for s in sequences])).all()):
             scores, errors, travelled, smoothed = score_runs(runs, sequences, smooth)
             payload.update(scores)
+            payload.update(posterior_record(runs, sequences, dense.graph, design.mode_radius_m))
             arrays = (errors, travelled, smoothed)
         else:
             payload["scored"] = "no: some sequence has no ground truth (lat/lon)"

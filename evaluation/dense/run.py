@@ -23,6 +23,7 @@ import numpy as np
 from evaluation.dense.design import CHOSEN, TrialDesign, TrialSetup, design_origin, map_record
 from evaluation.dense.filters import make_filter, with_error_runs
 from evaluation.dense.inputs import DenseMap, TrialInputs
+from evaluation.dense.posterior import posterior_record
 from evaluation.dense.scores import score_runs
 from evaluation.dense.sequence import TrialSequence
 from evaluation.parallel import CHUNKS_PER_WORKER, chunk_slices
@@ -244,6 +245,7 @@ def run_trial(inputs: TrialInputs, design: TrialDesign = CHOSEN, method: str = "
     runs, filtering, smoothing = localise_routes(filt, seqs, inputs.dense.graph, setup, design, n_trans, smooth,
                                                  runner, keep_top, keep_index, progress, f"trial ({method})")
     scores, errors, travelled, smoothed_errors = score_runs(runs, seqs, smooth)
+    scores.update(posterior_record(runs, seqs, inputs.dense.graph, design.mode_radius_m))
     routes = inputs.routes
     bits = models["bits"]
     payload: dict[str, Any] = {

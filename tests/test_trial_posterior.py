@@ -1,0 +1,69 @@
+"""The dense trial reports its posterior and checks it (issue 17): per_step, posterior_calibration, localised flag."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from test_recorded_trial_checks import city, trial, walk  # noqa: F401  (the fixture is used by name)
+
+from evaluation.cli import main
+from evaluation.dense.posterior import LOCALISED_HOLD, localised_flags, posterior_record
+from evaluation.dense.sequence import TrialSequence
+from maps.location_graph import LocationGraph
+
+
+def test_the_flag_needs_the_mass_held_for_hold_observations_in_a_row():
+    mass = np.array([0.9, 0.9, 0.9, 0.9, 0.9, 0.1, 0.9, 0.9, 0.9, 0.9, 0.9, 0.9])
+    flags = localised_flags(mass, 0.5, 5)
+    assert flags.tolist() == [False] * 4 + [True] + [False] * 5 + [True, True]
+    assert not localised_flags(np.full(LOCALISED_HOLD - 1, 1.0)).any()
+
+
+def _line_graph(n: int = 50, spacing_m: float = 2.0) -> LocationGraph:
+    lat0, lon0 = 40.0, -74.0
+    x = np.arange(n) * spacing_m
+    latlon = np.column_stack([np.full(n, lat0), lon0 + x / (111_195.0 * np.cos(np.radians(lat0)))])
+    return LocationGraph(bsd=np.zeros((n, 4), dtype=np.uint8), heading=np.full(n, 90.0), xy=np.column_stack([x, 0 * x]),
+                         succ_indptr=np.concatenate([np.arange(n), [n - 1]]).astype(np.int64),
+                         succ_indices=np.arange(1, n, dtype=np.int64), latlon=latlon, name="line")
+
+
+def test_the_record_checks_the_mode_probability_against_the_truth():
+    """Steps claimed at 0.95 within 10 m: those 20 m off count as wrong; the flag's precision counts 5 m."""
+    g = _line_graph()
+    truth_state = np.array([10, 10, 10, 10, 10, 10, 10, 10])
+    reported = np.array([10, 10, 10, 20, 10, 10, 10, 10])  # one estimate 20 m from the truth
+    mass = np.array([0.2, 0.95, 0.95, 0.95, 0.95, 0.95, 0.95, 0.95])
+    run = SimpleNamespace(estimate_state=reported, mode_mass=mass, estimate_latlon=g.latlon[reported])
+    seq = TrialSequence(truth_latlon=g.latlon[truth_state], observations=[np.zeros((8, 4))], between=[],
+                        travelled_m=np.zeros(8))
+    rec = posterior_record([run], [seq], g, mode_radius_m=10.0)
+    assert rec["per_step"]["estimate"] == [reported.tolist()]
+    assert rec["per_step"]["probability"] == [mass.tolist()]
+    cal = rec["posterior_calibration"]
+    assert cal["n"] == 8 and cal["at_0.9"]["count"] == 7
+    assert cal["at_0.9"]["accuracy"] == pytest.approx(6 / 7)
+    assert cal["accuracy"] == pytest.approx(7 / 8)
+    flag = rec["localised_flag"]
+    # mass >= 0.5 from step 1: flagged from step 5 on (steps 5, 6, 7), all right within 5 m
+    assert flag["flagged"] == 3 and flag["precision_within_5m"] == 1.0
+    assert flag["recall_within_5m"] == pytest.approx(3 / 7)
+
+
+def test_a_trial_json_carries_the_posterior_and_its_reliability_diagram(city, tmp_path):  # noqa: F811
+    out, plot = tmp_path / "t.json", tmp_path / "t.png"
+    assert main(trial(city, "--sequence", str(walk(tmp_path / "a.csv")), str(walk(tmp_path / "b.csv", y=200.0)),
+                      "--json", str(out), "--plot", str(plot))) == 0
+    p = json.loads(out.read_text())
+    est, prob = p["per_step"]["estimate"], p["per_step"]["probability"]
+    assert [len(r) for r in est] == [29, 29] and [len(r) for r in prob] == [29, 29]
+    assert all(0.0 <= v <= 1.0 for row in prob for v in row)
+    assert all(0 <= s < p["map"]["n_states"] for row in est for s in row)
+    cal = p["posterior_calibration"]
+    assert cal["n"] == 58 and 0.0 <= cal["ece"] <= 1.0 and "within 10 m" in cal["what"]
+    assert p["localised_flag"]["observations"] == 58
+    assert Path(str(plot).replace(".png", "_reliability.png")).stat().st_size > 0
