@@ -156,7 +156,8 @@ def test_every_bad_line_is_refused_with_its_number_and_the_stream_goes_on(dense_
     for k, (line, fragment) in enumerate(zip(refusals, bad.values())):
         assert line.startswith(f"mapfilter localise: stdin: line {k + 3}: ") and fragment in line, line
     assert len(out.splitlines()) == 4 and err.splitlines()[-1] == (
-        f"mapfilter localise: 4 observations localised, {len(bad)} lines refused")
+        f"mapfilter localise: 4 observations localised, {len(bad)} lines refused; mode_probability: the posterior "
+        "probability that the truth lies within 10 m of the reported state")
 
 
 def test_a_user_model_that_raises_or_warns(tmp_path, dense_map_and_stream, monkeypatch, capsys):

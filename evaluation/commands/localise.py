@@ -37,7 +37,9 @@ from observation_models.base import ObservationModel, TransitionModel
 
 NAME = "localise"
 HELP = ("Localise live: observations as JSON Lines on stdin (or --input), one JSON line out per observation "
-        "(estimate, state, heading, mode probability, entropy, localised, smoothed estimate).")
+        "(estimate, state, heading, mode probability, entropy, localised, smoothed estimate). The mode probability "
+        "is the posterior probability that the truth lies within 10 m of the reported state (mapfilter trial "
+        "measures how well it holds: its posterior_calibration).")
 PROG = "mapfilter localise"
 def add_arguments(p: argparse.ArgumentParser) -> None:
     """Arguments of ``mapfilter localise``."""
@@ -177,6 +179,8 @@ def _finish(args: argparse.Namespace, live: RecordingLocaliser, counts: StreamCo
         page = f"; viewer page {Path(args.html).name}: {size / 1e6:.1f} MB, {shown} observations"
         if size > 20e6 and not args.html_max_steps:
             page += " (--html-max-steps N makes it smaller)"
-    print(f"{PROG}: {counts.localised} observation{'s' if counts.localised != 1 else ''} localised{refused}{page}",
-          file=sys.stderr)
+    meaning = (f"; mode_probability: the posterior probability that the truth lies within {live.mode_radius_m:g} m "
+               "of the reported state")
+    print(f"{PROG}: {counts.localised} observation{'s' if counts.localised != 1 else ''} localised{refused}{page}"
+          f"{meaning}", file=sys.stderr)
     return EXIT_OK

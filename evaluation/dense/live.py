@@ -17,9 +17,14 @@ sit in a robot's pipe)::
      "mode_probability": 0.61, "entropy": 2.3, "localised": true, "smoothed_lat": ..., "smoothed_lon": ...,
      "latency_ms": 4.1}
 
-*localised* means the best mode (the states within ``mode_radius_m`` of the
-most probable one) has held at least ``localised_mass`` of the posterior for
-``hold`` observations in a row.
+``mode_probability`` is the posterior mass of the best mode, the states
+within ``mode_radius_m`` (10 m) of the most probable one: the filter's
+probability that the truth lies within 10 m of the reported ``state``.
+``mapfilter trial`` checks that it means what it says
+(``posterior_calibration``, :mod:`evaluation.dense.posterior`).
+*localised* means the best mode has held at least ``localised_mass`` of the
+posterior for ``hold`` observations in a row (the trial reports the flag's
+precision, ``localised_flag``).
 
 **Any line may be bad; the stream survives it.** A line is checked as
 strictly as a sequence file (:mod:`evaluation.dense.sequence_files`): UTF-8
