@@ -42,15 +42,20 @@ class DistinctObservations:
     ids: np.ndarray
 
 
-def distinct_observations(model: ObservationModel, batch: Any, graph: LocationGraph) -> DistinctObservations:
+def distinct_observations(model: ObservationModel, batch: Any, graph: LocationGraph,
+                          max_bytes: float = float("inf")) -> DistinctObservations | None:
     """The log-likelihoods of the distinct observations of ``batch`` (R, L, ...) under ``model``.
 
     Observations are compared by value (each step's observation as an array);
     a batch whose observations are not arrays of numbers gets one row per step.
+    None when the table would take more than ``max_bytes`` (a compass read at
+    every step of a dense map: the model is then evaluated per trial instead).
     """
     n_routes, n_steps = model.batch_shape(batch)
     steps = [np.asarray(model.select(batch, slice(None), m)) for m in range(n_steps)]
     if any(s.dtype == object or s.shape[:1] != (n_routes,) for s in steps):
+        if n_routes * n_steps * graph.n_states * 8 > max_bytes:
+            return None
         flat = [model.item(batch, r, m) for r in range(n_routes) for m in range(n_steps)]
         rows = [model.log_likelihood(o, graph) for o in flat]
         return DistinctObservations(np.asarray(rows, dtype=np.float64),
@@ -59,6 +64,8 @@ def distinct_observations(model: ObservationModel, batch: Any, graph: LocationGr
     flat = stacked.reshape(n_routes * n_steps, -1)
     uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
     uniq = uniq.reshape((-1,) + stacked.shape[2:])
+    if uniq.shape[0] * graph.n_states * 8 > max_bytes:
+        return None
     table = np.empty((uniq.shape[0], graph.n_states))
     for lo in range(0, uniq.shape[0], _ROWS_PER_CALL):
         part = uniq[lo:lo + _ROWS_PER_CALL]

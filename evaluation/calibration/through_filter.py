@@ -285,8 +285,9 @@ class _Trials:
         for k, m in enumerate(problem.observation_models):
             own = [t for t in targets if t.role == "observation" and t.index == k]
             cacheable = all(t.parameter.rescale_power is not None for t in own)
-            self.cache.append(distinct_observations(m, episodes.observations[k], problem.graph) if cacheable
-                              else None)
+            # cached where the table fits (16 BSD patterns; not a compass read at every step of a dense map)
+            self.cache.append(distinct_observations(m, episodes.observations[k], problem.graph, MERGED_BYTES)
+                              if cacheable else None)
         cached = [k for k, d in enumerate(self.cache) if d is not None]
         self.merged: list[int] = []
         self.rows: np.ndarray | None = None

@@ -78,6 +78,10 @@ class TrialDesign:
         The filter's probability that an observed turn code is wrong.
     heading_change_outlier
         Weight of the uniform component of the filter's heading-change model (a change the map does not explain).
+    compass_map_deg, heading_change_map_deg
+        The map's own heading error against a compass / a heading-change sensor (a state's heading is its
+        road's, not the walker's): the filter's σ is the sensor's and this added in quadrature. A fit on the
+        development area sets them (:mod:`evaluation.dense.fit`).
     mode_radius_m
         The estimate: the posterior mean of the states within this radius of the most probable one.
     error_runs
@@ -110,11 +114,27 @@ class TrialDesign:
     heading_change_outlier: float = setting(0.05, "--heading-change-outlier",
                                             "weight of the uniform component of the filter's heading-change model",
                                             check=_unit, expected="a weight in [0, 1)", metavar="W")
+    compass_map_deg: float = setting(0.0, "--compass-map-error",
+                                     "the map's heading error against a compass, degrees: added in quadrature to "
+                                     "the sensor's --compass in the filter", check=lambda v: v >= 0,
+                                     expected="degrees >= 0", metavar="DEG")
+    heading_change_map_deg: float = setting(0.0, "--heading-change-map-error",
+                                            "the map's heading-change error, degrees: added in quadrature to the "
+                                            "sensor's --heading-change in the filter", check=lambda v: v >= 0,
+                                            expected="degrees >= 0", metavar="DEG")
     mode_radius_m: float = setting(10.0, "--mode-radius", "the estimate: mean of the best mode within this radius",
                                    check=lambda v: v >= 0, expected="a radius >= 0 m", metavar="M")
     error_runs: bool = setting(False, "--error-runs",
                                "model the bits' errors as a per-bit Markov chain fitted on --calibrate-on")
     map: MapDefinition = setting(MapDefinition(spacing_m=2.0), "--map", "the dense map's definition")
+
+    def compass_sigma(self, sensor_deg: float) -> float:
+        """The filter's compass σ for a sensor of ``sensor_deg``: the map's heading error added in quadrature."""
+        return float(np.hypot(sensor_deg, self.compass_map_deg))
+
+    def heading_change_sigma(self, sensor_deg: float) -> float:
+        """The filter's heading-change σ for a sensor of ``sensor_deg`` (the map's error added in quadrature)."""
+        return float(np.hypot(sensor_deg, self.heading_change_map_deg))
 
     def check(self) -> TrialDesign:
         """Raise :class:`DataError` (naming the flag) on a value the filter cannot use; return ``self``."""

@@ -25,6 +25,7 @@ from maps.location_graph import LocationGraph
 from observation_models.base import ObservationModel, Tempered
 from observation_models.bit_errors import BitErrorRunModel, pair_codes
 from observation_models.bsd import BSDModel, ConfusionBSDModel, JointBSDModel, RawConfusionBSDModel
+from observation_models.example_compass import Compass
 from observation_models.fused import MixtureModel
 from observation_models.heading_change import HeadingChangeModel
 from observation_models.odometry import OdometryModel
@@ -87,11 +88,18 @@ def bits_model(design: TrialDesign, calibration: LabelledBits | None) -> tuple[O
     return model, record
 
 
+def sensor_models(setup: TrialSetup, design: TrialDesign, users: bool = True) -> list[Any]:
+    """The filter's observation models after the bits: the compass (the sensor's σ and the map's error), then
+    (with ``users``) the user's models as given."""
+    compass = [Compass(design.compass_sigma(setup.compass_deg))] if setup.compass_deg else []
+    return [*compass, *(setup.user_observation_models if users else ())]
+
+
 def make_filter(inputs: TrialInputs, design: TrialDesign, method: str = "bayes", particles: int = 20_000,
                 seed: int = 0) -> tuple[Any, dict[str, Any]]:
     """The filter of ``design`` on the inputs' dense map, and the JSON record of its models."""
     return build_filter(inputs.dense.graph, inputs.routes.sequences, inputs.setup, design, inputs.calibration,
-                        inputs.simulated_observations, method, particles, seed)
+                        sensor_models(inputs.setup, design), method, particles, seed)
 
 
 def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup: TrialSetup, design: TrialDesign,
@@ -110,7 +118,8 @@ def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup
     if setup.turns != "none":
         between.append(TurnModel(setup.turns, design.turn_eps, setup.threshold))
     if setup.heading_change_deg:
-        between.append(HeadingChangeModel(setup.heading_change_deg, design.heading_change_outlier))
+        between.append(HeadingChangeModel(design.heading_change_sigma(setup.heading_change_deg),
+                                          design.heading_change_outlier))
     between += list(setup.user_transition_models)
     if design.error_runs:
         if calibration is None or calibration.pair_states is None:

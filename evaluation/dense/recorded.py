@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.dense.design import TrialDesign, TrialSetup
-from evaluation.dense.filters import build_filter, with_error_runs
+from evaluation.dense.filters import build_filter, sensor_models, with_error_runs
 from evaluation.dense.inputs import DenseMap, calibration_area, inside_box, map_around
 from evaluation.dense.posterior import posterior_record
 from evaluation.dense.run import filter_record, localise_routes
@@ -35,7 +35,6 @@ from evaluation.dense.sequence_files import RecordedSequence, read_sequences
 from maps.errors import DataError
 from maps.geodesy import haversine_m
 from maps.turns import classify_turns, heading_change
-from observation_models.example_compass import Compass
 
 
 @dataclass(frozen=True)
@@ -235,7 +234,7 @@ class RecordedTrial:
         outside = check_fixes_inside(recs, dense)
         said += [f"{name}: {count} GPS fixes outside the map's extent (scored as they are)"
                  for name, count in outside.items()]
-        other = [Compass(setup.compass_deg)] if setup.compass_deg else []
+        other = sensor_models(setup, design, users=False)  # a recording holds bits and a compass
         filt, models = build_filter(dense.graph, sequences, setup, design, calibration, other, method, particles,
                                     setup.seed)
         if setup.max_distance_m is None:

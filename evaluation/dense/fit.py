@@ -1,0 +1,114 @@
+"""The trial design's sensor parameters fitted through the trial's own filter, on the development area (issue 17).
+
+The same fit as the StreetLearn calibrations (:mod:`evaluation.calibration.through_filter`):
+maximise the mean log posterior probability of the true state at every step,
+through the filter the trial runs (the design's histogram filter on the dense
+map, its odometry motion, its models), on the routes of a development area —
+never the evaluated one. The true state of a step is the dense state matched
+to its panorama (:func:`evaluation.dense.inputs.matched_states`: nearest,
+heading the panorama's way); routes with an unmatched panorama are left out
+and counted.
+
+What may be fitted, by design field (:data:`FITTABLE`): the bits' temperature,
+the compass σ and the heading-change σ (the filter's; the design keeps the
+map's part, the fitted σ less the simulated sensor's in quadrature), the
+heading-change outlier weight, the turn error rate and the odometry σ
+(relative and floor). Which ones a fit moves is the
+caller's choice (``only``): a sensor the setup does not simulate has nothing
+to fit. :func:`fit_design` returns the design with the fitted values and the
+record of the fit (what, where, the scores, convergence), which
+``python -m evaluation.studies.trial_fit`` writes as a design file
+(``mapfilter trial --design FILE``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from evaluation.calibration.through_filter import Episodes, FitResult, fit_through_filter
+from evaluation.dense.design import TrialDesign
+from evaluation.dense.filters import make_filter, with_error_runs
+from evaluation.dense.inputs import TrialInputs, matched_states
+from mapfilter import HistogramFilter
+from maps.errors import DataError
+from observation_models.base import Tempered
+
+#: design field -> the fit's key (``<model label>.<parameter>``)
+FITTABLE = {"temperature": "bits.temperature", "compass_map_deg": "compass.sigma_deg",
+            "heading_change_map_deg": "heading-change.sigma_deg",
+            "heading_change_outlier": "heading-change.outlier_weight", "turn_eps": "turns.eps",
+            "odometry_sigma_rel": "odometry.sigma_rel", "odometry_sigma_min_m": "odometry.sigma_min_m"}
+
+
+def _labels(inputs: TrialInputs, n_obs: int, n_trans: int) -> dict[str, list[str]]:
+    setup = inputs.setup
+    obs = ["bits"] + (["compass"] if setup.compass_deg else [])
+    obs += [f"sensor[{k}]" for k in range(n_obs - len(obs))]
+    trans = ["odometry"] + (["turns"] if setup.turns != "none" else [])
+    trans += ["heading-change"] if setup.heading_change_deg else []
+    trans += [f"between[{k}]" for k in range(n_trans - len(trans))]
+    return {"observations": obs, "transitions": trans}
+
+
+def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], *, max_evaluations: int = 60,
+               progress: bool = True) -> tuple[TrialDesign, dict[str, Any]]:
+    """Fit ``fields`` of ``design`` (keys of :data:`FITTABLE`) on the inputs' routes, through the trial's filter.
+
+    Returns
+    -------
+    design, record
+        The design with the fitted values, and the JSON record of the fit.
+
+    Raises
+    ------
+    DataError
+        A field that cannot be fitted here (unknown, or its sensor not simulated), or no route with every
+        panorama matched.
+    """
+    unknown = [f for f in fields if f not in FITTABLE]
+    if unknown:
+        raise DataError(f"fit: cannot fit {unknown}; expected some of {', '.join(FITTABLE)}")
+    filt, models = make_filter(inputs, design)
+    obs_models, trans_models = list(filt.observation_models), list(filt.transition_models)
+    if not isinstance(obs_models[0], Tempered):  # the bits' temperature is a declared free parameter of Tempered
+        obs_models[0] = Tempered(obs_models[0], 1.0)
+    labels = _labels(inputs, len(obs_models), len(trans_models))
+    only = [FITTABLE[f] for f in fields]
+    available = {f"{labels['observations'][k]}" for k in range(len(obs_models))} | set(labels["transitions"])
+    missing = [f for f, key in zip(fields, only) if key.split(".")[0] not in available]
+    if missing:
+        raise DataError(f"fit: {missing}: the setup simulates no such sensor (give --compass / --heading-change)")
+    sequences = with_error_runs(inputs.routes.sequences, models)
+    match = matched_states(inputs.area, inputs.dense)
+    route_ids = inputs.routes.route_ids
+    truth_rows = [match[inputs.area.test_routes[r]] for r in route_ids]
+    keep = [k for k, t in enumerate(truth_rows) if (t >= 0).all()]
+    if not keep:
+        raise DataError(f"{inputs.area.name}: no route has every panorama matched to the dense map; nothing to fit")
+    kept = [sequences[k] for k in keep]
+    episodes = Episodes(observations=[np.stack([s.observations[j] for s in kept]) for j in range(len(obs_models))],
+                        between=[np.stack([s.between[j] for s in kept]) for j in range(len(trans_models))],
+                        truth=np.stack([truth_rows[k] for k in keep]))
+    graph, motion = inputs.dense.graph, filt.setup.motion
+
+    def factory(obs: list[Any], trans: list[Any]) -> HistogramFilter:
+        return HistogramFilter(graph, obs, trans, motion)
+
+    fit: FitResult = fit_through_filter(factory, graph, obs_models, trans_models, episodes, only=only, labels=labels,
+                                        max_evaluations=max_evaluations, progress=progress,
+                                        desc=f"fit {', '.join(fields)}")
+    values = {f: float(fit.values[FITTABLE[f]]) for f in fields}
+    # a σ fitted for the filter is the sensor's and the map's error in quadrature: the design keeps the map's
+    sensor = {"compass_map_deg": inputs.setup.compass_deg, "heading_change_map_deg": inputs.setup.heading_change_deg}
+    for f in set(values) & set(sensor):
+        values[f] = float(np.sqrt(max(values[f] ** 2 - float(sensor[f]) ** 2, 0.0)))  # type: ignore[arg-type]
+    fitted = dataclasses.replace(design, **values).check()
+    record = {**fit.record(), "design_fields": {f: round(v, 6) for f, v in values.items()},
+              "area": inputs.area.name, "osm": str(inputs.osm), "routes": len(keep),
+              "routes_left_out_unmatched": len(sequences) - len(keep), "steps": int(episodes.truth.size),
+              "filter": "the trial's histogram filter (its odometry motion along the roads, the design's models)"}
+    return fitted, record

@@ -1,0 +1,109 @@
+"""Fit the dense trial's sensor parameters through its filter on the development area (issue 17), as a design file.
+
+Three fits, each through the trial's own histogram filter by the log score of
+the true state (:mod:`evaluation.dense.fit`), on the development area only:
+
+1. the bits' temperature, the turn error rate and the odometry's relative σ,
+   with the sensors every trial has (bits, odometry, turns);
+2. the map's heading error against a compass (``--compass``, default 15°),
+   the first fit's values kept;
+3. the map's heading-change error and the heading-change outlier weight
+   (``--heading-change``, default 10°), the first fit's values kept.
+
+The design file it writes (``--out``) is what ``mapfilter trial --design
+FILE`` reads; its ``fits`` say what was fitted, where, and how well.
+
+Run::
+
+    python -m evaluation.studies.trial_fit --dataset ../shared/data/streetlearn/unionsquare5k \\
+        --osm ../shared/data/osm/manhattan_midtown_chelsea.osm.pbf \\
+        --calibrate-on ../shared/data/streetlearn/wallstreet5k \\
+            ../shared/data/osm/manhattan_lower_financial_district.osm.pbf \\
+        --routes 80 --out fitted_design.json
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from typing import Any
+
+from evaluation.arguments import (
+    cache_dir,
+    existing_dir,
+    existing_file,
+    existing_path,
+    output_file,
+    positive_float,
+    positive_int,
+)
+from evaluation.dense.design import CHOSEN, TrialDesign, TrialSetup
+from evaluation.dense.fit import fit_design
+from evaluation.dense.inputs import default_cache_dir, prepare
+from evaluation.exits import script
+from evaluation.outputs import OutputPlan
+from maps.atomic import write_json
+
+BASE_FIELDS = ("temperature", "turn_eps", "odometry_sigma_rel")
+
+
+def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: int | None, compass_deg: float,
+               heading_change_deg: float, cache_dir: Any, max_evaluations: int, progress: bool,
+               start: TrialDesign = CHOSEN) -> tuple[TrialDesign, list[dict[str, Any]]]:
+    """The three fits in turn; the design with every fitted value, and the fits' records."""
+    records = []
+    design = start
+    stages: list[tuple[TrialSetup, Sequence[str]]] = [
+        (TrialSetup(n_routes=routes), BASE_FIELDS),
+        (TrialSetup(n_routes=routes, compass_deg=compass_deg), ("compass_map_deg",)),
+        (TrialSetup(n_routes=routes, heading_change_deg=heading_change_deg),
+         ("heading_change_map_deg", "heading_change_outlier"))]
+    for setup, fields in stages:
+        inputs = prepare(setup, dataset, osm, calibrate_on, cache_dir, progress=progress, map_definition=design.map)
+        fitted, record = fit_design(inputs, design, fields, max_evaluations=max_evaluations, progress=progress)
+        record["sensors"] = {"compass_deg": setup.compass_deg, "heading_change_deg": setup.heading_change_deg}
+        records.append(record)
+        design = fitted
+        print(f"fitted {', '.join(f'{k} = {v:g}' for k, v in record['design_fields'].items())}: log score "
+              f"{record['log_score_at_start']:.4f} -> {record['log_score']:.4f} "
+              f"({'converged' if record['converged'] else 'did NOT converge: ' + record['message']}; "
+              f"{record['evaluations']} runs)")
+    return design, records
+
+
+@script("python -m evaluation.studies.trial_fit")
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_fit", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", type=existing_dir, required=True, help="the development StreetLearn area")
+    p.add_argument("--osm", type=existing_file, required=True, help="its OSM extract")
+    p.add_argument("--calibrate-on", nargs=2, type=existing_path, metavar=("DIR", "OSM"), required=True,
+                   help="the area the bits' model is counted on (never the evaluated one)")
+    p.add_argument("--routes", type=positive_int, default=None, help="the first N test routes (default all)")
+    p.add_argument("--compass", type=positive_float, default=15.0, help="the simulated compass σ of fit 2, degrees")
+    p.add_argument("--heading-change", type=positive_float, default=10.0,
+                   help="the simulated heading-change σ of fit 3, degrees")
+    p.add_argument("--max-evaluations", type=positive_int, default=40, help="filter runs per fit at most")
+    p.add_argument("--cache-dir", type=cache_dir, default=None, help="dense maps' cache (default: the trial's)")
+    p.add_argument("--out", type=output_file, required=True, help="the fitted design file (JSON)")
+    p.add_argument("--quiet", action="store_true")
+    args = p.parse_args(argv)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        cache = args.cache_dir or default_cache_dir()
+        design, records = fit_stages(args.dataset, args.osm, tuple(args.calibrate_on), args.routes, args.compass,
+                                     args.heading_change, cache, args.max_evaluations, not args.quiet)
+        changed = design.differences(CHOSEN)
+        write_json(args.out, {"format": "mapfilter-trial-design/1",
+                              "chosen_on": (f"fitted through the trial's filter on {records[0]['area']} "
+                                            f"({records[0]['routes']} routes; python -m evaluation.studies.trial_fit)"),
+                              "how": {"fit": "python -m evaluation.studies.trial_fit " + " ".join(
+                                  argv if argv is not None else __import__("sys").argv[1:])},
+                              "design": design.as_dict(),
+                              "changed_from_chosen": changed, "fits": records})
+        print(f"design written to {args.out}; changed from the chosen design: {changed}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
