@@ -181,8 +181,9 @@ def parse_calibrations(content: Any, origin: str) -> list[Calibration]:
         for net, entry in f["bsd"].items():
             _finite_numbers(entry, f"{origin}: fits[{f['name']}].bsd.{net}")
         tf = _check_through_filter(f.get("through_filter", {}), f"{origin}: fits[{f['name']}].through_filter")
-        out.append(Calibration(name=f["name"], areas=tuple(f["areas"]), fingerprints=tuple(prints[a] for a in f["areas"]),
-                               bsd=f["bsd"], embedding_scale=f["embedding_scale"], origin=origin, through_filter=tf))
+        out.append(Calibration(name=f["name"], areas=tuple(f["areas"]),
+                               fingerprints=tuple(prints[a] for a in f["areas"]), bsd=f["bsd"],
+                               embedding_scale=f["embedding_scale"], origin=origin, through_filter=tf))
     return out
 
 

@@ -13,8 +13,8 @@ Observation models:
   fits through the filter (:mod:`evaluation.calibration.streetlearn_fit`) are
   the ones shipped with the package, picked so that none saw the evaluated
   area's panoramas; or those of ``options["calibration_file"]`` (the same
-  rule); or fitted on ``options["calibration"]`` (an area folder, refused if it
-  shares panoramas with the evaluated one). ``options["q"]`` forces the plain
+  rule); or fitted on another area by the caller (``options["calibration_fit"]``:
+  ``evaluate --calibrate-on``). ``options["q"]`` forces the plain
   :class:`BSDModel` and ``options["bsd_model"]`` picks ``"mixture"`` (default,
   the one fitted through the filter), ``"raw"`` or ``"confusion"``.
 
@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.arguments import boolean, existing_dir, existing_file, float_in, one_of, positive_int, seed
+from evaluation.calibration.leakage import refuse_leakage
 from evaluation.calibration.shipped import Calibration, choose_calibration, read_calibrations
 from evaluation.routes.methods import EvaluationTask, MethodOutput, register_method
 from mapfilter.histogram import HistogramFilter
@@ -64,9 +65,10 @@ def task_calibration(task: EvaluationTask, source: str) -> Calibration:
     """The fit for ``source`` on the evaluated area.
 
     In order: a fit already made for this task (``options["calibration_fit"]``:
-    ``evaluate --calibrate-on`` fits once, before the routes are spread), a fit
-    on an explicit other area (``options["calibration"]``, refused where it
-    shares panoramas with the evaluated area), the fit of a calibration file
+    ``evaluate --calibrate-on`` fits once, before the routes are spread; an
+    explicit other area in ``options["calibration"]`` without that fit is
+    refused, as leakage where it shares panoramas with the evaluated area, else
+    with how to fit it), the fit of a calibration file
     that left this area out (``options["calibration_file"]``), else the shipped one.
     """
     opts = task.options
@@ -77,12 +79,12 @@ def task_calibration(task: EvaluationTask, source: str) -> Calibration:
         raise DataError(f"{task.graph.name}: {source!r} needs the StreetLearn area folder the graph came from")
     area = StreetLearnArea(folder)
     if opts.get("calibration"):
-        from evaluation.calibration.streetlearn_fit import calibration_on  # the fit runs this module's filters
-
-        spec = "+".join(t.source for t in task.tables)
-        opts["calibration_fit"] = calibration_on(opts["calibration"], area,
-                                                 spec if len(task.tables) == 1 else f"fused:{spec}")
-        return opts["calibration_fit"]
+        # the fit through the filter runs this module's filters, so it is made by the caller, once, before the
+        # routes are spread (evaluation.calibration.streetlearn_fit.calibration_on; evaluate --calibrate-on)
+        refuse_leakage(area, StreetLearnArea(opts["calibration"]), "calibration")
+        raise DataError(f"calibration {opts['calibration']}: fit it first — options['calibration_fit'] = "
+                        "evaluation.calibration.streetlearn_fit.calibration_on(folder, area, source), as "
+                        "mapfilter evaluate --calibrate-on does")
     if opts.get("calibration_file"):
         return choose_calibration(area, source, read_calibrations(opts["calibration_file"]))
     return choose_calibration(area, source)
