@@ -36,6 +36,7 @@ from evaluation.dense.inputs import TrialInputs, matched_states
 from mapfilter import HistogramFilter
 from maps.errors import DataError
 from observation_models.base import Tempered
+from observation_models.parameters import free_parameters
 
 #: design field -> the fit's key (``<model label>.<parameter>``)
 FITTABLE = {"temperature": "bits.temperature", "compass_map_deg": "compass.sigma_deg",
@@ -74,8 +75,8 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
         raise DataError(f"fit: cannot fit {unknown}; expected some of {', '.join(FITTABLE)}")
     filt, models = make_filter(inputs, design)
     obs_models, trans_models = list(filt.observation_models), list(filt.transition_models)
-    if not isinstance(obs_models[0], Tempered):  # the bits' temperature is a declared free parameter of Tempered
-        obs_models[0] = Tempered(obs_models[0], 1.0)
+    if "temperature" not in {p.name for p in free_parameters(obs_models[0])}:  # a bits' model without one
+        obs_models[0] = Tempered(obs_models[0], 1.0)  # is tempered at 1 (the same likelihood) to fit it
     labels = _labels(inputs, len(obs_models), len(trans_models))
     only = [FITTABLE[f] for f in fields]
     available = {f"{labels['observations'][k]}" for k in range(len(obs_models))} | set(labels["transitions"])
@@ -104,10 +105,16 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     values = {f: float(fit.values[FITTABLE[f]]) for f in fields}
     # a σ fitted for the filter is the sensor's and the map's error in quadrature: the design keeps the map's
     sensor = {"compass_map_deg": inputs.setup.compass_deg, "heading_change_map_deg": inputs.setup.heading_change_deg}
-    for f in set(values) & set(sensor):
-        values[f] = float(np.sqrt(max(values[f] ** 2 - float(sensor[f]) ** 2, 0.0)))  # type: ignore[arg-type]
+    notes = []
+    for f in sorted(set(values) & set(sensor)):
+        total, own = values[f], float(sensor[f])  # type: ignore[arg-type]
+        if total < own:  # the design cannot make the filter sharper than the sensor: the map's error is 0
+            notes.append(f"{FITTABLE[f]} fitted at {total:g}°, below the sensor's {own:g}°: {f} = 0 (the filter "
+                         f"keeps the sensor's σ)")
+            print(f"fit: {notes[-1]}")
+        values[f] = float(np.sqrt(max(total ** 2 - own ** 2, 0.0)))
     fitted = dataclasses.replace(design, **values).check()
-    record = {**fit.record(), "design_fields": {f: round(v, 6) for f, v in values.items()},
+    record = {**fit.record(), "design_fields": {f: round(v, 6) for f, v in values.items()}, "notes": notes,
               "area": inputs.area.name, "osm": str(inputs.osm), "routes": len(keep),
               "routes_left_out_unmatched": len(sequences) - len(keep), "steps": int(episodes.truth.size),
               "filter": "the trial's histogram filter (its odometry motion along the roads, the design's models)"}

@@ -25,6 +25,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -98,7 +99,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                               "chosen_on": (f"fitted through the trial's filter on {records[0]['area']} "
                                             f"({records[0]['routes']} routes; python -m evaluation.studies.trial_fit)"),
                               "how": {"fit": "python -m evaluation.studies.trial_fit " + " ".join(
-                                  argv if argv is not None else __import__("sys").argv[1:])},
+                                  argv if argv is not None else sys.argv[1:])},
                               "design": design.as_dict(),
                               "changed_from_chosen": changed, "fits": records})
         print(f"design written to {args.out}; changed from the chosen design: {changed}")
