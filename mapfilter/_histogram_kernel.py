@@ -47,7 +47,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapfilter._road_kernel import predict_dense, push_active
+from mapfilter._road_kernel import predict_dense, predict_dense_threaded, push_active
 
 #: with a jump, an active state holding at most this multiple of the background's share at it (the mass a
 #: fresh jump gives it) is folded back into the background: the jump's floor does not keep the whole map active
@@ -112,7 +112,7 @@ def _lik(lik, loc, j, identity, log_lik, hi):
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
                cond_pull, has_ev, pull_has_ev, ev_tab, has_cond, cond_tab, cond_sorted, prune, jump, bg, lik, log_lik,
-               hi, lik_mean, threshold, push_limit, road, road_on):
+               hi, lik_mean, threshold, push_limit, road, road_on, threaded=False):
     """One step of one route. The new (unnormalised) belief is written to ``nb``, its active list to ``nact``.
 
     Parameters
@@ -146,6 +146,9 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         The along-road motion (:class:`mapfilter._road_kernel.RoadTables`): with ``road_on`` the belief moves
         by it (:func:`~mapfilter._road_kernel.predict_dense`, :func:`~mapfilter._road_kernel.push_active`)
         instead of the chain's CSR arrays (then empty); ``scale`` is then (S,) whatever the groups.
+    threaded
+        A dense along-road step on every thread (:data:`~mapfilter._road_kernel.predict_dense_threaded`, the
+        same numbers); never inside a ``prange`` (the batch runs its routes in parallel instead).
 
     Returns
     -------
@@ -302,9 +305,15 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             # the along-road motion predicts into nb, and updates each run as it goes unless the jump or the
             # background needs the moved mass first (then the two-pass update below runs)
             fused = not (jump > 0.0 or (materialise and bg > 0.0))
-            moved, kept, best, best_v, n_big = predict_dense(
-                road, b, b_scale, prune * b_max if has_cond else 0.0, has_cond, ev_tab, cond_tab, cond_limit, scale,
-                nb, fused, jump > 0.0, lik, log_lik, hi, thr_run)
+            floor = prune * b_max if has_cond else 0.0
+            if threaded:
+                moved, kept, best, best_v, n_big = predict_dense_threaded(
+                    road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, scale, nb, fused, jump > 0.0, lik,
+                    log_lik, hi, thr_run)
+            else:
+                moved, kept, best, best_v, n_big = predict_dense(
+                    road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, scale, nb, fused, jump > 0.0, lik,
+                    log_lik, hi, thr_run)
         elif has_cond:
             floor = prune * b_max
             for s in range(s_count):

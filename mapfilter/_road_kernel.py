@@ -5,84 +5,182 @@ piece, each the only successor of the one before, all with one heading. Every
 source ``s`` of a run moves to ``s + k`` for ``k < min(K, hi - s)`` with the
 run's *kernel* (one pair of codes per offset ``k``, the same for every source
 of the run; runs with the same codes share one). Every other move is a
-*crossing* — through a junction, a junction area's shortcut, a bend — and
-only the sources within reach of a run's end have any. Crossings are listed
-twice: by source (``fx``: the normaliser and the active set's push) and by
-target (``px``: the dense pull), each crossing one int64 (the far end, its
-evidence code, its conditional code: one stream to read), in *tiers* of
-conditional codes (tier ``t`` from ``tier_lo[t]``: 32, 64, 128 m … of odometry)
-and by code within each, so a step reads only the tiers below the odometry's
-cut-off, contiguously, and stops there.
+*crossing* — through a junction, a junction area's shortcut, a bend.
+
+**Crossings as trees and rows.** Mass leaves a run only through its last
+state and enters one only through its first, so the crossings of a run's
+sources all lead into one *exit tree*: the states beyond its end within
+reach, ordered by their distance from the run's last state. A source ``m``
+states before the end reaches the first ``n_s`` of them (those within
+``reach - its distance to the end``: a prefix), with the same evidence code
+at each (the heading is constant along the run) and conditional codes that
+grow along the tree. So a run stores its tree once (the far states and their
+evidence codes) and each source one *row*: its conditional codes in tree
+order, two bytes each. The same holds backwards: every state of a run is
+entered from one *entry tree* of sources, a prefix of it, the nearer the
+run's start the longer. A step reads the exit rows (each source's
+normaliser) and the entry rows (each state's pull), two bytes per crossing
+each, instead of a packed int64 twice. Whatever does not fit — a source
+whose crossings are not a prefix of its run's tree, codes that do not grow,
+an evidence code that differs between sources (a model looking at more than
+the two headings) — is an *exception*: its crossings are listed explicitly,
+each one int64 (the far end, its evidence code, its conditional code), by
+code. The build checks every crossing against the tree, so the step makes
+exactly the pairwise chain's moves with its codes.
 
 :func:`predict_dense` moves the whole belief. It is shaped as it is because a
 dense step is bound by what it reads, and the pairs were most of that:
 
 1. one pass over the runs gives every source its weight: its mass over the
-   conditional normaliser of its moves. Away from a run's end that is the
-   whole kernel's sum, one number per run; near the end, the kernel's prefix
-   sum plus the source's crossing codes within the cut-off;
+   conditional normaliser of its moves, the kernel's prefix sum (one number
+   per run and offset left) plus its exit row within the cut-off;
 2. one pass over the runs predicts and updates: the kernel as a 1-D
    convolution along the run (:func:`_kernel_run`: contiguous reads, no index
    arrays, four states at a time because runs are tens of states long), each
-   state's crossings pulled from their sources, then the likelihood, while the
-   run is in cache.
+   state's entry row pulled from its tree's sources, then the likelihood,
+   while the run is in cache.
 
-A step thus reads the belief, the likelihood and the crossings within the
-cut-off; the moves along a run, most of them, cost no memory at all.
+A step thus reads the belief, the likelihood and two bytes per crossing
+within the cut-off; the moves along a run, most of them, cost no memory at
+all. Each pass splits the runs into :data:`STEP_CHUNKS` chunks; one large map
+stepped alone runs them on every thread (:data:`predict_dense_threaded`),
+with the same numbers as the serial build.
 """
 
 from __future__ import annotations
 
-from typing import NamedTuple
+import types
+from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
+
+
+class Crossings(NamedTuple):
+    """One view of the crossings — by source (exits) or by target (entries) — as trees, rows and exceptions.
+
+    The *owner* of a crossing is its source (exits) or its target (entries), the *other* end its far state.
+    Run ``r``'s tree is ``other[tree_ptr[r] : tree_ptr[r+1]]`` with evidence codes ``ev`` (int32). Owners
+    ``own_lo[r] .. own_hi[r]-1`` of the run have rows (``i = row_base[r] + s - own_lo[r]``): uint16 conditional
+    codes, ascending, for the tree's first entries, cut in *tiers* of code (:func:`tier_bounds`; tier ``t`` of
+    row ``i`` is ``codes[row_ptr[t, i] : row_ptr[t, i+1]]``, the codes stored tier by tier), so that a step,
+    which stops at its odometry's cut-off, reads the short first parts of the rows one after the other, not one
+    cache line of every long row. Exceptions: owners ``exc_owner`` (ascending, int64),
+    each with the packed crossings ``exc[exc_ptr[k] : exc_ptr[k+1]]`` (:func:`_pack`), by code.
+    """
+
+    tree_ptr: np.ndarray
+    other: np.ndarray
+    ev: np.ndarray
+    own_lo: np.ndarray
+    own_hi: np.ndarray
+    row_base: np.ndarray
+    row_ptr: np.ndarray
+    codes: np.ndarray
+    exc_owner: np.ndarray
+    exc_ptr: np.ndarray
+    exc: np.ndarray
+
+
+def tier_bounds(max_code: int) -> np.ndarray:
+    """(T,) the smallest conditional code of each tier: 0, :data:`FIRST_TIER`, twice that, … up to ``max_code``."""
+    bounds = [0]
+    while (bounds[-1] or FIRST_TIER // 2) * 2 <= max_code:
+        bounds.append(FIRST_TIER if bounds[-1] == 0 else 2 * bounds[-1])
+    return np.asarray(bounds, dtype=np.int64)
 
 
 class RoadTables(NamedTuple):
     """The arrays of the along-road motion a step reads (see the module docstring).
 
     ``run_start`` (R+1,) int64: run ``r`` is states ``run_start[r] .. run_start[r+1]-1``; ``run_kernel`` (R,)
-    int32 its kernel; ``run_monotone`` (R,) bool: its sources' first crossing codes never grow along it (the
-    sources with a crossing within a cut-off are then a suffix of the run). Kernels: ``kern_ptr`` (U+1,) int64,
-    ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at offsets ``0 .. K_u - 1``. Crossings: ``tier_lo`` (T,)
-    int64, the smallest conditional code of each tier; by source ``fx_ptr`` (T, N+1) int64 into ``fx`` (C,)
-    int64 (:func:`pack`: target, evidence code, conditional code), by code within each tier; by target
-    ``px_ptr`` / ``px`` (the source instead of the target). ``inv_count`` (N,): the prior weight of each move of
-    a source (1 / its number of moves). ``max_kernel``, ``max_run``: the longest kernel and run.
+    int32 its kernel. Kernels: ``kern_ptr`` (U+1,) int64, ``kern_ev`` / ``kern_cond`` (ΣK,) int32, the codes at
+    offsets ``0 .. K_u - 1``. ``tier_lo`` (T,): the rows' tiers (:func:`tier_bounds`). Crossings: the fields of
+    :class:`Crossings` by source (the exits, ``x_*``) and by target (the entries, ``e_*``), flat (numba's
+    parallel loops take no tuple of tuples; :func:`exits` and :func:`entries` give them back as a
+    :class:`Crossings`).
+    ``inv_count`` (N,): the prior weight of each move of a source (1 / its number of moves). ``max_kernel``,
+    ``max_run``: the longest kernel and run.
     """
 
     run_start: np.ndarray
     run_kernel: np.ndarray
-    run_monotone: np.ndarray
     kern_ptr: np.ndarray
     kern_ev: np.ndarray
     kern_cond: np.ndarray
     tier_lo: np.ndarray
-    fx_ptr: np.ndarray
-    fx: np.ndarray
-    px_ptr: np.ndarray
-    px: np.ndarray
+    x_tree_ptr: np.ndarray
+    x_other: np.ndarray
+    x_ev: np.ndarray
+    x_own_lo: np.ndarray
+    x_own_hi: np.ndarray
+    x_row_base: np.ndarray
+    x_row_ptr: np.ndarray
+    x_codes: np.ndarray
+    x_exc_owner: np.ndarray
+    x_exc_ptr: np.ndarray
+    x_exc: np.ndarray
+    e_tree_ptr: np.ndarray
+    e_other: np.ndarray
+    e_ev: np.ndarray
+    e_own_lo: np.ndarray
+    e_own_hi: np.ndarray
+    e_row_base: np.ndarray
+    e_row_ptr: np.ndarray
+    e_codes: np.ndarray
+    e_exc_owner: np.ndarray
+    e_exc_ptr: np.ndarray
+    e_exc: np.ndarray
     inv_count: np.ndarray
     max_kernel: int
     max_run: int
 
 
-#: a crossing packed in one int64: the far end's state above bit 32, the evidence code in bits 16-31, the
-#: conditional code in bits 0-15 (codes must be below :data:`CODE_LIMIT`)
+#: an exception's crossing packed in one int64: the far end's state above bit 32, the evidence code in bits
+#: 16-31, the conditional code in bits 0-15 (codes must be below :data:`CODE_LIMIT`: rows hold them in uint16)
 CODE_LIMIT = 1 << 16
 _LOW = np.int64(0xFFFF)
-#: the first tier holds conditional codes below this (32 m of odometry), each next one twice as far
+#: the first tier of a row holds conditional codes below this (32 m of odometry), each next one twice as far
 FIRST_TIER = 2048
-_NONE = np.iinfo(np.int64).max
+
+
+def empty_crossings(n_runs: int = 0) -> Crossings:
+    """No crossings, for ``n_runs`` runs."""
+    i64 = np.zeros(n_runs, dtype=np.int64)
+    return Crossings(tree_ptr=np.zeros(n_runs + 1, dtype=np.int64), other=np.zeros(0, dtype=np.int32),
+                     ev=np.zeros(0, dtype=np.int32), own_lo=i64, own_hi=i64.copy(), row_base=i64.copy(),
+                     row_ptr=np.zeros((1, 1), dtype=np.int64), codes=np.zeros(0, dtype=np.uint16),
+                     exc_owner=np.zeros(0, dtype=np.int64), exc_ptr=np.zeros(1, dtype=np.int64),
+                     exc=np.zeros(0, dtype=np.int64))
 
 
 def empty_tables() -> RoadTables:
     """Tables of no along-road motion (what the kernels get for a pairwise chain)."""
-    i64, i32, ptr = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32), np.zeros((1, 1), dtype=np.int64)
-    return RoadTables(run_start=i64, run_kernel=i32, run_monotone=np.zeros(0, dtype=np.bool_), kern_ptr=i64,
-                      kern_ev=i32, kern_cond=i32, tier_lo=i64, fx_ptr=ptr, fx=np.zeros(0, dtype=np.int64),
-                      px_ptr=ptr, px=np.zeros(0, dtype=np.int64), inv_count=np.zeros(0), max_kernel=0, max_run=0)
+    i64, i32 = np.zeros(1, dtype=np.int64), np.zeros(0, dtype=np.int32)
+    return road_tables(run_start=i64, run_kernel=i32, kern_ptr=i64, kern_ev=i32, kern_cond=i32, tier_lo=i64.copy(),
+                       exits=empty_crossings(), entries=empty_crossings(), inv_count=np.zeros(0), max_kernel=0,
+                       max_run=0)
+
+
+def road_tables(exits: Crossings, entries: Crossings, **fields: object) -> RoadTables:
+    """:class:`RoadTables` from the two views and the other fields."""
+    views = {f"x_{k}": v for k, v in exits._asdict().items()} | {f"e_{k}": v for k, v in entries._asdict().items()}
+    return RoadTables(**views, **fields)  # type: ignore[arg-type]
+
+
+def exits(t: RoadTables) -> Crossings:
+    """The crossings of ``t`` by source."""
+    return Crossings(*(getattr(t, f"x_{k}") for k in Crossings._fields))
+
+
+def entries(t: RoadTables) -> Crossings:
+    """The crossings of ``t`` by target."""
+    return Crossings(*(getattr(t, f"e_{k}") for k in Crossings._fields))
+
+
+@njit(cache=True, inline="always")
+def _pack(far, ev, cond):
+    return (np.int64(far) << 32) | (np.int64(ev) << 16) | np.int64(cond)
 
 
 @njit(cache=True, inline="always")
@@ -212,74 +310,146 @@ def first_mismatch(run, off, ev, cond, kern_ptr, rep_ev, rep_cond, ksize):
             ksize[r] = k
 
 
-def tier_bounds(max_code: int) -> np.ndarray:
-    """(T,) the smallest conditional code of each tier: 0, :data:`FIRST_TIER`, twice that, … up to ``max_code``."""
-    bounds = [0]
-    while bounds[-1] * 2 <= max_code and (bounds[-1] or FIRST_TIER) <= max_code:
-        bounds.append(FIRST_TIER if bounds[-1] == 0 else 2 * bounds[-1])
-    return np.asarray(bounds, dtype=np.int64)
+@njit(cache=True)
+def compact_crossings(run_start, own_ptr, other, length, ev, cond):
+    """The :class:`Crossings` arrays of crossings listed by owner (CSR ``own_ptr`` over the states; per crossing
+    its other end, float32 length, evidence and conditional code), in the order of the class's fields.
+
+    Each run's tree is the crossings of its owner with the most that leave the
+    run, by length (then far end); an owner whose crossings into the tree are
+    a prefix of it, with the tree's evidence codes and ascending conditional
+    codes, gets them as its row, and its crossings back into its own run (a
+    loop shorter than the reach) as an exception; any other owner is an
+    exception with all its crossings.
+    """
+    n_runs = run_start.shape[0] - 1
+    n = run_start[n_runs]
+    n_cross = other.shape[0]
+    tree_ptr = np.zeros(n_runs + 1, dtype=np.int64)
+    t_other = np.empty(n_cross, dtype=np.int32)
+    t_ev = np.empty(n_cross, dtype=np.int32)
+    own_lo = np.empty(n_runs, dtype=np.int64)
+    own_hi = np.empty(n_runs, dtype=np.int64)
+    row_base = np.empty(n_runs, dtype=np.int64)
+    row_ptr = np.zeros(n + 1, dtype=np.int64)
+    codes = np.empty(n_cross, dtype=np.uint16)
+    exc_owner = np.empty(n, dtype=np.int64)
+    exc_ptr = np.zeros(n + 1, dtype=np.int64)
+    exc = np.empty(n_cross, dtype=np.int64)
+    pos = np.full(n, -1, dtype=np.int64)  # a far state's place in the current tree
+    n_tree, n_rows, n_codes, n_exc, n_excx = 0, 0, 0, 0, 0
+    for r in range(n_runs):
+        lo, hi = run_start[r], run_start[r + 1]
+        first, last, ref, most = -1, -1, -1, 0
+        for s in range(lo, hi):
+            if own_ptr[s + 1] > own_ptr[s]:
+                if first < 0:
+                    first = s
+                last = s
+                c = 0  # its crossings out of the run
+                for k in range(own_ptr[s], own_ptr[s + 1]):
+                    c += not (lo <= other[k] < hi)
+                if c > most:
+                    most, ref = c, s
+        tree_ptr[r] = n_tree
+        row_base[r] = n_rows
+        if first < 0:
+            own_lo[r], own_hi[r] = lo, lo
+            continue
+        own_lo[r], own_hi[r] = first, last + 1
+        if ref < 0:
+            ref = first  # every crossing loops back into the run: an empty tree
+        # the tree: the reference owner's crossings out of the run (a loop back into the run is no tree move: a
+        # source before the loop's end reaches those states along the run), by length then far end
+        a, n_ref = own_ptr[ref], own_ptr[ref + 1] - own_ptr[ref]
+        order = np.argsort(other[a:a + n_ref])
+        order = order[np.argsort(length[a + order], kind="mergesort")]
+        m = 0
+        for i in range(n_ref):
+            k = a + order[i]
+            if lo <= other[k] < hi:
+                continue
+            t_other[n_tree + m] = other[k]
+            t_ev[n_tree + m] = ev[k]
+            pos[other[k]] = m
+            m += 1
+        for s in range(first, last + 1):
+            a2, b2 = own_ptr[s], own_ptr[s + 1]
+            n_t = 0  # its crossings into the tree; the others (loops into the run) are listed explicitly
+            ok = True
+            for k in range(a2, b2):
+                p = pos[other[k]]
+                if p >= 0:
+                    n_t += 1
+                    if ev[k] != t_ev[n_tree + p]:
+                        ok = False
+            if ok:
+                for k in range(a2, b2):
+                    p = pos[other[k]]
+                    if p >= n_t:
+                        ok = False  # not a prefix of the tree
+                        break
+                    if p >= 0:
+                        codes[n_codes + p] = cond[k]
+            if ok:
+                for i in range(1, n_t):
+                    if codes[n_codes + i] < codes[n_codes + i - 1]:
+                        ok = False
+                        break
+            n_row = n_t if ok else 0
+            n_codes += n_row
+            if b2 - a2 > n_row:
+                exc_owner[n_exc] = s
+                key = np.empty(b2 - a2, dtype=np.int64)
+                n_key = 0
+                for k in range(a2, b2):
+                    if not ok or pos[other[k]] < 0:
+                        key[n_key] = (np.int64(cond[k]) << 32) | np.int64(k - a2)
+                        n_key += 1
+                key = np.sort(key[:n_key])
+                for i in range(n_key):
+                    k = a2 + (key[i] & np.int64(0xFFFFFFFF))
+                    exc[n_excx] = _pack(other[k], ev[k], cond[k])
+                    n_excx += 1
+                n_exc += 1
+                exc_ptr[n_exc] = n_excx
+            n_rows += 1
+            row_ptr[n_rows] = n_codes
+        for i in range(m):
+            pos[t_other[n_tree + i]] = -1
+        n_tree += m
+    tree_ptr[n_runs] = n_tree
+    return (tree_ptr, t_other[:n_tree].copy(), t_ev[:n_tree].copy(), own_lo, own_hi, row_base,
+            row_ptr[:n_rows + 1].copy(), codes[:n_codes].copy(), exc_owner[:n_exc].copy(),
+            exc_ptr[:n_exc + 1].copy(), exc[:n_excx].copy())
 
 
 @njit(cache=True)
-def tiered(owner, other, ev, cond, n_owners, tier_lo):
-    """The crossings (each with its owner: its source, or its target) as (T, n_owners + 1) pointers and packed
-    int64 entries, tier by tier, owner by owner, by conditional code (then far end) within each."""
-    n = owner.shape[0]
-    n_tiers = tier_lo.shape[0]
-    tier = np.zeros(n, dtype=np.int64)
-    for i in range(n):
-        t = 0
-        while t + 1 < n_tiers and cond[i] >= tier_lo[t + 1]:
-            t += 1
-        tier[i] = t
-    count = np.zeros((n_tiers, n_owners), dtype=np.int64)
-    for i in range(n):
-        count[tier[i], owner[i]] += 1
-    ptr = np.empty((n_tiers, n_owners + 1), dtype=np.int64)
+def tier_rows(row_ptr, codes, tier_lo):
+    """Rows (CSR ``row_ptr``, ``codes``, each ascending) cut in tiers: ((T, rows + 1) pointers, the codes tier by
+    tier)."""
+    n_rows, n_tiers = row_ptr.shape[0] - 1, tier_lo.shape[0]
+    ptr = np.empty((n_tiers, n_rows + 1), dtype=np.int64)
+    out = np.empty(codes.shape[0], dtype=codes.dtype)
     at = 0
     for t in range(n_tiers):
-        for o in range(n_owners):
-            ptr[t, o] = at
-            at += count[t, o]
-        ptr[t, n_owners] = at
-    fill = ptr[:, :n_owners].copy()
-    packed = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        t, o = tier[i], owner[i]
-        packed[fill[t, o]] = (np.int64(other[i]) << 32) | (np.int64(ev[i]) << 16) | np.int64(cond[i])
-        fill[t, o] += 1
-    for t in range(n_tiers):  # by code within each owner's list (the code is the low bits: sort by it)
-        for o in range(n_owners):
-            a, b = ptr[t, o], ptr[t, o + 1]
-            if b - a > 1:
-                seg = packed[a:b]
-                key = (seg & _LOW) * (np.int64(1) << 32) + (seg >> 32)
-                packed[a:b] = seg[np.argsort(key)]
-    return ptr, packed
+        hi_code = tier_lo[t + 1] if t + 1 < n_tiers else np.int64(CODE_LIMIT)
+        for i in range(n_rows):
+            ptr[t, i] = at
+            for c in range(row_ptr[i], row_ptr[i + 1]):
+                if tier_lo[t] <= codes[c] < hi_code:
+                    out[at] = codes[c]
+                    at += 1
+        ptr[t, n_rows] = at
+    return ptr, out
 
 
-@njit(cache=True)
-def _first_code(ptr, packed, s):
-    """The smallest conditional code of owner ``s``'s crossings (none: the largest int64)."""
-    for t in range(ptr.shape[0]):
-        if ptr[t, s + 1] > ptr[t, s]:
-            return _cond(packed[ptr[t, s]])
-    return _NONE
-
-
-@njit(cache=True)
-def monotone_runs(run_start, fx_ptr, fx):
-    """(R,) whether each run's sources' first (smallest) crossing codes never grow from one source to the next."""
-    out = np.ones(run_start.shape[0] - 1, dtype=np.bool_)
-    for r in range(run_start.shape[0] - 1):
-        prev = _NONE
-        for s in range(run_start[r], run_start[r + 1]):
-            first = _first_code(fx_ptr, fx, s)
-            if first > prev:
-                out[r] = False
-                break
-            prev = first
-    return out
+@njit(cache=True, inline="always")
+def _row(own_lo, own_hi, row_base, r, s):
+    """The row of owner ``s`` of run ``r`` in a view (:class:`Crossings`), -1 when it has none."""
+    if s < own_lo[r] or s >= own_hi[r]:
+        return -1
+    return row_base[r] + s - own_lo[r]
 
 
 @njit(cache=True)
@@ -287,19 +457,29 @@ def move_mass_per_code(road, weight, n_codes):
     """(n_codes,) ``Σ weight[src] · inv_count[src]`` over every move of each evidence code (the background's moves)."""
     out = np.zeros(n_codes)
     run_start, kern_ptr = road.run_start, road.kern_ptr
+    k_exc = 0
     for r in range(run_start.shape[0] - 1):
         hi = run_start[r + 1]
         u = road.run_kernel[r]
         kp, k_run = kern_ptr[u], kern_ptr[u + 1] - kern_ptr[u]
+        tb = road.x_tree_ptr[r]
         for s in range(run_start[r], hi):
             w = weight[s] * road.inv_count[s]
-            if w == 0.0:
-                continue
-            for k in range(min(k_run, hi - s)):
-                out[road.kern_ev[kp + k]] += w
-            for t in range(road.fx_ptr.shape[0]):
-                for c in range(road.fx_ptr[t, s], road.fx_ptr[t, s + 1]):
-                    out[_ev(road.fx[c])] += w
+            exc = k_exc < road.x_exc_owner.shape[0] and road.x_exc_owner[k_exc] == s
+            if w != 0.0:
+                for k in range(min(k_run, hi - s)):
+                    out[road.kern_ev[kp + k]] += w
+                i = _row(road.x_own_lo, road.x_own_hi, road.x_row_base, r, s)
+                pos = 0
+                for t in range(road.tier_lo.shape[0] if i >= 0 else 0):
+                    a, b = road.x_row_ptr[t, i], road.x_row_ptr[t, i + 1]
+                    for c in range(a, b):
+                        out[road.x_ev[tb + pos + c - a]] += w
+                    pos += b - a
+                if exc:
+                    for c in range(road.x_exc_ptr[k_exc], road.x_exc_ptr[k_exc + 1]):
+                        out[_ev(road.x_exc[c])] += w
+            k_exc += exc
     return out
 
 
@@ -361,61 +541,20 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
             j += 1
 
 
-@njit(cache=True)
-def _near_end(fx_ptr, fx, lo, hi, kc, monotone, cond_limit):
-    """The first source of run ``lo .. hi-1`` from which on a source's normaliser is not the whole kernel's (its
-    kernel is cut by the run's end, or a crossing is within the cut-off)."""
-    if not monotone:
-        return lo
-    e = hi
-    while e > lo:
-        s = e - 1
-        if hi - s >= kc and _first_code(fx_ptr, fx, s) > cond_limit:
-            break
-        e -= 1
-    return e
+#: runs are cut into this many chunks of consecutive runs, the same for one thread or many: each chunk's sums
+#: and counts are its own and added in chunk order, so the threaded step gives exactly the serial one's numbers
+STEP_CHUNKS = 64
 
 
 @njit(cache=True)
-def _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, z):
-    """``z`` plus the conditional weights of source ``s``'s crossings within the cut-off (tier by tier, by code)."""
-    for t in range(tier_lo.shape[0]):
-        if tier_lo[t] > cond_limit:
-            break
-        for c in range(fx_ptr[t, s], fx_ptr[t, s + 1]):
-            cc = _cond(fx[c])
-            if cc > cond_limit:
-                break
-            z += cond_tab[cc]
-    return z
-
-
-@njit(cache=True)
-def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, g, nb, fuse, need_moved, lik,
-                  log_lik, hi_ll, threshold):
-    """``nb`` ← the belief ``b · b_scale`` moved one step, at every state (× the likelihood with ``fuse``).
-
-    Each source moves ``g = b · (b_scale / z)`` with a conditional model
-    (``z``: its moves' conditional weights; a source at or below ``floor`` does
-    not move), else ``b · inv_count`` (then scaled by ``b_scale``). Codes above
-    ``cond_limit`` weigh 0 and end a kernel or a list of crossings. ``g``: (N,)
-    scratch.
-
-    With ``fuse`` each run's states are updated as soon as they are predicted
-    (``v = pred · lik``, the likelihood linear or ``exp(lik - hi_ll)``) and the
-    update's sums come back: (moved, kept, best, best_v, n_big) — ``n_big`` the
-    states above ``threshold`` × the largest value so far. Without it ``nb``
-    holds the prediction and only ``moved`` (with ``need_moved``) is summed.
-    """
-    # (the arrays are taken out of the tuple here: a helper given the whole tuple would copy it at every call)
-    run_start, run_kernel, run_monotone, kern_ptr = road.run_start, road.run_kernel, road.run_monotone, road.kern_ptr
-    tier_lo, fx_ptr, fx, px_ptr, px = road.tier_lo, road.fx_ptr, road.fx, road.px_ptr, road.px
-    inv_count = road.inv_count
+def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi, row_base, row_ptr, codes,
+             exc_owner, exc_ptr, exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g, r0, r1):
+    """Pass 1 of :func:`_predict_dense` over runs ``r0 .. r1-1``: every source's weight ``g`` (the exits' view
+    is passed array by array: a parallel loop takes no tuple of tuples)."""
+    n_exc = exc_owner.shape[0]
     n_tiers = tier_lo.shape[0]
-    n_runs = run_start.shape[0] - 1
-    kc_u, kw, zp = _kernel_tables(road, ev_tab, cond_tab, cond_limit)
-    # ---------------------------------------------------------------- 1. every source's weight
-    for r in range(n_runs):
+    k_exc = np.searchsorted(exc_owner, run_start[r0])
+    for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
         if not has_cond:
             for s in range(lo, hi):
@@ -423,40 +562,99 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
             continue
         u = run_kernel[r]
         kc, zb = kc_u[u], kern_ptr[u] + u
-        e = _near_end(fx_ptr, fx, lo, hi, kc, run_monotone[r], cond_limit)
-        inv = b_scale / zp[zb + kc] if zp[zb + kc] > 0.0 else 0.0
-        for s in range(lo, e):
+        own, own_end, base = own_lo[r], own_hi[r], row_base[r] - own_lo[r]
+        for s in range(lo, hi):
             v = b[s]
-            g[s] = v * inv if v > floor else 0.0
-        for s in range(e, hi):
-            v = b[s]
-            if not v > floor:
-                g[s] = 0.0
-                continue
-            z = _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, zp[zb + min(kc, hi - s)])
-            g[s] = v * (b_scale / z) if z > 0.0 else 0.0
-    # ---------------------------------------------------------------- 2. predict and update, run by run
-    post = 1.0 if has_cond else b_scale
+            z = zp[zb + min(kc, hi - s)]  # the kernel's offsets left in the run
+            if own <= s < own_end:  # its exit row (none away from the run's end), tier by tier to the cut-off
+                i = base + s
+                for t in range(n_tiers):
+                    if tier_lo[t] > cond_limit:
+                        break
+                    c, c1 = row_ptr[t, i], row_ptr[t, i + 1]
+                    while c < c1:
+                        cc = np.int64(codes[c])
+                        if cc > cond_limit:
+                            break
+                        z += cond_tab[cc]
+                        c += 1
+                    if c < c1:
+                        break
+            if k_exc < n_exc and exc_owner[k_exc] == s:
+                for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
+                    cc = _cond(exc[c])
+                    if cc > cond_limit:
+                        break
+                    z += cond_tab[cc]
+                k_exc += 1
+            g[s] = v * (b_scale / z) if (v > floor and z > 0.0) else 0.0
+
+
+@njit(cache=True)
+def _entries_into(nb, r, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, g, ev_tab,
+                  cond_tab, cond_limit, h):
+    """Add to ``nb`` the crossings into run ``r``'s states: each state's entry row, within the cut-off. The entry
+    tree's sources weighed by their evidence (``h``) are computed once for all the run's rows, and only as far as
+    a row reaches within the cut-off (a long reach's tree is mostly beyond it). (Its own kernel: written inside
+    :func:`_moved`'s loop it ran three times slower.)"""
+    base, tb = row_base[r] - own_lo[r], tree_ptr[r]
+    n_h = 0
+    for j in range(own_lo[r], own_hi[r]):
+        acc = 0.0
+        pos = 0  # the place in the tree of the tier's first code
+        for t in range(tier_lo.shape[0]):
+            if tier_lo[t] > cond_limit:
+                break
+            a, c1 = row_ptr[t, base + j], row_ptr[t, base + j + 1]
+            c = a
+            while c < c1:
+                cc = np.int64(codes[c])
+                if cc > cond_limit:
+                    break
+                k = pos + c - a
+                if k == n_h:
+                    h[k] = g[other[tb + k]] * ev_tab[ev[tb + k]]
+                    n_h += 1
+                acc += h[k] * cond_tab[cc]
+                c += 1
+            if c < c1:
+                break
+            pos += c1 - a
+        nb[j] += acc
+
+
+@njit(cache=True)
+def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes,
+           exc_owner, exc_ptr, exc, kc_u, kw, g, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, log_lik, hi_ll,
+           threshold, r0, r1):
+    """Pass 2 of :func:`_predict_dense` over runs ``r0 .. r1-1`` (the entries' view array by array); (moved,
+    kept, best, best_v, n_big) of them."""
+    n_exc = exc_owner.shape[0]
+    k_exc = np.searchsorted(exc_owner, run_start[r0])
+    longest = 0
+    for r in range(r0, r1):
+        longest = max(longest, tree_ptr[r + 1] - tree_ptr[r])
+    h = np.empty(longest)
     moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
-    for r in range(n_runs):
+    for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
             nb[j] = 0.0
         u = run_kernel[r]
         _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
+        if own_lo[r] < own_hi[r]:
+            _entries_into(nb, r, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, g, ev_tab,
+                          cond_tab, cond_limit, h)
         for j in range(lo, hi):
             acc = nb[j]
-            for t in range(n_tiers):  # the crossings into j, tier by tier, by code
-                if tier_lo[t] > cond_limit:
-                    break
-                for c in range(px_ptr[t, j], px_ptr[t, j + 1]):
-                    x = px[c]
+            if k_exc < n_exc and exc_owner[k_exc] == j:
+                for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
+                    x = exc[c]
                     cc = _cond(x)
                     if cc > cond_limit:
                         break
-                    gs = g[_far(x)]
-                    if gs != 0.0:
-                        acc += gs * (ev_tab[_ev(x)] * cond_tab[cc])
+                    acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
+                k_exc += 1
             if fuse:
                 lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
                 v = acc * post * lj
@@ -472,6 +670,80 @@ def predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limi
     return moved, kept, best, best_v, n_big
 
 
+def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, g, nb, fuse, need_moved, lik,
+                   log_lik, hi_ll, threshold):
+    """``nb`` ← the belief ``b · b_scale`` moved one step, at every state (× the likelihood with ``fuse``).
+
+    Each source moves ``g = b · (b_scale / z)`` with a conditional model
+    (``z``: its moves' conditional weights; a source at or below ``floor`` does
+    not move), else ``b · inv_count`` (then scaled by ``b_scale``). Codes above
+    ``cond_limit`` weigh 0 and end a kernel or a row. ``g``: (N,) scratch.
+
+    With ``fuse`` each run's states are updated as soon as they are predicted
+    (``v = pred · lik``, the likelihood linear or ``exp(lik - hi_ll)``) and the
+    update's sums come back: (moved, kept, best, best_v, n_big) — ``n_big`` the
+    states above ``threshold`` × the largest value so far within their chunk
+    (an over-count of those above ``threshold`` × the final largest, which is
+    all the caller needs). Without it ``nb`` holds the prediction and only
+    ``moved`` (with ``need_moved``) is summed.
+
+    Written once and compiled twice (:data:`predict_dense`, and
+    :data:`predict_dense_threaded` for one large map stepped alone): each pass
+    hands :data:`STEP_CHUNKS` chunks of runs to a serial kernel (``prange``
+    over the chunks, a plain loop in the serial build). Pass 2 reads the
+    weights ``g`` of other runs' sources (the entry trees), so the passes
+    cannot be fused.
+    """
+    run_start, run_kernel, kern_ptr, inv_count = road.run_start, road.run_kernel, road.kern_ptr, road.inv_count
+    tier_lo = road.tier_lo
+    x_lo, x_hi, x_base, x_ptr, x_codes = road.x_own_lo, road.x_own_hi, road.x_row_base, road.x_row_ptr, road.x_codes
+    x_exc_owner, x_exc_ptr, x_exc = road.x_exc_owner, road.x_exc_ptr, road.x_exc
+    e_tree, e_other, e_ev, e_lo, e_hi = road.e_tree_ptr, road.e_other, road.e_ev, road.e_own_lo, road.e_own_hi
+    e_base, e_ptr, e_codes = road.e_row_base, road.e_row_ptr, road.e_codes
+    e_exc_owner, e_exc_ptr, e_exc = road.e_exc_owner, road.e_exc_ptr, road.e_exc
+    n_runs = run_start.shape[0] - 1
+    kc_u, kw, zp = _kernel_tables(road, ev_tab, cond_tab, cond_limit)
+    n_chunks = min(STEP_CHUNKS, n_runs)
+    for ch in prange(n_chunks):
+        _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, x_lo, x_hi, x_base, x_ptr, x_codes, x_exc_owner,
+                 x_exc_ptr, x_exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g,
+                 ch * n_runs // n_chunks, (ch + 1) * n_runs // n_chunks)
+    post = 1.0 if has_cond else b_scale
+    sums = np.zeros((n_chunks, 3))  # moved, kept, best_v of each chunk
+    best_c = np.zeros(n_chunks, dtype=np.int64)
+    big_c = np.zeros(n_chunks, dtype=np.int64)
+    for ch in prange(n_chunks):
+        m, k, bi, bv, nbg = _moved(run_start, run_kernel, kern_ptr, tier_lo, e_tree, e_other, e_ev, e_lo, e_hi, e_base,
+                                   e_ptr, e_codes, e_exc_owner, e_exc_ptr, e_exc, kc_u, kw, g, nb, post, ev_tab, cond_tab,
+                                   cond_limit, fuse, lik, log_lik, hi_ll, threshold, ch * n_runs // n_chunks,
+                                   (ch + 1) * n_runs // n_chunks)
+        sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
+        best_c[ch], big_c[ch] = bi, nbg
+    moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
+    for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
+        moved += sums[ch, 0]
+        kept += sums[ch, 1]
+        if sums[ch, 2] > best_v:
+            best, best_v = best_c[ch], sums[ch, 2]
+        n_big += big_c[ch]
+    return moved, kept, best, best_v, n_big
+
+
+def compiled(fn: Any, name: str, **flags: Any) -> Any:
+    """``fn`` compiled under its own name: numba's cache keys a function by its name and code, not by its flags,
+    so two builds of one function would load each other's code."""
+    copy = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__, fn.__closure__)
+    copy.__qualname__ = name
+    copy.__doc__ = fn.__doc__
+    return njit(cache=True, **flags)(copy)
+
+
+#: the dense step, serial (inside the batch's ``prange`` over routes, and for small maps)
+predict_dense = compiled(_predict_dense, "predict_dense")
+#: the same step on every thread (one large map stepped alone: ``HistogramFilter.step``)
+predict_dense_threaded = compiled(_predict_dense, "predict_dense_threaded", parallel=True)
+
+
 @njit(cache=True)
 def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_limit, nb, nact):
     """Push the mass of the active states ``act[:n_act]`` (ascending) along their moves into ``nb`` (zero where
@@ -481,12 +753,14 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
     The weights are :func:`predict_dense`'s (its normalisers summed in the same order).
     """
     run_start, kern_ptr, kern_ev, kern_cond = road.run_start, road.kern_ptr, road.kern_ev, road.kern_cond
-    tier_lo, fx_ptr, fx = road.tier_lo, road.fx_ptr, road.fx
+    n_exc = road.x_exc_owner.shape[0]
+    n_tiers = road.tier_lo.shape[0]
     n_new = 0
     moved = 0.0
     r = 0
     kp, kc, hi = 0, 0, 0
     r_now = -1
+    k_exc = 0
     for i in range(n_act):
         s = act[i]
         while run_start[r + 1] <= s:
@@ -496,12 +770,34 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
             u = road.run_kernel[r]
             kp, hi = kern_ptr[u], run_start[r + 1]
             kc = _kernel_size(kern_cond, kp, kern_ptr[u + 1] - kp, cond_limit)
+        while k_exc < n_exc and road.x_exc_owner[k_exc] < s:
+            k_exc += 1
+        exc_s = k_exc < n_exc and road.x_exc_owner[k_exc] == s
+        e0, e1 = (road.x_exc_ptr[k_exc], road.x_exc_ptr[k_exc + 1]) if exc_s else (0, 0)
+        i_row = _row(road.x_own_lo, road.x_own_hi, road.x_row_base, r, s)
+        tb = road.x_tree_ptr[r]
         m = min(kc, hi - s)
         if has_cond:
             z = 0.0
             for k in range(m):
                 z += cond_tab[kern_cond[kp + k]]
-            z = _crossing_z(fx_ptr, fx, tier_lo, s, cond_tab, cond_limit, z)
+            for t in range(n_tiers if i_row >= 0 else 0):
+                if road.tier_lo[t] > cond_limit:
+                    break
+                c, c1 = road.x_row_ptr[t, i_row], road.x_row_ptr[t, i_row + 1]
+                while c < c1:
+                    cc = np.int64(road.x_codes[c])
+                    if cc > cond_limit:
+                        break
+                    z += cond_tab[cc]
+                    c += 1
+                if c < c1:
+                    break
+            for c in range(e0, e1):
+                cc = _cond(road.x_exc[c])
+                if cc > cond_limit:
+                    break
+                z += cond_tab[cc]
             if not z > 0.0:
                 continue
             f = b[s] * (b_scale / z)
@@ -516,20 +812,40 @@ def push_active(road, act, n_act, b, b_scale, has_cond, ev_tab, cond_tab, cond_l
                     n_new += 1
                 nb[j] += v
                 moved += v
-        for t in range(tier_lo.shape[0]):
-            if tier_lo[t] > cond_limit:
+        pos = 0
+        for t in range(n_tiers if i_row >= 0 else 0):
+            if road.tier_lo[t] > cond_limit:
                 break
-            for c in range(fx_ptr[t, s], fx_ptr[t, s + 1]):
-                x = fx[c]
-                cc = _cond(x)
+            a, c1 = road.x_row_ptr[t, i_row], road.x_row_ptr[t, i_row + 1]
+            c = a
+            while c < c1:
+                cc = np.int64(road.x_codes[c])
                 if cc > cond_limit:
                     break
-                v = f * (ev_tab[_ev(x)] * cond_tab[cc])
+                q = tb + pos + c - a
+                v = f * (ev_tab[road.x_ev[q]] * cond_tab[cc])
                 if v > 0.0:
-                    j = _far(x)
+                    j = road.x_other[q]
                     if nb[j] == 0.0:
                         nact[n_new] = j
                         n_new += 1
                     nb[j] += v
                     moved += v
+                c += 1
+            if c < c1:
+                break
+            pos += c1 - a
+        for c in range(e0, e1):
+            y = road.x_exc[c]
+            cc = _cond(y)
+            if cc > cond_limit:
+                break
+            v = f * (ev_tab[_ev(y)] * cond_tab[cc])
+            if v > 0.0:
+                j = _far(y)
+                if nb[j] == 0.0:
+                    nact[n_new] = j
+                    n_new += 1
+                nb[j] += v
+                moved += v
     return n_new, moved

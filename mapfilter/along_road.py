@@ -16,10 +16,12 @@ grouped along the roads:
 * every other move — the mass that runs off the end of a piece into the pieces
   after it, through the junction (with the turn or heading change of that
   junction) and on up to the reach, a bend, a junction area's shortcut — is a
-  **crossing**, one packed int64 each (far end, evidence code, conditional
-  code), listed by source and by target in tiers of conditional code, so a
-  step reads only those within its odometry's cut-off
-  (:mod:`mapfilter._road_kernel`).
+  **crossing**. Mass leaves a run only by its last state, so its sources'
+  crossings are prefixes of one **exit tree** (the states beyond its end, by
+  distance), stored once per run; each source keeps only its row of
+  conditional codes, two bytes a crossing, and the same backwards for each
+  state's entries (:mod:`mapfilter._road_kernel`). A step reads the rows
+  within its odometry's cut-off.
 
 The moves, their lengths and therefore every model's codes are exactly the
 pairwise chain's: the reachable states and lengths come from the same search
@@ -30,7 +32,7 @@ every source — anything else is a crossing. Lengths across a junction are not
 multiples of one spacing (each road piece has its own, and the step over the
 node is a chord), so crossings keep a code each rather than a shifted kernel.
 The step is then the pairwise step up to the rounding of its sums (tested:
-L1 ≤ 1e-9 after 40 steps; measured ≤ 4e-15).
+L1 ≤ 1e-9 after 40 steps; measured ≤ 1.3e-12).
 
 It needs every transition model to have move codes (the discrete fast path):
 a model scoring moves one by one in Python (``move_codes`` None) gets the
@@ -197,11 +199,16 @@ class RoadSetup:
     def nbytes(self) -> int:
         return int(sum(a.nbytes for a in self.tables if isinstance(a, np.ndarray)))
 
+    @property
+    def n_exceptions(self) -> int:
+        """Crossings listed one by one (their source's or target's do not fit its run's tree), in both views."""
+        return int(self.tables.x_exc.shape[0] + self.tables.e_exc.shape[0])
+
     def streamed(self) -> list[np.ndarray]:
-        """The arrays a dense step reads in full beside the belief and the likelihood: the pointers of each state's
-        crossings (the crossings themselves only within the odometry's cut-off)."""
+        """The arrays a dense step at the full reach reads beside the belief and the likelihood: the run starts, each
+        view's row pointers and codes, and the exceptions (the trees are a few entries per run, read from cache)."""
         t = self.tables
-        return [t.fx_ptr[0], t.px_ptr[0]]
+        return [t.run_start, t.x_row_ptr[0], t.x_codes, t.x_exc, t.e_row_ptr[0], t.e_codes, t.e_exc]
 
 
 def codes_available(models: Sequence[Any], graph: LocationGraph) -> bool:
@@ -254,7 +261,7 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     n_demoted = 0
     if cut.size:
         cross_ptr, cross_dst, cross_len, n_demoted = _demote(road, ksize, cut)
-    # ---- crossing codes; the crossings by source and by target, each sorted by conditional code
+    # ---- crossing codes; the crossings by source (exits) and by target (entries) as trees and rows
     n = road.n_states
     c_ev = np.empty(cross_dst.shape[0], dtype=np.int32)
     c_cond = np.empty(cross_dst.shape[0], dtype=np.int32)
@@ -264,26 +271,36 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi].astype(np.int64),
                                                  cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi]))
     if max(int(c_ev.max(initial=0)), int(c_cond.max(initial=0))) >= K.CODE_LIMIT:
-        return None  # a crossing packs each of its codes in 16 bits: more codes, the pairwise chain
+        return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
     tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
-    fx_ptr, fx = K.tiered(src_of, cross_dst, c_ev, c_cond, n, tier_lo)
-    px_ptr, px = K.tiered(cross_dst, src_of, c_ev, c_cond, n, tier_lo)
+    exits = _view(road.run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo)
+    by_target = np.argsort(cross_dst, kind="stable")
+    entry_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
+    entries = _view(road.run_start, entry_ptr, src_of[by_target], cross_len[by_target], c_ev[by_target],
+                    c_cond[by_target], tier_lo)
     n_crossing = int(c_cond.shape[0])
-    del src_of, c_ev, c_cond
+    del src_of, c_ev, c_cond, by_target
     # ---- the kernels, cut, and shared by the runs with the same codes
     keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
         if cut.size else np.arange(road.kern_len.shape[0])
     run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
     ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
     lengths = np.diff(road.run_start)
-    tables = RoadTables(run_start=road.run_start, run_kernel=run_kernel,
-                        run_monotone=K.monotone_runs(road.run_start, fx_ptr, fx), kern_ptr=kern_ptr,
-                        kern_ev=kern_ev, kern_cond=kern_cond, tier_lo=tier_lo, fx_ptr=fx_ptr, fx=fx, px_ptr=px_ptr,
-                        px=px,
+    tables = K.road_tables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr,
+                        kern_ev=kern_ev, kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
                         inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
                         max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
                      n_crossing=n_crossing, n_demoted=n_demoted)
+
+
+def _view(run_start: np.ndarray, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray, ev: np.ndarray,
+          cond: np.ndarray, tier_lo: np.ndarray) -> K.Crossings:
+    """One view of the crossings (by owner: CSR ``own_ptr``) as trees and rows, the rows cut in tiers."""
+    parts = K.compact_crossings(run_start, own_ptr, other, length, ev, cond)
+    view = K.Crossings(*parts)
+    row_ptr, codes = K.tier_rows(view.row_ptr, view.codes, tier_lo)
+    return view._replace(row_ptr=row_ptr, codes=codes)
 
 
 def _shared_kernels(ksize: np.ndarray, kern_ev: np.ndarray, kern_cond: np.ndarray

@@ -98,11 +98,51 @@ def test_run_batch_equals_the_pairwise_batch(city):
         np.testing.assert_allclose(ra.max_probability, rp.max_probability, rtol=1e-9)
 
 
-def test_long_reach_reads_tiers(city):
-    """A reach far beyond the odometry (the trial's): the crossings come in tiers, the posterior is the same."""
+def _row_codes(view, i):
+    """Row ``i``'s codes, its tiers joined."""
+    return np.concatenate([view.codes[view.row_ptr[t, i]:view.row_ptr[t, i + 1]] for t in range(view.row_ptr.shape[0])])
+
+
+def _expand(view, run_start):
+    """Every crossing of a view (:class:`~mapfilter._road_kernel.Crossings`) as (owner, other, ev, cond) rows."""
+    out = []
+    for r in range(run_start.shape[0] - 1):
+        tb = view.tree_ptr[r]
+        for s in range(view.own_lo[r], view.own_hi[r]):
+            codes = _row_codes(view, view.row_base[r] + s - view.own_lo[r])
+            out += [(s, int(view.other[tb + k]), int(view.ev[tb + k]), int(c)) for k, c in enumerate(codes)]
+    for k, s in enumerate(view.exc_owner):
+        for x in view.exc[view.exc_ptr[k]:view.exc_ptr[k + 1]]:
+            out.append((int(s), int(x >> 32), int((x >> 16) & 0xFFFF), int(x & 0xFFFF)))
+    return out
+
+
+@pytest.mark.parametrize("reach", [30.0, 140.0])
+def test_trees_and_rows_hold_every_crossing_once(city, reach):
+    """The exits (by source) and the entries (by target) hold the same crossings, each once, with the same codes;
+    the rows of a source ascend (a step may stop at its cut-off), and nearly every crossing sits in a row."""
+    bits, trans = _models()
+    hf = HistogramFilter(city, bits, trans, OdometryMotion(reach, junction_area_m=3.0), active_threshold=0.0)
+    road = hf.setup.road
+    t = road.tables
+    exits = _expand(RK.exits(t), t.run_start)
+    entries = [(o, s, e, c) for s, o, e, c in _expand(RK.entries(t), t.run_start)]
+    assert len(exits) == len(set(exits)) == road.n_crossing
+    assert set(exits) == set(entries)
+    x = RK.exits(t)
+    assert x.row_ptr.shape[0] == t.tier_lo.shape[0] == (1 if reach < 32 else 4)  # from 0, 32, 64, 128 m
+    for i in range(x.row_ptr.shape[1] - 1):
+        assert np.all(np.diff(_row_codes(x, i).astype(np.int64)) >= 0)
+    assert road.n_exceptions < 0.05 * 2 * road.n_crossing
+    assert road.nbytes < 16 * road.n_crossing  # what the crossings packed in an int64 by source and by target took
+
+
+def test_long_reach_is_the_pairwise_step(city):
+    """A reach far beyond the odometry (the trial's): long rows, cut at the odometry's cut-off; the same posterior."""
     walks = _walks(city, 2, 30, 30.0, seed=3)
     worst, along, _ = _worst_l1(city, walks, 0.0, max_distance_m=140.0, junction_area_m=3.0)
-    assert along.setup.road.tables.tier_lo.size > 1
+    x = RK.exits(along.setup.road.tables)
+    assert max(_row_codes(x, i).size for i in range(x.row_ptr.shape[1] - 1)) > 100
     assert worst <= TOLERANCE
 
 
@@ -198,3 +238,20 @@ def test_lower_manhattan_2m_map(streetlearn_dir, osm_dir, tmp_path_factory):
                    {"max_distance_m": 60.0, "junction_area_m": 3.0}):
         worst, _, _ = _worst_l1(graph, _walks(graph, 2, 40, 30.0, seed=6), 0.0, **kwargs)
         assert worst <= TOLERANCE
+
+
+def test_the_threaded_step_gives_the_serial_numbers(city, monkeypatch):
+    """A large map's step runs its chunks of runs on every thread: the same posterior, bit for bit (each chunk
+    sums apart, in chunk order, whatever the number of threads)."""
+    from mapfilter import histogram
+
+    walks = _walks(city, 2, 25, 30.0, seed=7)
+    bits, trans = _models()
+    runs = {}
+    for name, threshold in (("threaded", 0), ("serial", 1 << 62)):
+        monkeypatch.setattr(histogram, "THREADED_STATES", threshold)
+        hf = HistogramFilter(city, bits, trans, OdometryMotion(30.0, junction_area_m=3.0, jump_probability=1e-3),
+                             active_threshold=0.0)
+        runs[name] = [b.probabilities.copy() for obs, between in walks for b in (hf.reset() or hf.run(obs, between))]
+    for a, b in zip(runs["threaded"], runs["serial"]):
+        np.testing.assert_array_equal(a, b)

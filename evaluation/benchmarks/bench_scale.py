@@ -203,14 +203,13 @@ def timed_batch(filt: Any, case: dict[str, Any]) -> float:
 
 def streamed_arrays(filt: Any, graph: Any) -> list[np.ndarray]:
     """What one dense step must read: the belief, a likelihood per state, and the motion's arrays — the chain's
-    CSR and weights, or for a motion stepped along the roads its run and crossing arrays (every crossing, as a
-    step at the full reach reads them; the kernels are a few KiB)."""
+    CSR and weights, or for a motion stepped along the roads what :meth:`~mapfilter.along_road.RoadSetup.streamed`
+    names (every row, as a step at the full reach reads them; the kernels and trees are a few KiB per run)."""
     c = filt.setup.chain
     road = getattr(filt.setup, "road", None)
     if road is not None:
-        t = road.tables
-        return [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), t.run_start, t.fx_ptr, t.fx, t.px_ptr,
-                t.px]
+        streamed = road.streamed() if hasattr(road, "streamed") else []
+        return [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), *streamed]
     arrays = [np.full(c.n_states, 1.0 / c.n_states), _likelihood_like(graph), c.indptr, c.indices, c.weight]
     if c.n_states != graph.n_states:
         arrays.append(c.loc)
