@@ -144,10 +144,10 @@ _LOW = np.int64(0xFFFF)
 FIRST_TIER = 2048
 
 
-def empty_crossings(n_runs: int = 0) -> Crossings:
-    """No crossings, for ``n_runs`` runs."""
-    i64 = np.zeros(n_runs, dtype=np.int64)
-    return Crossings(tree_ptr=np.zeros(n_runs + 1, dtype=np.int64), other=np.zeros(0, dtype=np.int32),
+def empty_crossings() -> Crossings:
+    """No crossings (for the tables of no runs)."""
+    i64 = np.zeros(0, dtype=np.int64)
+    return Crossings(tree_ptr=np.zeros(1, dtype=np.int64), other=np.zeros(0, dtype=np.int32),
                      ev=np.zeros(0, dtype=np.int32), own_lo=i64, own_hi=i64.copy(), row_base=i64.copy(),
                      row_ptr=np.zeros((1, 1), dtype=np.int64), codes=np.zeros(0, dtype=np.uint16),
                      exc_owner=np.zeros(0, dtype=np.int64), exc_ptr=np.zeros(1, dtype=np.int64),

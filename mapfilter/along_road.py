@@ -286,10 +286,10 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
     ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
     lengths = np.diff(road.run_start)
-    tables = K.road_tables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr,
-                        kern_ev=kern_ev, kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
-                        inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
-                        max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
+    tables = K.road_tables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr, kern_ev=kern_ev,
+                           kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
+                           inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
+                           max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
                      n_crossing=n_crossing, n_demoted=n_demoted)
 

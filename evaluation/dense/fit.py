@@ -79,7 +79,7 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
         obs_models[0] = Tempered(obs_models[0], 1.0)  # is tempered at 1 (the same likelihood) to fit it
     labels = _labels(inputs, len(obs_models), len(trans_models))
     only = [FITTABLE[f] for f in fields]
-    available = {f"{labels['observations'][k]}" for k in range(len(obs_models))} | set(labels["transitions"])
+    available = set(labels["observations"]) | set(labels["transitions"])
     missing = [f for f, key in zip(fields, only) if key.split(".")[0] not in available]
     if missing:
         raise DataError(f"fit: {missing}: the setup simulates no such sensor (give --compass / --heading-change)")
