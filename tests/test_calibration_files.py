@@ -127,6 +127,13 @@ def test_streetlearn_calibration_file_checks(streetlearn_dir, tmp_path, capsys):
                      "--method", "bayes", "--turns", "binary", "--routes", "3", "--calibration-file", str(path)]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and str(path) in err[0] and word in err[0], err
+    bad = json.loads(json.dumps(content))
+    next(f for f in bad["fits"] if f["name"] == fit["name"])["embedding_distance"] = {"es:s1": "sideways"}
+    path.write_text(json.dumps(bad))
+    assert main(["evaluate", "--dataset", str(streetlearn_dir / "unionsquare5k"), "--observations", "es:s1",
+                 "--method", "bayes", "--routes", "3", "--calibration-file", str(path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(path) in err[0] and "embedding_distance" in err[0], err
     path.write_text("{not json")
     assert main(["evaluate", "--dataset", str(streetlearn_dir / "unionsquare5k"), "--method", "bayes",
                  "--routes", "3", "--calibration-file", str(path)]) == 2
@@ -138,3 +145,20 @@ def test_streetlearn_calibration_file_checks(streetlearn_dir, tmp_path, capsys):
     assert main(["evaluate", "--dataset", str(streetlearn_dir / "unionsquare5k"), "--method", "bayes",
                  "--routes", "3", "--calibration-file", str(path)]) == 2
     assert "leaves out the panoramas of unionsquare5k" in capsys.readouterr().err
+
+
+def test_embedding_distance_read_from_a_streetlearn_calibration_file():
+    """A fit that says its embedding kernel is relative gets it; a file from before (no entry) is absolute;
+    any other word is one error naming the file and the field."""
+    from evaluation.calibration.shipped import parse_calibrations
+
+    fit = {"name": "a", "areas": ["a"], "bsd": {}, "embedding_scale": {"es:s1": 0.8, "es:s2": 9.0},
+           "embedding_distance": {"es:s1": "relative"}}
+    content = {"format": "mapfilter-streetlearn-calibration/2", "fingerprints": {"a": {}}, "fits": [fit]}
+    (calib,) = parse_calibrations(content, "f.json")
+    assert calib.relative_embedding("es:s1") and not calib.relative_embedding("es:s2")
+    del fit["embedding_distance"]
+    assert not parse_calibrations(content, "f.json")[0].relative_embedding("es:s1")
+    fit["embedding_distance"] = {"es:s1": "nearest"}
+    with pytest.raises(DataError, match=r"f.json: fits\[a\].embedding_distance"):
+        parse_calibrations(content, "f.json")

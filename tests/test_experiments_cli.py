@@ -105,6 +105,7 @@ def test_hotspots_images_and_gif(city_map: Path, tmp_path: Path) -> None:
     (["accuracy-sweep", "--alphas", "0.5,1.2"], "alpha"),
     (["compare", "--methods", "nope"], "method"),
     (["turns", "--option", "oops"], "KEY=VALUE"),
+    (["compare", "--methods", "bayes", "--option", "bsd_model=raw"], "--option bsd_model: only `mapfilter evaluate"),
 ])
 def test_bad_input_exit_2(city_map: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str], argv: list[str],
                           message: str | None) -> None:

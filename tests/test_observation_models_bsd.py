@@ -143,6 +143,32 @@ def test_embedding_model_scale_and_argmax():
     assert m.simulate(2, None, rng).shape == (8,)
 
 
+def test_relative_embedding_distances_do_not_depend_on_the_areas_spread():
+    """Relative to the query's nearest tile, the kernel reads the same on an area whose embeddings are spread
+    c times wider; the absolute kernel does not. One query's ranking of the states is the absolute kernel's."""
+    rng = np.random.default_rng(1)
+    x = rng.standard_normal((40, 6))
+    y = x[:10] + 0.2 * rng.standard_normal((10, 6))
+    rel, wide = EmbeddingModel(x, 0.8, relative=True), EmbeddingModel(3.0 * x, 0.8, relative=True)
+    a, a_wide = EmbeddingModel(x, 0.8), EmbeddingModel(3.0 * x, 0.8)
+    ll, ll_wide = rel.log_likelihood_many(y, None), wide.log_likelihood_many(3.0 * y, None)
+    np.testing.assert_allclose(ll, ll_wide, atol=1e-9)
+    assert not np.allclose(a.log_likelihood_many(y, None), a_wide.log_likelihood_many(3.0 * y, None))
+    d = np.linalg.norm(y[4] - x, axis=1)
+    np.testing.assert_allclose(ll[4], -d / d.min() / 0.8 - 6 * np.log(0.8), atol=1e-9)
+    assert np.array_equal(np.argsort(ll, axis=1), np.argsort(a.log_likelihood_many(y, None), axis=1))
+    # the relative moment scale: own distance over nearest distance, >= 1, the same on the wide area
+    s = EmbeddingModel.fit_scale(y, x[:10], relative=True)
+    assert s >= 1.0 and s == pytest.approx(EmbeddingModel.fit_scale(3 * y, 3 * x[:10], relative=True))
+    assert rel.with_parameters(scale=2.0).relative and "relative" in repr(rel)
+    # simulated at scale x the map's spacing: c times wider on the wide area
+    assert wide.map_spacing() == pytest.approx(3.0 * rel.map_spacing())
+    off = np.linalg.norm(wide.simulate(2, None, np.random.default_rng(5)) - wide.x[2])
+    assert off == pytest.approx(3.0 * np.linalg.norm(rel.simulate(2, None, np.random.default_rng(5)) - x[2]))
+    with pytest.raises(DataError, match="relative"):
+        EmbeddingModel(x, 0.8, relative="yes")
+
+
 def test_fused_is_sum_and_tempered_scales():
     g = tiny_graph()
     a, b = BSDModel(0.8), BSDModel(0.6)

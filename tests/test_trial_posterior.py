@@ -23,6 +23,28 @@ def test_the_flag_needs_the_mass_held_for_hold_observations_in_a_row():
     assert not localised_flags(np.full(LOCALISED_HOLD - 1, 1.0)).any()
 
 
+def test_localise_raises_the_flag_by_the_same_rule_as_the_trial():
+    """A live run's ``localised`` at each observation is :func:`localised_flags` of its mode probabilities."""
+    from evaluation.dense.live import LiveLocaliser
+    from mapfilter import HistogramFilter, OdometryMotion
+    from maps.location_graph import csr_from_lists
+    from observation_models.bsd import BSDModel
+    from observation_models.odometry import OdometryModel
+
+    n, rng = 30, np.random.default_rng(4)
+    ip, ix = csr_from_lists([[(i + 1) % n] for i in range(n)])
+    graph = LocationGraph(xy=np.column_stack([np.arange(n) * 3.0, np.zeros(n)]), heading=np.full(n, 90.0),
+                          succ_indptr=ip, succ_indices=ix, bsd=rng.integers(0, 2, (n, 4)),
+                          latlon=np.column_stack([np.full(n, 51.5), -0.1 + np.arange(n) * 4e-5]))
+    filt = HistogramFilter(graph, BSDModel(0.9), OdometryModel(0.2, 1.0), OdometryMotion(max_distance_m=9.0))
+    live = LiveLocaliser(filt, graph, odometry_index=0, mode_radius_m=2.0)
+    outs = [live.feed(float(k), graph.bsd[(7 + k) % n], None if k == 0 else 3.0) for k in range(20)]
+    mass = np.array([o["mode_probability"] for o in outs])
+    flags = [o["localised"] for o in outs]
+    assert flags == localised_flags(mass, live.localised_mass, live.hold).tolist()
+    assert any(flags) and not all(flags)
+
+
 def _line_graph(n: int = 50, spacing_m: float = 2.0) -> LocationGraph:
     lat0, lon0 = 40.0, -74.0
     x = np.arange(n) * spacing_m

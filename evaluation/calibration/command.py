@@ -2,12 +2,13 @@
 
 Sub-commands::
 
-    python -m evaluation.calibration streetlearn AREA [AREA ...] [--out FILE]
+    python -m evaluation.calibration streetlearn AREA [AREA ...] [--out FILE] [--embedding-distance relative]
+            [--sources S,S,...] [--no-pooled]
         the shipped StreetLearn fits: one per area and one pooled over all
         (default --out: observation_models/calibrations/streetlearn.json);
         ``python -m evaluation.calibration AREA AREA`` is the same
 
-    python -m evaluation.calibration fit --dataset AREA --observations SPEC --out FILE
+    python -m evaluation.calibration fit --dataset AREA --observations SPEC [--embedding-distance relative] --out FILE
         the StreetLearn models of one source (or fused:<a>+<b>, bsd:all) fitted on
         AREA: ``mapfilter evaluate --dataset OTHER --calibration-file FILE``
 
@@ -39,9 +40,11 @@ from evaluation.arguments import (
     output_file,
     positive_int,
     seed,
+    text,
     turn_threshold,
 )
-from evaluation.calibration.shipped import SHIPPED
+from evaluation.calibration.shipped import DISTANCES, EMBEDDING_DISTANCE, SHIPPED
+from evaluation.cli import CommandParser
 from evaluation.exits import script
 from evaluation.outputs import OutputFile, OutputPlan
 from maps.atomic import atomic_open, write_json
@@ -51,12 +54,19 @@ PROG = "python -m evaluation.calibration"
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog=PROG, description="Fit models through the filter; write calibration files.")
-    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    p = CommandParser(prog=PROG, description="Fit models through the filter; write calibration files.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=CommandParser)
     s = sub.add_parser("streetlearn", help="the shipped StreetLearn fits (one per area, one pooled)")
     s.add_argument("areas", nargs="+", type=existing_dir, help="StreetLearn area folders")
     s.add_argument("--out", type=output_file, default=OutputFile(str(SHIPPED_PATH)),
                    help=f"the calibration file (default: the shipped {SHIPPED})")
+    s.add_argument("--embedding-distance", choices=DISTANCES, default=EMBEDDING_DISTANCE,
+                   help="the embeddings' kernel: on distances as measured (default, shipped) or relative to each "
+                        "panorama's nearest tile")
+    s.add_argument("--sources", type=text, default=None, metavar="S,S,...",
+                   help="fit only these sources and the shipped combinations of them (default: all)")
+    s.add_argument("--no-pooled", dest="pooled", action="store_false",
+                   help="leave out the fit pooled over the areas (the one areas outside the benchmark get)")
     f = sub.add_parser("fit", help="fit one source's models on an area, or a user's model specs on a map")
     src = f.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder to fit on")
@@ -78,6 +88,9 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--only", action="append", default=None, metavar="KEY",
                    help="with --map: fit only this parameter (<spec>.<name>, turns.eps, <spec>.exponent), repeatable")
     f.add_argument("--joint", action="store_true", help="with --map: one exponent per observation model too")
+    f.add_argument("--embedding-distance", choices=DISTANCES, default=EMBEDDING_DISTANCE,
+                   help="with --dataset: the embeddings' kernel, on distances as measured (default) or relative to "
+                        "each panorama's nearest tile")
     f.add_argument("--out", type=output_file, required=True, help="the calibration file to write")
     return p
 
@@ -99,7 +112,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command == "streetlearn":
             from evaluation.calibration.streetlearn_fit import fit_calibrations
 
-            content = fit_calibrations(args.areas)
+            sources = None if args.sources is None else [x.strip() for x in args.sources.split(",") if x.strip()]
+            content = fit_calibrations(args.areas, distance=args.embedding_distance, sources=sources,
+                                       pooled=args.pooled)
             _write_compact(args.out, content)
             print(f"wrote {len(content['fits'])} fits ({', '.join(f['name'] for f in content['fits'])}) to {args.out}")
             return 0
@@ -109,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
             if len(args.observations) != 1:
                 raise DataError("--observations: give one source with --dataset (fused:<a>+<b> for several)")
-            content = fit_file_content(args.dataset, args.observations[0])
+            content = fit_file_content(args.dataset, args.observations[0], distance=args.embedding_distance)
             _write_compact(args.out, content)
         else:
             from evaluation.calibration.model_fit import fit_specs

@@ -4,7 +4,9 @@ A fit holds, for one calibration area (or several pooled):
 
 * the *counted* models: per BSD network the per-bit confusion, plain and
   conditioned on the raw map measurement; per embedding the mean distance
-  between a panorama and its own tile (a starting scale);
+  between a panorama and its own tile (a starting scale) and whether the
+  kernel reads distances relative to the panorama's nearest tile
+  (``embedding_distance``; absent: absolute, as every file before it);
 * the fits *through the filter* (:mod:`evaluation.calibration.streetlearn_fit`):
   per source its free parameters (the BSD temperature, the embedding's
   distance scale), per shipped combination the joint exponents of its
@@ -46,6 +48,11 @@ from observation_models.bsd import ConfusionBSDModel, RawConfusionBSDModel
 FORMAT = "mapfilter-streetlearn-calibration/2"
 FORMAT_V1 = "mapfilter-streetlearn-calibration/1"
 SHIPPED = "streetlearn.json"
+#: an embedding kernel's distance: as measured, or relative to the query's nearest tile
+DISTANCES = ("absolute", "relative")
+#: the shipped fits' kernel: as measured (the relative kernel's scale transfers between areas, but it ranks a
+#: little worse: docs/calibration.md, "Embedding distances relative to the nearest tile")
+EMBEDDING_DISTANCE = "absolute"
 
 
 def joint_key(sources: list[str] | tuple[str, ...]) -> str:
@@ -72,6 +79,9 @@ class Calibration:
     embedding_scale: dict[str, float]
     origin: str
     through_filter: dict[str, Any] = field(default_factory=dict)
+    #: per embedding source its kernel's distance, ``"absolute"`` or ``"relative"`` (to the query's nearest
+    #: tile); a source absent (every file before the relative kernel) is absolute
+    embedding_distance: dict[str, str] = field(default_factory=dict)
 
     def leaks_into(self, area: StreetLearnArea) -> bool:
         """True when this fit saw any panorama of ``area``."""
@@ -83,6 +93,10 @@ class Calibration:
     def confusion(self, source: str) -> ConfusionBSDModel:
         entry = self._bsd(source)
         return ConfusionBSDModel(np.asarray(entry["tpr"]), np.asarray(entry["tnr"]))
+
+    def relative_embedding(self, source: str) -> bool:
+        """Whether this fit's scale of embedding ``source`` is of distances relative to the nearest tile."""
+        return self.embedding_distance.get(source, "absolute") == "relative"
 
     def has(self, source: str) -> bool:
         """Whether this fit holds a counted model of ``source``."""
@@ -181,9 +195,14 @@ def parse_calibrations(content: Any, origin: str) -> list[Calibration]:
         for net, entry in f["bsd"].items():
             _finite_numbers(entry, f"{origin}: fits[{f['name']}].bsd.{net}")
         tf = _check_through_filter(f.get("through_filter", {}), f"{origin}: fits[{f['name']}].through_filter")
+        distance = f.get("embedding_distance", {})
+        if not isinstance(distance, dict) or any(v not in DISTANCES for v in distance.values()):
+            raise DataError(f"{origin}: fits[{f['name']}].embedding_distance: expected an object of "
+                            f"{' or '.join(map(repr, DISTANCES))} by source, got {distance!r}")
         out.append(Calibration(name=f["name"], areas=tuple(f["areas"]),
                                fingerprints=tuple(prints[a] for a in f["areas"]), bsd=f["bsd"],
-                               embedding_scale=f["embedding_scale"], origin=origin, through_filter=tf))
+                               embedding_scale=f["embedding_scale"], origin=origin, through_filter=tf,
+                               embedding_distance=dict(distance)))
     return out
 
 

@@ -4,7 +4,9 @@ On a calibration area (or several, pooled by their steps):
 
 1. **counted** — per BSD network the per-bit confusion, plain and conditioned
    on the raw map measurement (a 50/50 mixture is the model); per embedding
-   the mean distance between a panorama and its own tile, a starting scale;
+   the mean distance between a panorama and its own tile (for the relative
+   kernel, :data:`EMBEDDING_DISTANCE`, divided by its distance to its nearest
+   tile), a starting scale;
 2. **the turn sensor** — its error rate, fitted with ``bsd:resnet18`` (the
    published source) and shared by every source (a rate the hard constraint
    0 fits best is 0);
@@ -35,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from evaluation.calibration.leakage import refuse_leakage
-from evaluation.calibration.shipped import FORMAT, Calibration, joint_key
+from evaluation.calibration.shipped import DISTANCES, EMBEDDING_DISTANCE, FORMAT, Calibration, joint_key
 from evaluation.calibration.through_filter import SCORE, Episodes, Problem, fit_problems
 from evaluation.routes import filter_methods
 from evaluation.routes.evaluate import dataset_task
@@ -60,8 +62,13 @@ SETUP = {"method": "bayes (HistogramFilter, active set as evaluate)", "motion": 
          "score": SCORE}
 
 
-def counted_fit(areas: Sequence[StreetLearnArea], name: str) -> dict[str, Any]:
-    """The counted models (as stored) on the given areas pooled: every BSD network and embedding they all have."""
+def counted_fit(areas: Sequence[StreetLearnArea], name: str, distance: str = EMBEDDING_DISTANCE) -> dict[str, Any]:
+    """The counted models (as stored) on the given areas pooled: every BSD network and embedding they all have.
+
+    ``distance``: the embeddings' kernel, ``"relative"`` (to each panorama's nearest tile) or ``"absolute"``.
+    """
+    if distance not in DISTANCES:
+        raise DataError(f"--embedding-distance {distance!r}: expected one of {', '.join(DISTANCES)}")
     nets = sorted(set.intersection(*(set(a.bsd_networks()) for a in areas)))
     bsd = {}
     for net in nets:
@@ -74,11 +81,14 @@ def counted_fit(areas: Sequence[StreetLearnArea], name: str) -> dict[str, Any]:
     scales = {}
     emb = sorted(set.intersection(*({s for s in a.sources() if not s.startswith("bsd:")} for a in areas)))
     for source in emb:
+        # each area's panoramas against its own map (a relative distance needs the nearest tile of that map)
         tables = [a.observations(source) for a in areas]
-        query = np.concatenate([t.query for t in tables])
-        values = np.concatenate([t.map_values for t in tables])  # type: ignore[misc]
-        scales[source] = round(EmbeddingModel.fit_scale(query, values), 8)
-    return {"name": name, "areas": [a.name for a in areas], "bsd": bsd, "embedding_scale": scales}
+        per_area = [EmbeddingModel.fit_scale(t.query, t.map_values, relative=distance == "relative")
+                    for t in tables]
+        weights = [len(t.query) for t in tables]
+        scales[source] = round(float(np.average(per_area, weights=weights)), 8)
+    return {"name": name, "areas": [a.name for a in areas], "bsd": bsd, "embedding_scale": scales,
+            "embedding_distance": {source: distance for source in emb}}
 
 
 def _problem(area: StreetLearnArea, spec: str, calib: Calibration) -> tuple[Problem, dict[str, list[str]]]:
@@ -109,17 +119,19 @@ def _fit(areas: Sequence[StreetLearnArea], spec: str, calib: Calibration, only: 
 
 
 def fit_area(areas: Sequence[StreetLearnArea], name: str, sources: Sequence[str] | None = None,
-             joints: Sequence[str] | None = None, progress: bool = True) -> dict[str, Any]:
+             joints: Sequence[str] | None = None, progress: bool = True,
+             distance: str = EMBEDDING_DISTANCE) -> dict[str, Any]:
     """One fit (as stored): the counted models and the fits through the filter on ``areas`` pooled.
 
     ``sources``: the single sources to fit (default: every source the areas
     share); ``joints``: the combinations (default :data:`JOINT_SPECS`, those
-    the areas have).
+    the areas have); ``distance``: the embeddings' kernel (:func:`counted_fit`).
     """
-    entry = counted_fit(areas, name)
+    entry = counted_fit(areas, name, distance)
     prints = tuple(a.fingerprint() for a in areas)
     calib = Calibration(name=name, areas=tuple(entry["areas"]), fingerprints=prints, bsd=entry["bsd"],
-                        embedding_scale=entry["embedding_scale"], origin=f"being fitted on {', '.join(entry['areas'])}")
+                        embedding_scale=entry["embedding_scale"], origin=f"being fitted on {', '.join(entry['areas'])}",
+                        embedding_distance=entry["embedding_distance"])
     shared = [s for s in areas[0].sources() if all(s in a.sources() for a in areas[1:])]
     sources = shared if sources is None else list(sources)
     tf: dict[str, Any] = {"setup": dict(SETUP, routes=f"the published test routes of {', '.join(entry['areas'])} "
@@ -155,26 +167,48 @@ def fit_area(areas: Sequence[StreetLearnArea], name: str, sources: Sequence[str]
     return entry
 
 
-def fit_calibrations(folders: Sequence[str | Path], progress: bool = True) -> dict[str, Any]:
-    """The shipped file's content: one fit per area and one pooled over all, with every area's fingerprint."""
+def _distance_flag(distance: str) -> str:
+    return "" if distance == EMBEDDING_DISTANCE else f" --embedding-distance {distance}"
+
+
+def fit_calibrations(folders: Sequence[str | Path], progress: bool = True, distance: str = EMBEDDING_DISTANCE,
+                     sources: Sequence[str] | None = None, pooled: bool = True) -> dict[str, Any]:
+    """The shipped file's content: one fit per area and one pooled over all, with every area's fingerprint.
+
+    ``sources``: fit only these single sources and the shipped combinations
+    made of them (default: all); ``pooled=False`` leaves out the pooled fit
+    (a file for comparing fits on the benchmark areas, not for other areas).
+    """
     areas = [StreetLearnArea(f) for f in folders]
     if len({a.name for a in areas}) != len(areas):
         raise DataError("calibration: give each area once")
-    fits = [fit_area([a], a.name, progress=progress) for a in areas]
-    if len(areas) > 1:
-        fits.append(fit_area(areas, "all", progress=progress))
-    return {"format": FORMAT, "fingerprints": {a.name: a.fingerprint() for a in areas}, "fits": fits,
-            "how": "python -m evaluation.calibration streetlearn " + " ".join(a.name for a in areas)}
+    joints = None
+    if sources is not None:
+        unknown = [s for s in sources if not all(s in a.sources() for a in areas)]
+        if unknown:
+            raise DataError(f"--sources {unknown[0]!r}: not a source of every area "
+                            f"(they share {', '.join(s for s in areas[0].sources() if all(s in a.sources() for a in areas))})")
+        joints = [spec for spec in JOINT_SPECS
+                  if {t.source for t in resolve_sources(areas[0], spec)} <= set(sources)]
+    fits = [fit_area([a], a.name, sources=sources, joints=joints, progress=progress, distance=distance)
+            for a in areas]
+    if len(areas) > 1 and pooled:
+        fits.append(fit_area(areas, "all", sources=sources, joints=joints, progress=progress, distance=distance))
+    how = ("python -m evaluation.calibration streetlearn " + " ".join(a.name for a in areas) + _distance_flag(distance)
+           + ("" if sources is None else " --sources " + ",".join(sources)) + ("" if pooled else " --no-pooled"))
+    return {"format": FORMAT, "fingerprints": {a.name: a.fingerprint() for a in areas}, "fits": fits, "how": how}
 
 
-def fit_file_content(folder: str | Path, spec: str, progress: bool = True) -> dict[str, Any]:
+def fit_file_content(folder: str | Path, spec: str, progress: bool = True,
+                     distance: str = EMBEDDING_DISTANCE) -> dict[str, Any]:
     """A calibration file's content with one fit of ``spec`` (its sources, and their joint fit) on one area."""
     area = StreetLearnArea(folder)
     sources = [t.source for t in resolve_sources(area, spec)]
     joints = [spec] if len(sources) > 1 else []
-    fit = fit_area([area], area.name, sources=sources, joints=joints, progress=progress)
+    fit = fit_area([area], area.name, sources=sources, joints=joints, progress=progress, distance=distance)
     return {"format": FORMAT, "fingerprints": {area.name: area.fingerprint()}, "fits": [fit],
-            "how": f"python -m evaluation.calibration fit --dataset {area.folder} --observations {spec}"}
+            "how": f"python -m evaluation.calibration fit --dataset {area.folder} --observations {spec}"
+            + _distance_flag(distance)}
 
 
 def calibration_on(folder: str | Path, evaluated: StreetLearnArea, spec: str, progress: bool = True) -> Calibration:
@@ -187,4 +221,4 @@ def calibration_on(folder: str | Path, evaluated: StreetLearnArea, spec: str, pr
     fit = content["fits"][0]
     return Calibration(name=fit["name"], areas=tuple(fit["areas"]), fingerprints=(other.fingerprint(),),
                        bsd=fit["bsd"], embedding_scale=fit["embedding_scale"], origin=f"fitted on {other.folder}",
-                       through_filter=fit["through_filter"])
+                       through_filter=fit["through_filter"], embedding_distance=fit["embedding_distance"])

@@ -54,7 +54,7 @@ from typing import IO, Any
 
 import numpy as np
 
-from evaluation.dense.posterior import LOCALISED_HOLD, LOCALISED_MASS
+from evaluation.dense.posterior import LOCALISED_HOLD, LOCALISED_MASS, localised_run
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -197,7 +197,7 @@ class LiveLocaliser:
         self.last_belief = belief
         latlon = belief.mode_position(self.mode_radius_m)
         _, mass = belief.mode(self.mode_radius_m)
-        self._run = self._run + 1 if mass >= self.localised_mass else 0
+        self._run = localised_run(self._run, mass, self.localised_mass)
         state = belief.argmax
         out: dict[str, Any] = {"step": belief.step, "time": time_s, "lat": round(float(latlon[0]), 7),
                                "lon": round(float(latlon[1]), 7), "state": int(state),

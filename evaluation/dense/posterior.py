@@ -29,15 +29,21 @@ LOCALISED_MASS = 0.5
 LOCALISED_HOLD = 5
 
 
+def localised_run(run: int, mode_mass: float, mass: float = LOCALISED_MASS) -> int:
+    """The run of observations whose mode held ``mass``, after one with ``mode_mass``: the one rule behind the
+    *localised* flag, which is raised while the run is at least :data:`LOCALISED_HOLD` (``localise`` steps it
+    live; :func:`localised_flags` over a whole route)."""
+    return run + 1 if mode_mass >= mass else 0
+
+
 def localised_flags(mode_mass: np.ndarray, mass: float = LOCALISED_MASS, hold: int = LOCALISED_HOLD) -> np.ndarray:
     """(L,) the localised flag at each observation: the mode's mass was >= ``mass`` for the last ``hold`` ones."""
-    above = np.asarray(mode_mass, dtype=np.float64) >= mass
-    run = np.zeros(above.shape[0], dtype=np.int64)
-    count = 0
-    for m, a in enumerate(above):
-        count = count + 1 if a else 0
-        run[m] = count
-    return run >= hold
+    flags = np.zeros(len(mode_mass), dtype=bool)
+    run = 0
+    for m, value in enumerate(np.asarray(mode_mass, dtype=np.float64)):
+        run = localised_run(run, float(value), mass)
+        flags[m] = run >= hold
+    return flags
 
 
 def _rounded(rows: Sequence[np.ndarray], digits: int = 6) -> list[list[float]]:

@@ -232,10 +232,26 @@ def add_common_arguments(p: argparse.ArgumentParser, alpha: bool = True, turns: 
                    help="transition model of the virtual users besides the turns (e.g. heading-change), repeatable")
 
 
+#: method options that only a StreetLearn dataset's tables use (``mapfilter evaluate --dataset``): an
+#: experiment's virtual users are filtered with their own models, so these would be accepted and never read
+DATASET_ONLY_OPTIONS = ("calibration", "calibration_file", "bsd_model")
+
+
 def method_options(args: argparse.Namespace, methods: Sequence[str]) -> tuple[tuple[str, Any], ...]:
     """``--option KEY=VALUE`` pairs, typed and checked against the options ``methods`` declare
-    (:func:`evaluation.routes.methods.parse_method_options`), as a hashable tuple for :class:`Condition`."""
-    return tuple(parse_method_options(getattr(args, "option", None) or [], methods).items())
+    (:func:`evaluation.routes.methods.parse_method_options`), as a hashable tuple for :class:`Condition`.
+
+    Raises
+    ------
+    DataError
+        An option only a dataset's tables use (:data:`DATASET_ONLY_OPTIONS`).
+    """
+    options = parse_method_options(getattr(args, "option", None) or [], methods)
+    unused = [k for k in DATASET_ONLY_OPTIONS if k in options]
+    if unused:
+        raise DataError(f"--option {unused[0]}: only `mapfilter evaluate --dataset` uses it; an experiment's "
+                        "virtual users are filtered with their own models")
+    return tuple(options.items())
 
 
 def sensor_specs(args: argparse.Namespace) -> dict[str, tuple[str, ...]]:

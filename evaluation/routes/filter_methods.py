@@ -127,17 +127,21 @@ def component_model(table: ObservationTable, task: EvaluationTask, calib: Calibr
         assert table.map_values is not None
         if table.source not in calib.embedding_scale:
             raise DataError(f"calibration {calib.describe()} has no scale for {table.source!r}")
-        model = EmbeddingModel(table.map_values, calib.embedding_scale[table.source])
+        model = EmbeddingModel(table.map_values, calib.embedding_scale[table.source],
+                               relative=calib.relative_embedding(table.source))
+    form = ({} if table.kind == "bsd" else
+            {"embedding_distance": "relative to the panorama's nearest tile" if calib.relative_embedding(table.source)
+             else "absolute"})
     fit = calib.source_fit(table.source)
     if fit is None or (table.kind == "bsd" and kind != "mixture"):
         why = "the calibration holds none" if fit is None else "the fit is of the mixture"
-        return model, calib.describe(), {"fitted": f"counted only, no fit through the filter ({why})"}
+        return model, calib.describe(), {"fitted": f"counted only, no fit through the filter ({why})", **form}
     try:
         model = rebuilt(model, fit["parameters"])
     except DataError as exc:
         raise DataError(f"{calib.where('through_filter', 'sources', table.source, 'parameters')}: {exc}") from exc
     return model, calib.describe(), {"fitted": dict(fit["parameters"]), "converged": fit["fit"]["converged"]
-                                     if isinstance(fit.get("fit"), dict) else None}
+                                     if isinstance(fit.get("fit"), dict) else None, **form}
 
 
 def joint_exponents(task: EvaluationTask, calib: Calibration, models: list[ObservationModel]
