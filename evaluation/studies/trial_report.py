@@ -32,11 +32,13 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from evaluation.arguments import cache_dir, existing_path, output_file, positive_int
 from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
 from evaluation.dense.inputs import default_cache_dir, prepare
 from evaluation.dense.run import run_trial
 from evaluation.dense.scores import headline
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from maps.atomic import atomic_open, write_json
 
 #: (label, method, setup changes, design) of each row
@@ -91,30 +93,34 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
 @script("python -m evaluation.studies.trial_report")
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_report", description=__doc__.split("\n")[0])
-    p.add_argument("--dev", nargs=2, required=True, metavar=("DATASET", "OSM"), help="the development area")
-    p.add_argument("--test", nargs=2, required=True, metavar=("DATASET", "OSM"), help="the test area")
-    p.add_argument("--particles", type=int, default=20_000)
+    p.add_argument("--dev", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"),
+                   help="the development area")
+    p.add_argument("--test", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"),
+                   help="the test area")
+    p.add_argument("--particles", type=positive_int, default=20_000)
     p.add_argument("--only", choices=("dev", "test"), default=None,
                    help="run one area's rows only (two processes can then share the cores)")
     p.add_argument("--skip-all-routes", action="store_true", help="leave out the all-routes run of the test area")
-    p.add_argument("--cache-dir", default=None)
-    p.add_argument("--json", required=True)
-    p.add_argument("--markdown", default=None)
+    p.add_argument("--cache-dir", type=cache_dir, default=None)
+    p.add_argument("--json", type=output_file, required=True)
+    p.add_argument("--markdown", type=output_file, default=None)
     args = p.parse_args(argv)
-    cache = args.cache_dir or default_cache_dir()
-    dev, test = tuple(args.dev), tuple(args.test)
-    rows = []
-    if args.only != "test":
-        rows += run_area("development", dev[0], dev[1], test, None, ROWS, args.particles, cache, True)
-    if args.only != "dev":
-        rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
-    if args.only != "dev" and not args.skip_all_routes:
-        rows += run_area("test, all", test[0], test[1], dev, None, ROWS[:1], args.particles, cache, True)
-    write_json(args.json, {"design": CHOSEN.as_dict(), "before": BEFORE.as_dict(), "rows": rows})
-    table = markdown(rows)
-    if args.markdown:
-        with atomic_open(args.markdown) as f:
-            f.write(table + "\n")
+    with OutputPlan() as plan:
+        plan.declare_args(args)  # the outputs checked before hours of trials
+        cache = args.cache_dir or default_cache_dir()
+        dev, test = tuple(args.dev), tuple(args.test)
+        rows = []
+        if args.only != "test":
+            rows += run_area("development", dev[0], dev[1], test, None, ROWS, args.particles, cache, True)
+        if args.only != "dev":
+            rows += run_area("test, first 200", test[0], test[1], dev, 200, ROWS, args.particles, cache, True)
+        if args.only != "dev" and not args.skip_all_routes:
+            rows += run_area("test, all", test[0], test[1], dev, None, ROWS[:1], args.particles, cache, True)
+        write_json(args.json, {"design": CHOSEN.as_dict(), "before": BEFORE.as_dict(), "rows": rows})
+        table = markdown(rows)
+        if args.markdown:
+            with atomic_open(args.markdown) as f:
+                f.write(table + "\n")
     print(table)
     return 0
 

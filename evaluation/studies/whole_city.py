@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from evaluation.arguments import cache_dir, existing_dir, existing_file, existing_path, output_file, positive_int
 from evaluation.exits import script
 from maps.errors import DataError
 
@@ -95,13 +96,14 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
 @script("python -m evaluation.studies.whole_city")
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.whole_city", description=__doc__.split("\n")[0])
-    p.add_argument("--dataset", required=True, help="the StreetLearn test area")
-    p.add_argument("--osm", nargs="+", required=True, help="the extracts of the city; the first holds the area")
-    p.add_argument("--calibrate-on", nargs=2, required=True, metavar=("DATASET", "OSM"))
-    p.add_argument("--routes", type=int, default=50)
-    p.add_argument("--cache-dir", default=None)
-    p.add_argument("--json", required=True)
-    p.add_argument("--markdown", default=None)
+    p.add_argument("--dataset", type=existing_dir, required=True, help="the StreetLearn test area")
+    p.add_argument("--osm", nargs="+", type=existing_file, required=True,
+                   help="the extracts of the city; the first holds the area")
+    p.add_argument("--calibrate-on", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"))
+    p.add_argument("--routes", type=positive_int, default=50)
+    p.add_argument("--cache-dir", type=cache_dir, default=None)
+    p.add_argument("--json", type=output_file, required=True)
+    p.add_argument("--markdown", type=output_file, default=None)
     args = p.parse_args(argv)
     from evaluation.dense.design import CHOSEN, TrialSetup
     from evaluation.dense.inputs import default_cache_dir, prepare
@@ -109,20 +111,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     from evaluation.outputs import OutputPlan
     from maps.atomic import atomic_open, write_json
 
-    if args.routes < 1:
-        raise DataError(f"--routes {args.routes}: expected a positive number")
     extracts = [Path(x) for x in args.osm]
-    for x in extracts:
-        if not x.is_file():
-            raise DataError(f"--osm {x}: OSM file not found")
-    plan = OutputPlan()
-    for x in extracts:
-        plan.input(x, "--osm")
-    out_json = plan.file(args.json, "--json")
-    out_md = plan.file(args.markdown, "--markdown") if args.markdown else None
+    out_json, out_md = args.json, args.markdown
     cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
-    plan.cache(cache, "--cache-dir")
-    with plan:
+    with OutputPlan() as plan:
+        plan.declare_args(args)  # every input and output checked before the first map is built
+        if args.cache_dir is None:
+            plan.cache(cache, "--cache-dir")
         rows, payloads = [], {}
         t0 = time.perf_counter()
         small = prepare(TrialSetup(n_routes=args.routes), args.dataset, extracts[0], tuple(args.calibrate_on),
