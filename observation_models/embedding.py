@@ -136,12 +136,7 @@ class EmbeddingModel(ObservationModel):
         """Median distance between a map embedding and its nearest other one (computed once, in blocks)."""
         if self._spacing is None:
             n = self.x.shape[0]
-            nearest = np.empty(n)
-            for lo in range(0, n, 2048):
-                block = _distances(self.x[lo:lo + 2048], self.x, self._x2)
-                block[np.arange(block.shape[0]), np.arange(lo, lo + block.shape[0])] = np.inf
-                nearest[lo:lo + 2048] = block.min(axis=1)
-            self._spacing = float(np.median(nearest)) if n > 1 else 1.0
+            self._spacing = float(np.median(_nearest_distance(self.x, self.x, skip_self=True))) if n > 1 else 1.0
         return self._spacing
 
     def __repr__(self) -> str:
@@ -159,7 +154,16 @@ def _distances(y: np.ndarray, x: np.ndarray, x2: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d2, 0.0))
 
 
-def _nearest_distance(y: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Each query's distance to its nearest map embedding, in blocks of 2,048 queries."""
+def _nearest_distance(y: np.ndarray, x: np.ndarray, skip_self: bool = False) -> np.ndarray:
+    """Each query's distance to its nearest map embedding, in blocks of 2,048 queries.
+
+    ``skip_self``: the queries are the map embeddings themselves (``y is x``); each one's own is left out.
+    """
     x2 = np.einsum("nd,nd->n", x, x)
-    return np.concatenate([_distances(y[lo:lo + 2048], x, x2).min(axis=1) for lo in range(0, len(y), 2048)])
+    nearest = np.empty(len(y))
+    for lo in range(0, len(y), 2048):
+        block = _distances(y[lo:lo + 2048], x, x2)
+        if skip_self:
+            block[np.arange(block.shape[0]), np.arange(lo, lo + block.shape[0])] = np.inf
+        nearest[lo:lo + 2048] = block.min(axis=1)
+    return nearest

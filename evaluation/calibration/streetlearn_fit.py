@@ -62,6 +62,11 @@ SETUP = {"method": "bayes (HistogramFilter, active set as evaluate)", "motion": 
          "score": SCORE}
 
 
+def _shared_sources(areas: Sequence[StreetLearnArea]) -> list[str]:
+    """The sources every area has, in the first area's order."""
+    return [s for s in areas[0].sources() if all(s in a.sources() for a in areas[1:])]
+
+
 def counted_fit(areas: Sequence[StreetLearnArea], name: str, distance: str = EMBEDDING_DISTANCE) -> dict[str, Any]:
     """The counted models (as stored) on the given areas pooled: every BSD network and embedding they all have.
 
@@ -79,7 +84,7 @@ def counted_fit(areas: Sequence[StreetLearnArea], name: str, distance: str = EMB
         bsd[net] = {"raw_p1": np.round(raw.p1, 6).tolist(), "tpr": np.round(plain.tpr, 6).tolist(),
                     "tnr": np.round(plain.tnr, 6).tolist()}
     scales = {}
-    emb = sorted(set.intersection(*({s for s in a.sources() if not s.startswith("bsd:")} for a in areas)))
+    emb = sorted(s for s in _shared_sources(areas) if not s.startswith("bsd:"))
     for source in emb:
         # each area's panoramas against its own map (a relative distance needs the nearest tile of that map)
         tables = [a.observations(source) for a in areas]
@@ -132,7 +137,7 @@ def fit_area(areas: Sequence[StreetLearnArea], name: str, sources: Sequence[str]
     calib = Calibration(name=name, areas=tuple(entry["areas"]), fingerprints=prints, bsd=entry["bsd"],
                         embedding_scale=entry["embedding_scale"], origin=f"being fitted on {', '.join(entry['areas'])}",
                         embedding_distance=entry["embedding_distance"])
-    shared = [s for s in areas[0].sources() if all(s in a.sources() for a in areas[1:])]
+    shared = _shared_sources(areas)
     sources = shared if sources is None else list(sources)
     tf: dict[str, Any] = {"setup": dict(SETUP, routes=f"the published test routes of {', '.join(entry['areas'])} "
                                         f"({sum(len(a.test_routes) for a in areas)})"), "sources": {}, "joint": {}}
@@ -184,10 +189,10 @@ def fit_calibrations(folders: Sequence[str | Path], progress: bool = True, dista
         raise DataError("calibration: give each area once")
     joints = None
     if sources is not None:
-        unknown = [s for s in sources if not all(s in a.sources() for a in areas)]
+        shared = _shared_sources(areas)
+        unknown = [s for s in sources if s not in shared]
         if unknown:
-            raise DataError(f"--sources {unknown[0]!r}: not a source of every area "
-                            f"(they share {', '.join(s for s in areas[0].sources() if all(s in a.sources() for a in areas))})")
+            raise DataError(f"--sources {unknown[0]!r}: not a source of every area (they share {', '.join(shared)})")
         joints = [spec for spec in JOINT_SPECS
                   if {t.source for t in resolve_sources(areas[0], spec)} <= set(sources)]
     fits = [fit_area([a], a.name, sources=sources, joints=joints, progress=progress, distance=distance)

@@ -112,7 +112,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     from maps.atomic import atomic_open, write_json
 
     extracts = [Path(x) for x in args.osm]
-    out_json, out_md = args.json, args.markdown
     cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
     with OutputPlan() as plan:
         plan.declare_args(args)  # every input and output checked before the first map is built
@@ -134,9 +133,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         table = markdown(rows)
         result = {"dataset": args.dataset, "extracts": [str(x) for x in extracts], "union_bbox": list(union),
                   "merged_extract": str(merged), "design": CHOSEN.as_dict(), "rows": rows, "payloads": payloads}
-        write_json(out_json, result)
-        if out_md is not None:
-            with atomic_open(out_md) as fh:
+        write_json(args.json, result)
+        if args.markdown is not None:
+            with atomic_open(args.markdown) as fh:
                 fh.write(table + "\n")
     print(table)
     return 0
