@@ -34,11 +34,12 @@ dense step is bound by what it reads, and the pairs were most of that:
 1. one pass over the runs gives every source its weight: its mass over the
    conditional normaliser of its moves, the kernel's prefix sum (one number
    per run and offset left) plus its exit row within the cut-off;
-2. one pass over the runs predicts and updates: the kernel as a 1-D
-   convolution along the run (:func:`_kernel_run`: contiguous reads, no index
+2. one pass over the runs predicts and updates, a chunk of runs at a time
+   while its slice of the belief is in cache: the kernel as a 1-D
+   convolution along each run (:func:`_kernel_run`: contiguous reads, no index
    arrays, four states at a time because runs are tens of states long), each
-   state's entry row pulled from its tree's sources, then the likelihood,
-   while the run is in cache.
+   state's entry row pulled from its tree's sources (read only as far as the
+   run's first row reaches within the cut-off), then the likelihood.
 
 A step thus reads the belief, the likelihood and two bytes per crossing
 within the cut-off; the moves along a run, most of them, cost no memory at
@@ -311,7 +312,7 @@ def first_mismatch(run, off, ev, cond, kern_ptr, rep_ev, rep_cond, ksize):
 
 
 @njit(cache=True)
-def compact_crossings(run_start, own_ptr, other, length, ev, cond):
+def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False):
     """The :class:`Crossings` arrays of crossings listed by owner (CSR ``own_ptr`` over the states; per crossing
     its other end, float32 length, evidence and conditional code), in the order of the class's fields.
 
@@ -321,6 +322,12 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond):
     codes, gets them as its row, and its crossings back into its own run (a
     loop shorter than the reach) as an exception; any other owner is an
     exception with all its crossings.
+
+    ``bounded`` (the entries): every row of a run must also be a prefix of the
+    run's first row, code by code no smaller — as it is wherever a state is
+    entered through the run's start, the states before it on the way — so that
+    the first row reaches furthest within any cut-off (:func:`_moved`
+    reads the tree only as far as it); an owner whose row is not is an exception.
     """
     n_runs = run_start.shape[0] - 1
     n = run_start[n_runs]
@@ -357,6 +364,7 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond):
             own_lo[r], own_hi[r] = lo, lo
             continue
         own_lo[r], own_hi[r] = first, last + 1
+        f_at, f_len = -1, 0  # the run's first row with codes (bounded)
         if ref < 0:
             ref = first  # every crossing loops back into the run: an empty tree
         # the tree: the reference owner's crossings out of the run (a loop back into the run is no tree move: a
@@ -396,6 +404,16 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond):
                     if codes[n_codes + i] < codes[n_codes + i - 1]:
                         ok = False
                         break
+            if ok and bounded and n_t > 0:
+                if f_at < 0:
+                    f_at, f_len = n_codes, n_t
+                elif n_t > f_len:
+                    ok = False
+                else:
+                    for i in range(n_t):
+                        if codes[n_codes + i] < codes[f_at + i]:
+                            ok = False
+                            break
             n_row = n_t if ok else 0
             n_codes += n_row
             if b2 - a2 > n_row:
@@ -593,36 +611,53 @@ def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi
 
 
 @njit(cache=True)
-def _entries_into(nb, r, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, g, ev_tab,
-                  cond_tab, cond_limit, h):
-    """Add to ``nb`` the crossings into run ``r``'s states: each state's entry row, within the cut-off. The entry
-    tree's sources weighed by their evidence (``h``) are computed once for all the run's rows, and only as far as
-    a row reaches within the cut-off (a long reach's tree is mostly beyond it). (Its own kernel: written inside
-    :func:`_moved`'s loop it ran three times slower.)"""
-    base, tb = row_base[r] - own_lo[r], tree_ptr[r]
-    n_h = 0
-    for j in range(own_lo[r], own_hi[r]):
-        acc = 0.0
-        pos = 0  # the place in the tree of the tier's first code
-        for t in range(tier_lo.shape[0]):
-            if tier_lo[t] > cond_limit:
+def _tiers_below(tier_lo, cond_limit):
+    """How many tiers hold codes within the cut-off (the rest of every row weighs 0)."""
+    n = 1
+    while n < tier_lo.shape[0] and tier_lo[n] <= cond_limit:
+        n += 1
+    return n
+
+
+@njit(cache=True)
+def _first_reach(row_ptr, codes, base, j0, hi_o, n_cut, cond_limit):
+    """(the first of the states ``j0 .. hi_o-1`` whose entry row has codes (an exception's row has none), how
+    many of its codes lie within the cut-off, tier after tier)."""
+    n_tiers = row_ptr.shape[0]
+    while j0 < hi_o:
+        i = base + j0
+        n_row, n_h, within = 0, 0, True
+        for t in range(n_tiers):
+            a, c1 = row_ptr[t, i], row_ptr[t, i + 1]
+            n_row += c1 - a
+            if within and t < n_cut:
+                c = a
+                while c < c1 and codes[c] <= cond_limit:
+                    c += 1
+                n_h += c - a
+                within = c == c1
+        if n_row > 0:
+            return j0, n_h
+        j0 += 1
+    return j0, 0
+
+
+@njit(cache=True)
+def _later_tiers(acc, row_ptr, codes, i, n_cut, pos, n_h, h, cond_tab, cond_limit):
+    """``acc`` plus row ``i``'s codes within the cut-off beyond its first tier (``pos`` codes in it, all within)."""
+    for t in range(1, n_cut):
+        a, c1 = row_ptr[t, i], row_ptr[t, i + 1]
+        c = a
+        while c < min(c1, a + n_h - pos):
+            cc = np.int64(codes[c])
+            if cc > cond_limit:
                 break
-            a, c1 = row_ptr[t, base + j], row_ptr[t, base + j + 1]
-            c = a
-            while c < c1:
-                cc = np.int64(codes[c])
-                if cc > cond_limit:
-                    break
-                k = pos + c - a
-                if k == n_h:
-                    h[k] = g[other[tb + k]] * ev_tab[ev[tb + k]]
-                    n_h += 1
-                acc += h[k] * cond_tab[cc]
-                c += 1
-            if c < c1:
-                break
-            pos += c1 - a
-        nb[j] += acc
+            acc += h[pos + c - a] * cond_tab[cc]
+            c += 1
+        if c < c1:
+            break
+        pos += c1 - a
+    return acc
 
 
 @njit(cache=True)
@@ -630,45 +665,82 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
            exc_owner, exc_ptr, exc, kc_u, kw, g, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, log_lik, hi_ll,
            threshold, r0, r1):
     """Pass 2 of :func:`_predict_dense` over runs ``r0 .. r1-1`` (the entries' view array by array); (moved,
-    kept, best, best_v, n_big) of them."""
+    kept, best, best_v, n_big) of them.
+
+    Three sweeps over the chunk's runs, while its slice of ``nb`` stays in
+    cache: the kernels, then the entry rows, then the exceptions and the
+    update; each sum in the order of one sweep per run. (Run by run, with the
+    entries in a kernel of their own, pass 2 at 10⁶ states took 11.2 ms
+    serially instead of 9.4, measured.) The build makes every entry row of a
+    run a prefix of its first row with codes, code by code no smaller
+    (:func:`compact_crossings`, ``bounded``), so that row reaches furthest
+    within the cut-off: the entry tree's sources weighed by their evidence
+    (``h``) are computed once per run as far as it reaches, and the loop over a
+    row's codes has no other test than the cut-off.
+    """
     n_exc = exc_owner.shape[0]
     k_exc = np.searchsorted(exc_owner, run_start[r0])
     longest = 0
     for r in range(r0, r1):
         longest = max(longest, tree_ptr[r + 1] - tree_ptr[r])
     h = np.empty(longest)
-    moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
+    n_cut = _tiers_below(tier_lo, cond_limit)
     for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
             nb[j] = 0.0
         u = run_kernel[r]
         _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
-        if own_lo[r] < own_hi[r]:
-            _entries_into(nb, r, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, g, ev_tab,
-                          cond_tab, cond_limit, h)
-        for j in range(lo, hi):
-            acc = nb[j]
-            if k_exc < n_exc and exc_owner[k_exc] == j:
-                for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
-                    x = exc[c]
-                    cc = _cond(x)
-                    if cc > cond_limit:
-                        break
-                    acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
-                k_exc += 1
-            if fuse:
-                lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
-                v = acc * post * lj
-                nb[j] = v
-                kept += v
-                if v > best_v:
-                    best, best_v = j, v
-                n_big += v > threshold * best_v
-            else:
-                v = acc * post
-                nb[j] = v
-                moved += v
+    for r in range(r0, r1):
+        j0, hi_o, base, tb = own_lo[r], own_hi[r], row_base[r] - own_lo[r], tree_ptr[r]
+        if j0 == hi_o:
+            continue
+        # how far the first row reaches within the cut-off: most often within its first tier
+        a, c1 = row_ptr[0, base + j0], row_ptr[0, base + j0 + 1]
+        n_h = 0
+        while a + n_h < c1 and codes[a + n_h] <= cond_limit:
+            n_h += 1
+        if a + n_h == c1 and (n_cut > 1 or c1 == a):
+            j0, n_h = _first_reach(row_ptr, codes, base, j0, hi_o, n_cut, cond_limit)
+        if n_h == 0:
+            continue  # every later row's codes are no smaller: none within the cut-off
+        for k in range(n_h):
+            h[k] = g[other[tb + k]] * ev_tab[ev[tb + k]]
+        for j in range(j0, hi_o):
+            i = base + j
+            a, c1 = row_ptr[0, i], row_ptr[0, i + 1]
+            acc = 0.0
+            for c in range(a, min(c1, a + n_h)):
+                cc = codes[c]
+                if cc > cond_limit:
+                    break
+                acc += h[c - a] * cond_tab[cc]
+            if n_cut > 1 and a + n_h > c1 and (c1 == a or codes[c1 - 1] <= cond_limit):
+                acc = _later_tiers(acc, row_ptr, codes, i, n_cut, c1 - a, n_h, h, cond_tab, cond_limit)
+            nb[j] += acc
+    moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
+    for j in range(run_start[r0], run_start[r1]):
+        acc = nb[j]
+        if k_exc < n_exc and exc_owner[k_exc] == j:
+            for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
+                x = exc[c]
+                cc = _cond(x)
+                if cc > cond_limit:
+                    break
+                acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
+            k_exc += 1
+        if fuse:
+            lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
+            v = acc * post * lj
+            nb[j] = v
+            kept += v
+            if v > best_v:
+                best, best_v = j, v
+            n_big += v > threshold * best_v
+        else:
+            v = acc * post
+            nb[j] = v
+            moved += v
     return moved, kept, best, best_v, n_big
 
 

@@ -273,11 +273,11 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     if max(int(c_ev.max(initial=0)), int(c_cond.max(initial=0))) >= K.CODE_LIMIT:
         return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
     tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
-    exits = _view(road.run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo)
+    exits = _view(road.run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo, bounded=False)
     by_target = np.argsort(cross_dst, kind="stable")
     entry_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
     entries = _view(road.run_start, entry_ptr, src_of[by_target], cross_len[by_target], c_ev[by_target],
-                    c_cond[by_target], tier_lo)
+                    c_cond[by_target], tier_lo, bounded=True)
     n_crossing = int(c_cond.shape[0])
     del src_of, c_ev, c_cond, by_target
     # ---- the kernels, cut, and shared by the runs with the same codes
@@ -295,9 +295,10 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
 
 
 def _view(run_start: np.ndarray, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray, ev: np.ndarray,
-          cond: np.ndarray, tier_lo: np.ndarray) -> K.Crossings:
-    """One view of the crossings (by owner: CSR ``own_ptr``) as trees and rows, the rows cut in tiers."""
-    parts = K.compact_crossings(run_start, own_ptr, other, length, ev, cond)
+          cond: np.ndarray, tier_lo: np.ndarray, bounded: bool) -> K.Crossings:
+    """One view of the crossings (by owner: CSR ``own_ptr``) as trees and rows, the rows cut in tiers;
+    ``bounded``: each row within its run's first (:func:`~mapfilter._road_kernel.compact_crossings`)."""
+    parts = K.compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded)
     view = K.Crossings(*parts)
     row_ptr, codes = K.tier_rows(view.row_ptr, view.codes, tier_lo)
     return view._replace(row_ptr=row_ptr, codes=codes)

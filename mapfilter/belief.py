@@ -168,7 +168,9 @@ class Belief:
     @functools.cached_property
     def entropy(self) -> float:
         """Shannon entropy of the posterior in nats."""
-        p = self.support[1]
+        # a dense belief is read as it is: building its support first (a search for the non-zero states and a
+        # gather) cost half of the entropy on a 36,594-state map, a tenth of a live step (measured)
+        p = self.support[1] if self._support is not None else self.probabilities
         p = p[p > 0]
         return float(-(p * np.log(p)).sum())
 

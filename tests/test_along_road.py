@@ -137,6 +137,41 @@ def test_trees_and_rows_hold_every_crossing_once(city, reach):
     assert road.nbytes < 16 * road.n_crossing  # what the crossings packed in an int64 by source and by target took
 
 
+@pytest.mark.parametrize("reach", [30.0, 140.0])
+def test_entry_rows_lie_within_their_runs_first_row(city, reach):
+    """What the step's pull relies on (it reads a run's entry tree only as far as the first row reaches within the
+    cut-off): every entry row of a run is a prefix of the run's first row with codes, code by code no smaller."""
+    bits, trans = _models()
+    t = HistogramFilter(city, bits, trans, OdometryMotion(reach, junction_area_m=3.0), active_threshold=0.0
+                        ).setup.road.tables
+    e = RK.entries(t)
+    checked = 0
+    for r in range(t.run_start.shape[0] - 1):
+        rows = [_row_codes(e, e.row_base[r] + s - e.own_lo[r]).astype(np.int64) for s in range(e.own_lo[r], e.own_hi[r])]
+        rows = [row for row in rows if row.size]
+        for row in rows[1:]:
+            assert row.size <= rows[0].size and np.all(row >= rows[0][:row.size])
+            checked += 1
+    assert checked > 100
+
+
+def test_a_row_beyond_its_runs_first_row_is_an_exception():
+    """Built by hand: run 0 (states 0-2) is entered from states 3 and 4; state 1's row has a smaller code than state
+    0's at the tree's first state. As a row of the entries it would reach where the step does not read; it is listed
+    explicitly instead (the exits, which the step reads in full, keep it as a row)."""
+    run_start = np.array([0, 3, 5])
+    own_ptr = np.array([0, 2, 4, 4, 4, 4])
+    other = np.array([3, 4, 3, 4], dtype=np.int32)
+    length = np.array([1.0, 2.0, 0.5, 2.5], dtype=np.float32)
+    ev, cond = np.zeros(4, dtype=np.int64), np.array([10, 20, 5, 25], dtype=np.int64)
+    for bounded, exceptions in ((False, []), (True, [1])):
+        view = RK.Crossings(*RK.compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded))
+        assert view.exc_owner.tolist() == exceptions
+        assert view.other[view.tree_ptr[0]:view.tree_ptr[1]].tolist() == [3, 4]
+        crossings = sorted(_expand(view._replace(row_ptr=view.row_ptr[None, :]), run_start))
+        assert crossings == [(0, 3, 0, 10), (0, 4, 0, 20), (1, 3, 0, 5), (1, 4, 0, 25)]
+
+
 def test_long_reach_is_the_pairwise_step(city):
     """A reach far beyond the odometry (the trial's): long rows, cut at the odometry's cut-off; the same posterior."""
     walks = _walks(city, 2, 30, 30.0, seed=3)

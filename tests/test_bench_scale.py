@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from evaluation.benchmarks import bench_scale
@@ -36,3 +37,15 @@ def test_bench_scale_end_to_end(tmp_path, capsys):
 def test_bench_scale_bad_sizes(capsys):
     assert bench_scale.main(["--sizes", "ten", "--out", "/nonexistent/never-written"]) == 2
     assert "--sizes" in capsys.readouterr().err
+
+
+def test_the_bound_reads_every_byte_as_words():
+    """The bound streams each array's bytes as 8-byte words, whatever its type (numpy reduces two-byte codes far
+    slower than memory speed), and counts every byte."""
+    codes = np.arange(9, dtype=np.uint16)
+    words = bench_scale._words(codes)
+    assert words.dtype == np.uint64 and words.size == 2
+    assert words.tobytes() == codes.tobytes()[:16]
+    assert bench_scale._words(np.zeros((3, 4), dtype=np.int64)[:, 1]).size == 3  # a strided view is copied first
+    seconds, n_bytes = bench_scale.stream_seconds([codes, np.ones(5)])
+    assert n_bytes == 18 + 40 and seconds > 0

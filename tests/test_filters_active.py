@@ -211,6 +211,9 @@ def test_sparse_belief_summaries_equal_the_dense_ones(city):
     for k in (1, 5, 40, 60):
         np.testing.assert_array_equal(sparse.top_k(k)[0], dense.top_k(k)[0])
     assert sparse.entropy == pytest.approx(dense.entropy)
+    # a filter's own buffer, unnormalised (read through its scale): the same summaries, the support never built
+    scaled = Belief(p * 8.0, step=0, graph=city, scale=0.125)
+    assert scaled.entropy == pytest.approx(dense.entropy, rel=1e-12) and not scaled.is_sparse
     np.testing.assert_allclose(sparse.mode_xy(25.0), dense.mode_xy(25.0))
     assert sparse.mode(25.0)[1] == pytest.approx(dense.mode(25.0)[1])
     np.testing.assert_array_equal(sparse.probabilities, p)

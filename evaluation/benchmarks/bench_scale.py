@@ -13,7 +13,7 @@ For each map, in one run and printed side by side:
 * the ratio of each time to a **memory-bandwidth bound** measured in the same
   process: the time numpy takes to stream once through the arrays a step must
   read (the belief, the log-likelihood of every state, and the motion's CSR
-  transition arrays and weights). No implementation of that step can read its
+  transition arrays and weights), each read as 8-byte words. No implementation of that step can read its
   inputs faster than the machine streams them, so ``time / bound`` is how far
   a step is from memory speed (1× = at the bound). The bound is a lower bound:
   it ignores the writes and the random access of the gather over successors.
@@ -279,18 +279,30 @@ def _likelihood_like(graph: Any) -> np.ndarray:
     return np.full(graph.n_states, -1.5)
 
 
+def _words(a: np.ndarray) -> np.ndarray:
+    """The bytes of ``a`` as 8-byte words (the last < 8 bytes left out)."""
+    raw = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
+    return raw[: raw.size // 8 * 8].view(np.uint64)
+
+
 def stream_seconds(arrays: list[np.ndarray], repeat: int = 5) -> tuple[float, int]:
-    """Best time to read every array once with numpy (``np.add.reduce``), and the bytes read."""
-    arrays = [np.ascontiguousarray(a) for a in arrays]
-    for a in arrays:
-        a.sum()  # page in
+    """Best time to read every array once with numpy, and the bytes read.
+
+    Each array is read as 8-byte words (``np.add.reduce`` of a uint64 view):
+    reduced in its own type, numpy adds two-byte codes about 9× slower than it
+    streams their bytes (measured), which made the bound of the along-road rows
+    (uint16) that much looser than memory speed.
+    """
+    words = [_words(a) for a in arrays]
+    for w in words:
+        np.add.reduce(w, axis=None)  # page in
     best = np.inf
     for _ in range(repeat):
         t = time.perf_counter()
-        for a in arrays:
-            np.add.reduce(a, axis=None)
+        for w in words:
+            np.add.reduce(w, axis=None)
         best = min(best, time.perf_counter() - t)
-    return best, int(sum(a.nbytes for a in arrays))
+    return best, int(sum(np.asarray(a).nbytes for a in arrays))
 
 
 # ---------------------------------------------------------------------------- memory
