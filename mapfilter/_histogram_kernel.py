@@ -62,6 +62,11 @@ def _last_nonzero(tab):
     return -1
 
 
+#: unsigned array indices in the hot loops (``a[_U(i)]``): numba wraps a signed index that might be negative
+#: (see :data:`mapfilter._road_kernel._U`)
+_U = np.uint64
+
+
 @njit(cache=True)
 def check_log_likelihood(ll):
     """(max finite value or -inf, index of the first NaN or -1, index of the first +inf or -1)."""
@@ -102,7 +107,7 @@ def _background_evidence(ev_tab, ev_mass):
 @njit(cache=True, inline="always")
 def _lik(lik, loc, j, identity, log_lik, hi):
     """Likelihood of filter state ``j``: linear, or ``exp(log - hi)`` (``hi = inf``: every state excluded)."""
-    i = j if identity else loc[j]
+    i = _U(j) if identity else _U(loc[_U(j)])
     if log_lik:
         return np.exp(lik[i] - hi)
     return lik[i]
@@ -337,22 +342,22 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             for j in range(0 if road_on else s_count):
                 acc = 0.0
                 if has_cond:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        cc = cond_pull[t]
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        cc = cond_pull[_U(t)]
                         if cc > cond_limit:
                             break
-                        sc = src[pred_src[t]]
+                        sc = src[_U(pred_src[_U(t)])]
                         if sc != 0.0:
-                            w = w_pull[t]
+                            w = w_pull[_U(t)]
                             if pull_has_ev:
-                                w *= ev_tab[ev_pull[t]]
+                                w *= ev_tab[_U(ev_pull[_U(t)])]
                             acc += sc * (w * cond_tab[cc])
                 elif pull_has_ev:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * (w_pull[_U(t)] * ev_tab[_U(ev_pull[_U(t)])])
                 else:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
                 acc *= f
                 nb[j] = acc
                 moved += acc
@@ -368,22 +373,23 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 fold_c = (FOLD - 1.0) * c if (active and not materialise) else -1.0
                 for j in range(s_count):
                     lj = _lik(lik, loc, j, identity, log_lik, hi)
-                    own = a * nb[j]
-                    v = (own + c * start[j]) * lj
+                    own = a * nb[_U(j)]
+                    st = start[_U(j)]
+                    v = (own + c * st) * lj
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
-                    if own <= fold_c * start[j] and v > 0.0:
+                    if own <= fold_c * st and v > 0.0:
                         v = -v
                     else:
                         n_above += v > 0.0
-                    nb[j] = v
+                    nb[_U(j)] = v
                 deferred_fold = fold_c > 0.0
                 c = 0.0
             else:
                 for j in range(s_count):
                     v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
-                    nb[j] = v
+                    nb[_U(j)] = v
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
@@ -393,10 +399,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             if identity:
                 for j in range(s_count):
                     acc = 0.0
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
-                    v = f * acc * lik[j]
-                    nb[j] = v
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
+                    v = f * acc * lik[_U(j)]
+                    nb[_U(j)] = v
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
@@ -404,10 +410,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             else:
                 for j in range(s_count):
                     acc = 0.0
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
-                    v = f * acc * lik[loc[j]]
-                    nb[j] = v
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
+                    v = f * acc * lik[_U(loc[_U(j)])]
+                    nb[_U(j)] = v
                     kept += v
                     if v > best_v:
                         best, best_v = j, v
@@ -417,24 +423,24 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             for j in range(s_count):
                 acc = 0.0
                 if has_cond:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        cc = cond_pull[t]
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        cc = cond_pull[_U(t)]
                         if cc > cond_limit:
                             break
-                        sc = src[pred_src[t]]
+                        sc = src[_U(pred_src[_U(t)])]
                         if sc != 0.0:
-                            w = w_pull[t]
+                            w = w_pull[_U(t)]
                             if pull_has_ev:
-                                w *= ev_tab[ev_pull[t]]
+                                w *= ev_tab[_U(ev_pull[_U(t)])]
                             acc += sc * (w * cond_tab[cc])
                 elif pull_has_ev:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * (w_pull[t] * ev_tab[ev_pull[t]])
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * (w_pull[_U(t)] * ev_tab[_U(ev_pull[_U(t)])])
                 else:
-                    for t in range(pred_indptr[j], pred_indptr[j + 1]):
-                        acc += src[pred_src[t]] * w_pull[t]
+                    for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                        acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
                 v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
-                nb[j] = v
+                nb[_U(j)] = v
                 kept += v
                 if v > best_v:
                     best, best_v = j, v

@@ -140,6 +140,12 @@ class RoadTables(NamedTuple):
 #: an exception's crossing packed in one int64: the far end's state above bit 32, the evidence code in bits
 #: 16-31, the conditional code in bits 0-15 (codes must be below :data:`CODE_LIMIT`: rows hold them in uint16)
 CODE_LIMIT = 1 << 16
+#: array indices cast to unsigned in the hot loops (``a[_U(i)]``): numba wraps a signed index that might be
+#: negative, a compare and an add at every load that also keep the loads from being scheduled together; the
+#: convolution at 10⁶ states took 4.1 ms with signed indices and 2.5 ms without (measured). Offsets added to an
+#: unsigned index are unsigned too (``_ONE`` …): numba adds a signed and an unsigned integer as floats.
+_U = np.uint64
+_ONE, _TWO, _THREE = np.uint64(1), np.uint64(2), np.uint64(3)
 _LOW = np.int64(0xFFFF)
 #: the first tier of a row holds conditional codes below this (32 m of odometry), each next one twice as far
 FIRST_TIER = 2048
@@ -538,24 +544,25 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
     """The kernel as a convolution along one run: ``nb[j] += Σ_k g[j - k] · kw[base + k]`` for ``j`` in
     ``lo .. hi-1`` (``j - k`` within the run). Four states at a time, each summing its offsets in registers: a
     run is tens of states long, so one sweep over the run per offset would spend more on loop overhead than on
-    the sums."""
+    the sums. Indices unsigned (:data:`_U`)."""
     j = lo
     while j < hi:
         if j + 3 < hi and j - lo >= kc - 1:
-            a0, a1, a2, a3 = nb[j], nb[j + 1], nb[j + 2], nb[j + 3]
+            a0, a1, a2, a3 = nb[_U(j)], nb[_U(j + 1)], nb[_U(j + 2)], nb[_U(j + 3)]
             for k in range(kc - 1, -1, -1):
-                w = kw[base + k]
-                a0 += g[j - k] * w
-                a1 += g[j + 1 - k] * w
-                a2 += g[j + 2 - k] * w
-                a3 += g[j + 3 - k] * w
-            nb[j], nb[j + 1], nb[j + 2], nb[j + 3] = a0, a1, a2, a3
+                w = kw[_U(base + k)]
+                p = _U(j - k)
+                a0 += g[p] * w
+                a1 += g[p + _ONE] * w
+                a2 += g[p + _TWO] * w
+                a3 += g[p + _THREE] * w
+            nb[_U(j)], nb[_U(j + 1)], nb[_U(j + 2)], nb[_U(j + 3)] = a0, a1, a2, a3
             j += 4
         else:
-            acc = nb[j]
+            acc = nb[_U(j)]
             for k in range(min(kc, j - lo + 1) - 1, -1, -1):
-                acc += g[j - k] * kw[base + k]
-            nb[j] = acc
+                acc += g[_U(j - k)] * kw[_U(base + k)]
+            nb[_U(j)] = acc
             j += 1
 
 
@@ -582,18 +589,18 @@ def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi
         kc, zb = kc_u[u], kern_ptr[u] + u
         own, own_end, base = own_lo[r], own_hi[r], row_base[r] - own_lo[r]
         for s in range(lo, hi):
-            v = b[s]
-            z = zp[zb + min(kc, hi - s)]  # the kernel's offsets left in the run
+            v = b[_U(s)]
+            z = zp[_U(zb + min(kc, hi - s))]  # the kernel's offsets left in the run
             # its exit row (none away from the run's end), tier by tier to the cut-off; written out here and in
             # push_active: as an inline helper the step at 10⁶ states took 40-77 ms instead of 24-44 (measured)
             if own <= s < own_end:
-                i = base + s
+                i = _U(base + s)
                 for t in range(n_tiers):
                     if tier_lo[t] > cond_limit:
                         break
-                    c, c1 = row_ptr[t, i], row_ptr[t, i + 1]
+                    c, c1 = row_ptr[_U(t), i], row_ptr[_U(t), i + _ONE]
                     while c < c1:
-                        cc = np.int64(codes[c])
+                        cc = codes[_U(c)]
                         if cc > cond_limit:
                             break
                         z += cond_tab[cc]
@@ -607,7 +614,7 @@ def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi
                         break
                     z += cond_tab[cc]
                 k_exc += 1
-            g[s] = v * (b_scale / z) if (v > floor and z > 0.0) else 0.0
+            g[_U(s)] = v * (b_scale / z) if (v > floor and z > 0.0) else 0.0
 
 
 @njit(cache=True)
@@ -688,7 +695,7 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
-            nb[j] = 0.0
+            nb[_U(j)] = 0.0
         u = run_kernel[r]
         _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
     for r in range(r0, r1):
@@ -705,22 +712,22 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
         if n_h == 0:
             continue  # every later row's codes are no smaller: none within the cut-off
         for k in range(n_h):
-            h[k] = g[other[tb + k]] * ev_tab[ev[tb + k]]
+            h[_U(k)] = g[_U(other[_U(tb + k)])] * ev_tab[_U(ev[_U(tb + k)])]
         for j in range(j0, hi_o):
             i = base + j
-            a, c1 = row_ptr[0, i], row_ptr[0, i + 1]
+            a, c1 = row_ptr[0, _U(i)], row_ptr[0, _U(i + 1)]
             acc = 0.0
             for c in range(a, min(c1, a + n_h)):
-                cc = codes[c]
+                cc = codes[_U(c)]
                 if cc > cond_limit:
                     break
-                acc += h[c - a] * cond_tab[cc]
+                acc += h[_U(c - a)] * cond_tab[cc]
             if n_cut > 1 and a + n_h > c1 and (c1 == a or codes[c1 - 1] <= cond_limit):
                 acc = _later_tiers(acc, row_ptr, codes, i, n_cut, c1 - a, n_h, h, cond_tab, cond_limit)
-            nb[j] += acc
+            nb[_U(j)] += acc
     moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
     for j in range(run_start[r0], run_start[r1]):
-        acc = nb[j]
+        acc = nb[_U(j)]
         if k_exc < n_exc and exc_owner[k_exc] == j:
             for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
                 x = exc[c]
@@ -730,16 +737,16 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
                 acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
             k_exc += 1
         if fuse:
-            lj = np.exp(lik[j] - hi_ll) if log_lik else lik[j]
+            lj = np.exp(lik[_U(j)] - hi_ll) if log_lik else lik[_U(j)]
             v = acc * post * lj
-            nb[j] = v
+            nb[_U(j)] = v
             kept += v
             if v > best_v:
                 best, best_v = j, v
             n_big += v > threshold * best_v
         else:
             v = acc * post
-            nb[j] = v
+            nb[_U(j)] = v
             moved += v
     return moved, kept, best, best_v, n_big
 
