@@ -47,7 +47,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapfilter._road_kernel import predict_dense, predict_dense_threaded, push_active
+from mapfilter._road_kernel import STEP_CHUNKS, compiled, predict_dense, predict_dense_threaded, push_active
 
 #: with a jump, an active state holding at most this multiple of the background's share at it (the mass a
 #: fresh jump gives it) is folded back into the background: the jump's floor does not keep the whole map active
@@ -113,6 +113,48 @@ def _lik(lik, loc, j, identity, log_lik, hi):
     return lik[i]
 
 
+def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik, loc, identity, log_lik, hi, f, nb,
+          threshold):
+    """The dense step of a chain without a conditional model or a jump: ``nb[j] = f · Σ src[pred] · w_pull
+    (· ev_tab[ev_pull] with ``pull_has_ev``) · lik(j)`` (linear, or ``exp(lik - hi)`` with ``log_lik``) at
+    every state, in :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks of states, each summed apart and added in
+    chunk order (the serial and the threaded build give the same numbers); (kept, best, best_v, n_big) as
+    :func:`step_route`'s loops count them."""
+    n = nb.shape[0]
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    sums = np.zeros((n_chunks, 2))  # kept, best_v of each chunk
+    best_c = np.zeros(n_chunks, dtype=np.int64)
+    big_c = np.zeros(n_chunks, dtype=np.int64)
+    for ch in prange(n_chunks):
+        kept, best, best_v, n_big = 0.0, 0, 0.0, 0
+        for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
+            acc = 0.0
+            if pull_has_ev:
+                for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                    acc += src[_U(pred_src[_U(t)])] * (w_pull[_U(t)] * ev_tab[_U(ev_pull[_U(t)])])
+            else:
+                for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
+                    acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
+            v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
+            nb[_U(j)] = v
+            kept += v
+            if v > best_v:
+                best, best_v = j, v
+            n_big += v > threshold * best_v
+        sums[ch, 0], sums[ch, 1], best_c[ch], big_c[ch] = kept, best_v, best, n_big
+    kept, best, best_v, n_big = 0.0, 0, 0.0, 0
+    for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
+        kept += sums[ch, 0]
+        if sums[ch, 1] > best_v:
+            best, best_v = best_c[ch], sums[ch, 1]
+        n_big += big_c[ch]
+    return kept, best, best_v, n_big
+
+
+#: the dense step of a large chain on every thread (:func:`_pull`; ``HistogramFilter.step``)
+pull_threaded = compiled(_pull, "pull_threaded", parallel=True)
+
+
 @njit(cache=True)
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
@@ -152,8 +194,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         by it (:func:`~mapfilter._road_kernel.predict_dense`, :func:`~mapfilter._road_kernel.push_active`)
         instead of the chain's CSR arrays (then empty); ``scale`` is then (S,) whatever the groups.
     threaded
-        A dense along-road step on every thread (:data:`~mapfilter._road_kernel.predict_dense_threaded`, the
-        same numbers); never inside a ``prange`` (the batch runs its routes in parallel instead).
+        A dense step on every thread: along the roads
+        (:data:`~mapfilter._road_kernel.predict_dense_threaded`, the same numbers) or the common pull of a
+        chain (:data:`pull_threaded`: the same states and estimate, its sum in chunks); never inside a
+        ``prange`` (the batch runs its routes in parallel instead).
 
     Returns
     -------
@@ -394,6 +438,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     if v > best_v:
                         best, best_v = j, v
                     n_big += v > thr_run * best_v
+        elif threaded and not has_cond:
+            # a large map: the same pull on every thread
+            kept, best, best_v, n_big = pull_threaded(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev,
+                                                      src, lik, loc, identity, log_lik, hi, f, nb, thr_run)
         elif not (has_cond or pull_has_ev or log_lik):
             # the common case written plainly (a sparse map, turn codes folded into the weights): one pass
             if identity:

@@ -65,8 +65,9 @@ PUSH_SHARE = 1 / 32
 _NO_QUERY = np.zeros((0, 0), dtype=np.int64)  # no StateProbability asked: the kernels skip it
 _NO_INDEX = np.zeros(0, dtype=np.int64)
 
-#: a dense along-road step on at least this many states runs on every thread (numba's; the same numbers): the
-#: parallel region costs tens of µs, such a step milliseconds
+#: a dense step on at least this many states runs on every thread (numba's): the parallel region costs tens of
+#: µs, such a step milliseconds. Along the roads the numbers are the serial step's; the common pull of a chain
+#: sums its mass in chunks (the same states and estimate, the normaliser within a few ulps)
 THREADED_STATES = 1 << 14
 #: memory of the filter beyond its chain and setup (bytes per filter state): two beliefs, two active lists
 BYTES_PER_STATE = 8 + 8 + 4 + 4
@@ -155,8 +156,7 @@ class HistogramFilter(FilterBase):
         if sys.getrefcount(self._nb) > 2:  # a belief handed out still holds this buffer: write a new one
             self._nb, self._nb_dirty = np.empty_like(self._nb), True
         bg_moved = self._bg * (float(ev @ s.ev_mass) if s.ev_mass.size and not first else 1.0)
-        # one serial pass (on a loaded machine parallel regions per step cost more than they save), except the
-        # dense along-road step of a large map, whose passes split over the threads
+        # one serial pass, except the dense step of a large map, which splits over the threads
         z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, fallback = K.step_route(
             self._b, self._b_scale, self._b_max, self._nb, self._nb_dirty, self._act, self._n_act, self._nact,
             self._scale, first, self._materialise, s.chain.loc, s.identity, s.start, s.start_idx, s.chain.indptr,
@@ -164,7 +164,7 @@ class HistogramFilter(FilterBase):
             s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
             s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
             log_lik, lik_hi, mean, self.active_threshold, self._push_limit, s.road_tables, s.road is not None,
-            s.road is not None and s.chain.n_states >= THREADED_STATES)
+            s.chain.n_states >= THREADED_STATES)
         self._materialise_was = self._materialise
         self._b, self._nb = self._nb, self._b
         self._act, self._nact = self._nact, self._act

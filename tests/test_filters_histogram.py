@@ -149,3 +149,37 @@ def test_batch_collapse_matches_step_loop():
     assert batch.reinitialised[0, 1]
     np.testing.assert_array_equal(batch.estimates[0], [b.argmax for b in loop])
     np.testing.assert_allclose(batch.max_probability[0], [b.max_probability for b in loop])
+
+
+@pytest.mark.parametrize("motion", [None, NoUTurn()])
+@pytest.mark.parametrize("fused", [False, True])
+def test_the_threaded_pull_gives_the_serial_step(motion, fused, monkeypatch):
+    """A large map's step pulls on every thread, its mass summed in chunks: the same estimate at every step, the
+    posterior within a few ulps of the serial step's and equal to the numpy reference's (linear tables, and the
+    log-likelihood of a fused model; turn codes weighed in the kernel until their table recurs, then folded)."""
+    from mapfilter import histogram
+
+    g = random_graph(300, seed=5)
+    rng = np.random.default_rng(1)
+    model = FusedModel([BSDModel(0.75)]) if fused else BSDModel(0.75)
+    tm = TurnModel("binary", eps=0.05, threshold=30)
+    routes = [random_walk(g, 15, rng) for _ in range(3)]
+    runs = {}
+    for name, threshold in (("threaded", 0), ("serial", 1 << 62)):
+        monkeypatch.setattr(histogram, "THREADED_STATES", threshold)
+        hf = HistogramFilter(g, model, tm, motion, active_threshold=0.0)
+        out = []
+        for r in routes:
+            hf.reset()
+            obs = np.stack([BSDModel(0.75).simulate(s, g, np.random.default_rng(int(s))) for s in r])
+            seq = [[o] for o in obs] if fused else obs  # a fused model takes one observation per component
+            out += [(b.argmax, b.probabilities.copy()) for b in hf.run(seq, route_turns(g.heading, r, "binary", 30))]
+        runs[name] = out
+    ref = NumpyHistogramFilter(g, BSDModel(0.75), tm, motion)
+    posts = [p for r in routes for p in ref.run_route(
+        np.stack([BSDModel(0.75).simulate(s, g, np.random.default_rng(int(s))) for s in r]),
+        route_turns(g.heading, r, "binary", 30))]
+    for (ta, tp), (sa, sp), want in zip(runs["threaded"], runs["serial"], posts):
+        assert ta == sa
+        np.testing.assert_allclose(tp, sp, rtol=1e-12, atol=1e-300)
+        np.testing.assert_allclose(tp, want, atol=1e-12)
