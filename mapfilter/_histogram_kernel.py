@@ -47,7 +47,14 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapfilter._road_kernel import STEP_CHUNKS, compiled, predict_dense, predict_dense_threaded, push_active
+from mapfilter._road_kernel import (
+    STEP_CHUNKS,
+    compiled,
+    predict_dense,
+    predict_dense_threaded,
+    push_active,
+    states_above,
+)
 
 #: with a jump, an active state holding at most this multiple of the background's share at it (the mass a
 #: fresh jump gives it) is folded back into the background: the jump's floor does not keep the whole map active
@@ -142,13 +149,12 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
                 best, best_v = j, v
             n_big += v > threshold * best_v
         sums[ch, 0], sums[ch, 1], best_c[ch], big_c[ch] = kept, best_v, best, n_big
-    kept, best, best_v, n_big = 0.0, 0, 0.0, 0
+    kept, best, best_v = 0.0, 0, 0.0
     for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
         kept += sums[ch, 0]
         if sums[ch, 1] > best_v:
             best, best_v = best_c[ch], sums[ch, 1]
-        n_big += big_c[ch]
-    return kept, best, best_v, n_big
+    return kept, best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
 
 
 #: the dense step of a large chain on every thread (:func:`_pull`; ``HistogramFilter.step``)

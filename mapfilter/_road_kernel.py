@@ -800,14 +800,27 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
                                    (ch + 1) * n_runs // n_chunks)
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
         best_c[ch], big_c[ch] = bi, nbg
-    moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
+    moved, kept, best, best_v = 0.0, 0.0, 0, 0.0
     for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
         moved += sums[ch, 0]
         kept += sums[ch, 1]
         if sums[ch, 2] > best_v:
             best, best_v = best_c[ch], sums[ch, 2]
-        n_big += big_c[ch]
+    n_big = states_above(sums[:, 2], big_c, threshold * best_v)
     return moved, kept, best, best_v, n_big
+
+
+@njit(cache=True)
+def states_above(chunk_max, chunk_big, floor):
+    """An upper bound of the states above ``floor`` from each chunk's largest value and its running count (the
+    states above the threshold of its own largest so far): a chunk whose largest lies below ``floor`` holds none.
+    (Summed over every chunk, the counts of a localised belief's empty chunks, each against its own tiny largest,
+    kept every later step off the active set.)"""
+    n = 0
+    for ch in range(chunk_max.shape[0]):
+        if chunk_max[ch] > floor:
+            n += chunk_big[ch]
+    return n
 
 
 def compiled(fn: Any, name: str, **flags: Any) -> Any:

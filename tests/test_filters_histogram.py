@@ -183,3 +183,24 @@ def test_the_threaded_pull_gives_the_serial_step(motion, fused, monkeypatch):
         assert ta == sa
         np.testing.assert_allclose(tp, sp, rtol=1e-12, atol=1e-300)
         np.testing.assert_allclose(tp, want, atol=1e-12)
+
+
+def test_the_threaded_pull_returns_to_the_active_set(monkeypatch):
+    """After a dense step the filter lists the states above its threshold and goes on on the active set; the
+    threaded pull's count of such states (an upper bound from its chunks) must let it, as the serial step does,
+    with the same estimates."""
+    from mapfilter import histogram
+
+    g = random_graph(600, seed=8)
+    rng = np.random.default_rng(3)
+    route = random_walk(g, 20, rng)
+    obs = np.stack([BSDModel(0.95).simulate(s, g, rng) for s in route])
+    turns = route_turns(g.heading, route, "binary", 30)
+    runs = {}
+    for name, threshold in (("threaded", 0), ("serial", 1 << 62)):
+        monkeypatch.setattr(histogram, "THREADED_STATES", threshold)
+        hf = HistogramFilter(g, BSDModel(0.95), TurnModel("binary", 0.05, 30), active_threshold=1e-9)
+        runs[name] = [(b.is_sparse, b.argmax) for b in hf.run(obs, turns)]
+    for name in runs:
+        assert all(sparse for sparse, _ in runs[name][-8:]), name
+    assert [e for _, e in runs["threaded"]] == [e for _, e in runs["serial"]]
