@@ -161,6 +161,23 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
 pull_threaded = compiled(_pull, "pull_threaded", parallel=True)
 
 
+def _count_at_least(v, floor):
+    """How many entries of ``v`` are at least ``floor``, in chunks."""
+    n = v.shape[0]
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    counts = np.zeros(n_chunks, dtype=np.int64)
+    for ch in prange(n_chunks):
+        c = 0
+        for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
+            c += v[_U(j)] >= floor
+        counts[ch] = c
+    return counts.sum()
+
+
+#: the exact count of the states a large map's active set would list (:func:`_count_at_least` on every thread)
+count_at_least_threaded = compiled(_count_at_least, "count_at_least_threaded", parallel=True)
+
+
 @njit(cache=True)
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
@@ -587,7 +604,9 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             best, best_v = best2, best_v2
             if k > push_limit:
                 k = -1
-        elif n_big <= 2 * push_limit:  # (the running count over-counts; the listing counts exactly)
+        elif n_big <= 2 * push_limit or (threaded and count_at_least_threaded(nb, thr) <= push_limit):
+            # (the running count over-counts, the chunks' more: a large map counts exactly before giving up;
+            # the listing counts exactly)
             for j in range(s_count):
                 v = nb[j]
                 keep = v >= thr
