@@ -142,7 +142,7 @@ class RoadTables(NamedTuple):
 CODE_LIMIT = 1 << 16
 #: array indices cast to unsigned in the hot loops (``a[_U(i)]``): numba wraps a signed index that might be
 #: negative, a compare and an add at every load that also keep the loads from being scheduled together; the
-#: convolution at 10⁶ states took 4.1 ms with signed indices and 2.5 ms without (measured). Offsets added to an
+#: convolution at 10⁶ states took 4.1 ms with signed indices and 2.3 ms without (measured). Offsets added to an
 #: unsigned index are unsigned too (``_ONE`` …): numba adds a signed and an unsigned integer as floats.
 _U = np.uint64
 _ONE, _TWO, _THREE = np.uint64(1), np.uint64(2), np.uint64(3)
