@@ -47,7 +47,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from mapfilter._road_kernel import (
+from mapfilter._road_kernel import (  # _U: unsigned array indices in the hot loops (see its comment)
+    _U,
     STEP_CHUNKS,
     compiled,
     predict_dense,
@@ -67,11 +68,6 @@ def _last_nonzero(tab):
         if tab[c] != 0.0:
             return c
     return -1
-
-
-#: unsigned array indices in the hot loops (``a[_U(i)]``): numba wraps a signed index that might be negative
-#: (see :data:`mapfilter._road_kernel._U`)
-_U = np.uint64
 
 
 @njit(cache=True)
