@@ -677,6 +677,40 @@ def marginal_dense(nb, inv, loc, n_graph):
     return out, best
 
 
+def _marginal_by_location(nb, inv, loc, n_graph):
+    """:func:`marginal_dense` for ``loc`` in ascending order (:meth:`~mapfilter.motion.Chain.by_location`), in
+    :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks of graph states, each the sum of one slice of the filter
+    states: every graph state sums its filter states in the same order as :func:`marginal_dense`, so the
+    threaded build gives its numbers."""
+    out = np.empty(n_graph)
+    n_chunks = max(1, min(STEP_CHUNKS, n_graph))
+    first = np.searchsorted(loc, np.arange(n_chunks + 1) * n_graph // n_chunks)
+    best_c = np.zeros(n_chunks, dtype=np.int64)
+    best_pc = np.full(n_chunks, -1.0)
+    for ch in prange(n_chunks):
+        g0, g1 = ch * n_graph // n_chunks, (ch + 1) * n_graph // n_chunks
+        for i in range(g0, g1):
+            out[_U(i)] = 0.0
+        for j in range(first[ch], first[ch + 1]):
+            out[_U(loc[_U(j)])] += nb[_U(j)]
+        bi, bp = g0, -1.0
+        for i in range(g0, g1):
+            v = out[_U(i)] * inv
+            out[_U(i)] = v
+            if v > bp:
+                bi, bp = i, v
+        best_c[ch], best_pc[ch] = bi, bp
+    best, best_p = 0, -1.0
+    for ch in range(n_chunks):  # in chunk order: the first largest, as one pass finds it
+        if best_pc[ch] > best_p:
+            best, best_p = best_c[ch], best_pc[ch]
+    return out, best
+
+
+#: :func:`_marginal_by_location` on every thread (a large lifted chain: ``HistogramFilter.step``)
+marginal_threaded = compiled(_marginal_by_location, "marginal_threaded", parallel=True)
+
+
 @njit(cache=True)
 def _graph_best(nb, nact, n_new, inv, loc, identity, best, best_v, node):
     """Most probable graph state and its probability of a new belief (lifted states summed into ``node``: zeroed

@@ -183,7 +183,8 @@ class HistogramFilter(FilterBase):
             return Belief(support=(idx, p), n_states=self.graph.n_states, best=int(g_best), **common)
         if s.identity:  # the buffer itself, normalised when read (the next step writes elsewhere)
             return Belief(self._b, best=int(best), scale=inv, **common)
-        probs, g_best = K.marginal_dense(self._b, inv, s.chain.loc, self.graph.n_states)
+        marginal = K.marginal_threaded if s.chain.n_states >= THREADED_STATES and s.loc_ascending else K.marginal_dense
+        probs, g_best = marginal(self._b, inv, s.chain.loc, self.graph.n_states)
         return Belief(probs, best=int(g_best), **common)
 
     def _fallback_due(self, background: float, best: float) -> bool:

@@ -252,6 +252,59 @@ def test_no_uturn_chain_drops_the_way_back():
     assert arrivals == {0: [3 + 2], 1: [], 2: [], 3: [3 + 1]}
 
 
+class BuiltOrder(NoUTurn):
+    """No-U-turn motion whose chain keeps the numbering :meth:`build_chain` gives it (start states, then edges)."""
+
+    def chain(self, graph):
+        return self.build_chain(graph)
+
+
+def test_chain_by_location_renumbers_the_same_chain(city):
+    built = NoUTurn().build_chain(city)
+    chain = NoUTurn().chain(city)
+    assert not np.all(np.diff(built.loc) >= 0)  # the built numbering scatters the locations
+    assert np.all(np.diff(chain.loc) >= 0)
+    # the states of one location keep their order: the new id of built state k
+    order = np.argsort(built.loc, kind="stable")
+    new_id = np.empty_like(order)
+    new_id[order] = np.arange(order.size)
+    np.testing.assert_array_equal(chain.loc[new_id], built.loc)
+    np.testing.assert_array_equal(chain.start[new_id], built.start)
+    for k in range(built.n_states):  # every row, with its weights and moves, in its own order
+        a, b = slice(built.indptr[k], built.indptr[k + 1]), slice(chain.indptr[new_id[k]], chain.indptr[new_id[k] + 1])
+        np.testing.assert_array_equal(chain.indices[b], new_id[built.indices[a]])
+        np.testing.assert_array_equal(chain.weight[b], built.weight[a])
+        np.testing.assert_array_equal(chain.moves.dst[b], built.moves.dst[a])
+    assert chain.by_location() is chain  # already in order
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_the_posterior_does_not_depend_on_the_state_numbering(city, threaded, monkeypatch):
+    """The filter on the chain numbered by location (its default) and as built: the same posterior at every step,
+    the same estimates; with every step threaded (the chunked marginal), the serial numbers exactly."""
+    from mapfilter import histogram
+
+    routes = random_routes(city, 3, 12, np.random.default_rng(5))
+    obs = np.stack([city.bsd[r] for r in routes])
+    serial = HistogramFilter(city, BSDModel(0.8), motion=NoUTurn(), active_threshold=0.0)
+    expected = []
+    for r in range(obs.shape[0]):  # on this small map every step runs serially
+        serial.reset()
+        expected.append([serial.step(obs[r, t]).probabilities.copy() for t in range(obs.shape[1])])
+    if threaded:
+        monkeypatch.setattr(histogram, "THREADED_STATES", 0)
+    by_loc = HistogramFilter(city, BSDModel(0.8), motion=NoUTurn(), active_threshold=0.0)
+    built = HistogramFilter(city, BSDModel(0.8), motion=BuiltOrder(), active_threshold=0.0)
+    for r in range(obs.shape[0]):
+        by_loc.reset(), built.reset()
+        for t in range(obs.shape[1]):
+            a, b = by_loc.step(obs[r, t]), built.step(obs[r, t])
+            np.testing.assert_allclose(a.probabilities, b.probabilities, rtol=0, atol=1e-12)
+            assert a.argmax == b.argmax
+            # serially the same numbers; threaded, the chunked marginal and pull (its normaliser summed in chunks)
+            np.testing.assert_allclose(a.probabilities, expected[r][t], rtol=1e-12 if threaded else 0, atol=0)
+
+
 def test_filters_refuse_a_chain_larger_than_the_memory(city, monkeypatch):
     from maps import memory
     from maps.errors import DataError
