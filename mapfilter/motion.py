@@ -89,9 +89,12 @@ class Chain:
         location, the states of one place, and so most predecessors of a
         state, lie together (the no-U-turn pull on a 997,373-state city took
         4.1 ms instead of 6.5 ms, measured), and the states of a graph state
-        are one contiguous slice. Rows keep their order, and the states of one
-        location theirs, so every sum over a row or a location adds the same
-        terms in the same order. Returns ``self`` when already in that order.
+        are one contiguous slice. Each row keeps its order, and the states of
+        one location theirs, so a location's marginal, and a state's pull from
+        predecessors that lie at one place (every no-U-turn state's), add the
+        same terms in the same order; sums over the whole belief add them in
+        the new order (the last bits of a normaliser). Returns ``self`` when
+        already in that order.
         """
         loc = self.loc
         if loc.shape[0] < 2 or bool(np.all(loc[1:] >= loc[:-1])):
