@@ -592,7 +592,8 @@ def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi
             v = b[_U(s)]
             z = zp[_U(zb + min(kc, hi - s))]  # the kernel's offsets left in the run
             # its exit row (none away from the run's end), tier by tier to the cut-off; written out here and in
-            # push_active: as an inline helper the step at 10⁶ states took 40-77 ms instead of 24-44 (measured)
+            # push_active: as an inline helper it took the step at 10⁶ states from 24-44 to 40-77 ms (measured on
+            # a loaded machine, before the unsigned indices; a helper that passes arrays costs more than a row)
             if own <= s < own_end:
                 i = _U(base + s)
                 for t in range(n_tiers):
