@@ -507,6 +507,9 @@ class FilterSetup:
         else:
             self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what)
             self._pairwise(graph, models)
+        # filter states in order of their graph state (MotionModel.chain numbers them so): a large lifted chain
+        # then sums its marginal in chunks of graph states on every thread
+        self.loc_ascending = self.chain.in_location_order
         self.road_tables = self.road.tables if self.road is not None else empty_tables()
         self.prune = PRUNE if self.trans.has_conditional else 0.0
         self.reset_prior(prior)
@@ -521,9 +524,6 @@ class FilterSetup:
 
     def _pairwise(self, graph: LocationGraph, models: list[Any]) -> None:
         c = self.chain = self.motion.chain(graph)
-        # filter states in order of their graph state (MotionModel.chain numbers them so): a large lifted chain
-        # then sums its marginal in chunks of graph states on every thread
-        self.loc_ascending = bool(np.all(c.loc[1:] >= c.loc[:-1]))
         self.trans = TransitionSetup(c, models)
         # the reversed chain (transitions into each filter state), for pull-style prediction
         src = np.repeat(np.arange(c.n_states, dtype=np.int32), np.diff(c.indptr))
@@ -542,7 +542,6 @@ class FilterSetup:
         assert self.road is not None
         n = graph.n_states
         empty_moves = Moves(graph, np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0, np.float32))
-        self.loc_ascending = True
         self.chain = Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool),
                            indptr=np.zeros(n + 1, dtype=np.int64), indices=np.zeros(0, dtype=np.int64),
                            weight=np.zeros(0), moves=empty_moves)

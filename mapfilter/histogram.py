@@ -157,6 +157,7 @@ class HistogramFilter(FilterBase):
             self._nb, self._nb_dirty = np.empty_like(self._nb), True
         bg_moved = self._bg * (float(ev @ s.ev_mass) if s.ev_mass.size and not first else 1.0)
         # one serial pass, except the dense step of a large map, which splits over the threads
+        threaded = s.chain.n_states >= THREADED_STATES
         z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, fallback = K.step_route(
             self._b, self._b_scale, self._b_max, self._nb, self._nb_dirty, self._act, self._n_act, self._nact,
             self._scale, first, self._materialise, s.chain.loc, s.identity, s.start, s.start_idx, s.chain.indptr,
@@ -164,7 +165,7 @@ class HistogramFilter(FilterBase):
             s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
             s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
             log_lik, lik_hi, mean, self.active_threshold, self._push_limit, s.road_tables, s.road is not None,
-            s.chain.n_states >= THREADED_STATES)
+            threaded)
         self._materialise_was = self._materialise
         self._b, self._nb = self._nb, self._b
         self._act, self._nact = self._nact, self._act
@@ -183,7 +184,7 @@ class HistogramFilter(FilterBase):
             return Belief(support=(idx, p), n_states=self.graph.n_states, best=int(g_best), **common)
         if s.identity:  # the buffer itself, normalised when read (the next step writes elsewhere)
             return Belief(self._b, best=int(best), scale=inv, **common)
-        marginal = K.marginal_threaded if s.chain.n_states >= THREADED_STATES and s.loc_ascending else K.marginal_dense
+        marginal = K.marginal_threaded if threaded and s.loc_ascending else K.marginal_dense
         probs, g_best = marginal(self._b, inv, s.chain.loc, self.graph.n_states)
         return Belief(probs, best=int(g_best), **common)
 

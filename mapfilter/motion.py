@@ -79,6 +79,11 @@ class Chain:
         """(S,) initial belief from an (N,) prior over graph states (on the start states only)."""
         return np.where(self.start, prior[self.loc], 0.0)
 
+    @property
+    def in_location_order(self) -> bool:
+        """Whether the filter states are numbered in order of their graph state (:meth:`by_location`)."""
+        return bool(np.all(self.loc[1:] >= self.loc[:-1]))
+
     def by_location(self) -> Chain:
         """The same chain with its filter states numbered in order of their graph state (ties in their own order).
 
@@ -96,9 +101,9 @@ class Chain:
         the new order (the last bits of a normaliser). Returns ``self`` when
         already in that order.
         """
-        loc = self.loc
-        if loc.shape[0] < 2 or bool(np.all(loc[1:] >= loc[:-1])):
+        if self.in_location_order:
             return self
+        loc = self.loc
         order = np.argsort(loc, kind="stable")
         new_id = np.empty_like(order)
         new_id[order] = np.arange(order.shape[0], dtype=order.dtype)
