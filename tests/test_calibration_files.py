@@ -147,6 +147,28 @@ def test_streetlearn_calibration_file_checks(streetlearn_dir, tmp_path, capsys):
     assert "leaves out the panoramas of unionsquare5k" in capsys.readouterr().err
 
 
+@pytest.mark.slow
+def test_the_shipped_fit_is_what_the_command_makes(streetlearn_dir):
+    """The shipped wallstreet5k fit of ES s1 + BSD (counted models, turn error, both single fits, the joint
+    exponents) is what ``python -m evaluation.calibration`` makes with the code as it stands: a change of the
+    fit that is not followed by regenerating the file (as happened once, Nelder-Mead to Powell) fails here."""
+    from evaluation.calibration.command import SHIPPED_PATH
+    from evaluation.calibration.streetlearn_fit import fit_file_content
+
+    shipped = next(f for f in json.loads(SHIPPED_PATH.read_text())["fits"] if f["name"] == "wallstreet5k")
+    made = fit_file_content(streetlearn_dir / "wallstreet5k", "fused:es:s1+bsd:resnet18", progress=False)["fits"][0]
+    assert made["embedding_scale"]["es:s1"] == pytest.approx(shipped["embedding_scale"]["es:s1"], rel=1e-9)
+    for key in ("tpr", "tnr", "raw_p1"):
+        assert np.allclose(made["bsd"]["resnet18"][key], shipped["bsd"]["resnet18"][key], rtol=1e-9)
+    tf, ref = made["through_filter"], shipped["through_filter"]
+    assert tf["turns"]["parameters"] == pytest.approx(ref["turns"]["parameters"], abs=1e-6)
+    for source in ("bsd:resnet18", "es:s1"):
+        assert tf["sources"][source]["parameters"] == pytest.approx(ref["sources"][source]["parameters"], rel=1e-4)
+    joint, ref_joint = tf["joint"]["bsd:resnet18+es:s1"], ref["joint"]["bsd:resnet18+es:s1"]
+    assert joint["exponents"] == pytest.approx(ref_joint["exponents"], rel=1e-3)
+    assert joint["fit"]["converged"] and ref_joint["fit"]["converged"]
+
+
 def test_embedding_distance_read_from_a_streetlearn_calibration_file():
     """A fit that says its embedding kernel is relative gets it; a file from before (no entry) is absolute;
     any other word is one error naming the file and the field."""
