@@ -51,6 +51,7 @@ from mapfilter._road_kernel import (  # _U: unsigned array indices in the hot lo
     _U,
     STEP_CHUNKS,
     compiled,
+    first_largest,
     predict_dense,
     predict_dense_threaded,
     push_active,
@@ -145,11 +146,10 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
                 best, best_v = j, v
             n_big += v > threshold * best_v
         sums[ch, 0], sums[ch, 1], best_c[ch], big_c[ch] = kept, best_v, best, n_big
-    kept, best, best_v = 0.0, 0, 0.0
-    for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
+    kept = 0.0
+    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
         kept += sums[ch, 0]
-        if sums[ch, 1] > best_v:
-            best, best_v = best_c[ch], sums[ch, 1]
+    best, best_v = first_largest(best_c, sums[:, 1], 0.0)
     return kept, best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
 
 
@@ -700,11 +700,7 @@ def _marginal_by_location(nb, inv, loc, n_graph):
             if v > bp:
                 bi, bp = i, v
         best_c[ch], best_pc[ch] = bi, bp
-    best, best_p = 0, -1.0
-    for ch in range(n_chunks):  # in chunk order: the first largest, as one pass finds it
-        if best_pc[ch] > best_p:
-            best, best_p = best_c[ch], best_pc[ch]
-    return out, best
+    return out, first_largest(best_c, best_pc, -1.0)[0]
 
 
 #: :func:`_marginal_by_location` on every thread (a large lifted chain: ``HistogramFilter.step``)

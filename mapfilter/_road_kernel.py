@@ -801,14 +801,24 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
                                    (ch + 1) * n_runs // n_chunks)
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
         best_c[ch], big_c[ch] = bi, nbg
-    moved, kept, best, best_v = 0.0, 0.0, 0, 0.0
-    for ch in range(n_chunks):  # in chunk order: the first largest state, as one pass over the states finds it
+    moved, kept = 0.0, 0.0
+    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
         moved += sums[ch, 0]
         kept += sums[ch, 1]
-        if sums[ch, 2] > best_v:
-            best, best_v = best_c[ch], sums[ch, 2]
+    best, best_v = first_largest(best_c, sums[:, 2], 0.0)
     n_big = states_above(sums[:, 2], big_c, threshold * best_v)
     return moved, kept, best, best_v, n_big
+
+
+@njit(cache=True)
+def first_largest(chunk_best, chunk_max, floor):
+    """(state, value) of the largest of the chunks' largest values above ``floor``, the first chunk's on a tie:
+    the state one pass over all the states finds (state 0 when none lies above ``floor``)."""
+    best, best_v = 0, floor
+    for ch in range(chunk_max.shape[0]):
+        if chunk_max[ch] > best_v:
+            best, best_v = chunk_best[ch], chunk_max[ch]
+    return best, best_v
 
 
 @njit(cache=True)
