@@ -174,6 +174,104 @@ def _count_at_least(v, floor):
 count_at_least_threaded = compiled(_count_at_least, "count_at_least_threaded", parallel=True)
 
 
+def _jump_update(nb, start, lik, loc, identity, log_lik, hi, a, c, fold_c):
+    """The update of a step with a jump (or the background written out): ``nb[j] = (a · nb[j] + c · start[j]) ·
+    lik(j)`` at every state, negated where the state's own mass ``a · nb[j]`` is at most ``fold_c`` × its
+    background floor (it may fold back into the background: :func:`_compact`); (kept, best, best_v, n_above) —
+    ``n_above`` the states with mass that are not marked. In :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks
+    of states, each summed apart and added in chunk order: the serial and the threaded build give the same
+    numbers."""
+    n = nb.shape[0]
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    sums = np.zeros((n_chunks, 2))  # kept, best_v of each chunk
+    best_c = np.zeros(n_chunks, dtype=np.int64)
+    above_c = np.zeros(n_chunks, dtype=np.int64)
+    for ch in prange(n_chunks):
+        kept, best, best_v, n_above = 0.0, 0, 0.0, 0
+        for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
+            lj = _lik(lik, loc, j, identity, log_lik, hi)
+            own = a * nb[_U(j)]
+            st = start[_U(j)]
+            v = (own + c * st) * lj
+            kept += v
+            if v > best_v:
+                best, best_v = j, v
+            if own <= fold_c * st and v > 0.0:
+                v = -v
+            else:
+                n_above += v > 0.0
+            nb[_U(j)] = v
+        sums[ch, 0], sums[ch, 1], best_c[ch], above_c[ch] = kept, best_v, best, n_above
+    kept = 0.0
+    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
+        kept += sums[ch, 0]
+    best, best_v = first_largest(best_c, sums[:, 1], 0.0)
+    return kept, best, best_v, above_c.sum()
+
+
+#: :func:`_jump_update` serially (small maps, the batch's routes) and on every thread (a large map stepped alone)
+jump_update = compiled(_jump_update, "jump_update")
+jump_update_threaded = compiled(_jump_update, "jump_update_threaded", parallel=True)
+
+
+def _compact(nb, nact, thr, fold, push_limit):
+    """After :func:`_jump_update` on the active set: drop the states of ``nb`` below ``thr`` and list the rest in
+    ``nact`` (ascending).
+
+    A negated entry is a state :func:`_jump_update` marked: with ``fold`` it folds back into the background,
+    else it is kept (as its absolute value) like any other. Returns (listed, or -1 when more than
+    ``push_limit``; folded mass, dropped mass, the largest kept state, its value). In
+    :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks of states: each lists its states from its own first
+    index on (branch-free: every index is written, only the kept ones advance; zeros from hard evidence are
+    frequent and unpredictable), and the lists are then moved together in chunk order; the sums are added in
+    chunk order (the serial and the threaded build give the same numbers).
+    """
+    n = nb.shape[0]
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    sums = np.zeros((n_chunks, 3))  # folded, dropped, best_v of each chunk
+    best_c = np.zeros(n_chunks, dtype=np.int64)
+    listed_c = np.zeros(n_chunks, dtype=np.int64)
+    for ch in prange(n_chunks):
+        j0 = ch * n // n_chunks
+        k = j0
+        folded, dropped, best, best_v = 0.0, 0.0, 0, 0.0
+        for j in range(j0, (ch + 1) * n // n_chunks):
+            v = nb[_U(j)]
+            marked = v < 0.0
+            av = -v if marked else v
+            fold_j = fold and marked
+            keep = (not fold_j) and av >= thr
+            folded += av if fold_j else 0.0
+            dropped += av if not (keep or fold_j) else 0.0
+            nb[_U(j)] = av if keep else 0.0
+            nact[_U(k)] = j
+            k += keep
+            if keep and av > best_v:
+                best, best_v = j, av
+        sums[ch, 0], sums[ch, 1], sums[ch, 2] = folded, dropped, best_v
+        best_c[ch], listed_c[ch] = best, k - j0
+    folded, dropped = 0.0, 0.0
+    for ch in range(n_chunks):
+        folded += sums[ch, 0]
+        dropped += sums[ch, 1]
+    best, best_v = first_largest(best_c, sums[:, 2], 0.0)
+    k = listed_c.sum()
+    if k > push_limit:
+        return -1, folded, dropped, best, best_v
+    k = 0
+    for ch in range(n_chunks):  # each chunk's list down to the end of the ones before (never past its own start)
+        j0 = ch * n // n_chunks
+        for i in range(listed_c[ch]):
+            nact[_U(k + i)] = nact[_U(j0 + i)]
+        k += listed_c[ch]
+    return k, folded, dropped, best, best_v
+
+
+#: :func:`_compact` serially and on every thread
+compact = compiled(_compact, "compact")
+compact_threaded = compiled(_compact, "compact_threaded", parallel=True)
+
+
 @njit(cache=True)
 def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
@@ -434,19 +532,11 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 # if that leaves few enough states to go on on the active set, else the step stays exact.
                 # Falling back (materialise), they all compete.
                 fold_c = (FOLD - 1.0) * c if (active and not materialise) else -1.0
-                for j in range(s_count):
-                    lj = _lik(lik, loc, j, identity, log_lik, hi)
-                    own = a * nb[_U(j)]
-                    st = start[_U(j)]
-                    v = (own + c * st) * lj
-                    kept += v
-                    if v > best_v:
-                        best, best_v = j, v
-                    if own <= fold_c * st and v > 0.0:
-                        v = -v
-                    else:
-                        n_above += v > 0.0
-                    nb[_U(j)] = v
+                if threaded:
+                    kept, best, best_v, n_above = jump_update_threaded(nb, start, lik, loc, identity, log_lik, hi, a,
+                                                                       c, fold_c)
+                else:
+                    kept, best, best_v, n_above = jump_update(nb, start, lik, loc, identity, log_lik, hi, a, c, fold_c)
                 deferred_fold = fold_c > 0.0
                 c = 0.0
             else:
@@ -582,24 +672,14 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 k += keep
             nact[:k].sort()  # ascending, for the next push (the dense passes list in order already)
         elif deferred_fold:
-            fold = 0 < n_above <= push_limit  # folding puts the next step on the active set: worth it
-            best2, best_v2 = 0, 0.0
-            for j in range(s_count):
-                v = nb[j]
-                marked = v < 0.0
-                av = -v if marked else v
-                fold_j = fold and marked
-                keep = (not fold_j) and av >= thr
-                folded += av if fold_j else 0.0
-                dropped += av if not (keep or fold_j) else 0.0
-                nb[j] = av if keep else 0.0
-                nact[k] = j
-                k += keep
-                if keep and av > best_v2:
-                    best2, best_v2 = j, av
-            best, best_v = best2, best_v2
-            if k > push_limit:
-                k = -1
+            # the marked states fold back into the background if that puts the next step on the active set
+            # (worth it); the largest is then among the rest
+            fold = 0 < n_above <= push_limit
+            if threaded:
+                k, fold_mass, dropped, best, best_v = compact_threaded(nb, nact, thr, fold, push_limit)
+            else:
+                k, fold_mass, dropped, best, best_v = compact(nb, nact, thr, fold, push_limit)
+            folded += fold_mass
         elif n_big <= 2 * push_limit or (threaded and count_at_least_threaded(nb, thr) <= push_limit):
             # (the running count over-counts, the chunks' more: a large map counts exactly before giving up;
             # the listing counts exactly)

@@ -171,8 +171,11 @@ class Belief:
         # a dense belief is read as it is: building its support first (a search for the non-zero states and a
         # gather) cost half of the entropy on a 36,594-state map, a tenth of a live step (measured)
         p = self.support[1] if self._support is not None else self.probabilities
-        p = p[p > 0]
-        return float(-(p * np.log(p)).sum())
+        if p.size == 0 or not p.min() > 0.0:
+            p = p[p > 0]  # (with a jump every state holds mass: then no copy, 29 instead of 48 µs on that map)
+        x = np.log(p)
+        x *= p
+        return float(-x.sum())
 
     # ------------------------------------------------------------------ positions
     def _near_head(self, radius_m: float) -> tuple[np.ndarray, np.ndarray]:

@@ -16,6 +16,7 @@ Headings are compass bearings in degrees: 0 = north, 90 = east (clockwise).
 
 from __future__ import annotations
 
+import functools
 import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -143,9 +144,10 @@ class LocationGraph:
         """Number of directed successor edges."""
         return int(self.succ_indices.shape[0])
 
-    @property
+    @functools.cached_property
     def positions_known(self) -> bool:
-        """Whether every state has a metric position."""
+        """Whether every state has a metric position (read once: the positions are frozen, and a live step asks
+        twice per observation)."""
         return bool(np.all(np.isfinite(self.xy)))
 
     def successors(self, state: int) -> np.ndarray:

@@ -13,6 +13,7 @@ import pytest
 from evaluation.simulate import dense_walks
 from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from mapfilter import _road_kernel as RK
+from mapfilter.histogram import ACTIVE_THRESHOLD
 from maps.synthetic import CityParams, synthetic_city
 from observation_models import BSDModel, TurnModel
 from observation_models.base import Moves, TransitionModel
@@ -275,18 +276,24 @@ def test_lower_manhattan_2m_map(streetlearn_dir, osm_dir, tmp_path_factory):
         assert worst <= TOLERANCE
 
 
-def test_the_threaded_step_gives_the_serial_numbers(city, monkeypatch):
-    """A large map's step runs its chunks of runs on every thread: the same posterior, bit for bit (each chunk
-    sums apart, in chunk order, whatever the number of threads)."""
+@pytest.mark.parametrize("active_threshold", [0.0, ACTIVE_THRESHOLD])
+def test_the_threaded_step_gives_the_serial_numbers(city, active_threshold, monkeypatch):
+    """A large map's step runs its chunks of runs on every thread, and so do the jump's update and, on the
+    active set, the listing of the states kept (with the jump's marked states folded back): the same posterior,
+    bit for bit (each chunk sums apart, in chunk order, whatever the number of threads)."""
     from mapfilter import histogram
 
-    walks = _walks(city, 2, 25, 30.0, seed=7)
+    walks = _walks(city, 2, 60 if active_threshold else 25, 30.0, seed=7)
     bits, trans = _models()
     runs = {}
     for name, threshold in (("threaded", 0), ("serial", 1 << 62)):
         monkeypatch.setattr(histogram, "THREADED_STATES", threshold)
         hf = HistogramFilter(city, bits, trans, OdometryMotion(30.0, junction_area_m=3.0, jump_probability=1e-3),
-                             active_threshold=0.0)
-        runs[name] = [b.probabilities.copy() for obs, between in walks for b in (hf.reset() or hf.run(obs, between))]
-    for a, b in zip(runs["threaded"], runs["serial"]):
+                             active_threshold=active_threshold)
+        runs[name] = [(b.probabilities.copy(), b.is_sparse)
+                      for obs, between in walks for b in (hf.reset() or hf.run(obs, between))]
+    for (a, a_sparse), (b, b_sparse) in zip(runs["threaded"], runs["serial"]):
         np.testing.assert_array_equal(a, b)
+        assert a_sparse == b_sparse
+    if active_threshold:  # the walks reach the active set, and fold the jump's floor back into the background
+        assert any(sparse for _, sparse in runs["serial"])
