@@ -28,7 +28,7 @@ class FilterBase:
 
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
-        self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray]] = {}
+        self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = {}
         self.setup = FilterSetup(graph, motion, observations, transitions, prior,
                                  extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__,
                                  along_road=self.along_road)
@@ -67,7 +67,7 @@ class FilterBase:
     def longest_move_m(self) -> float:
         """The longest path length of a move the motion model makes in one step, metres (NaN if unknown)."""
         if self.setup.road is not None:  # the along-road motion holds its moves itself (the chain is the identity)
-            return self.setup.motion.road_moves(self.setup.graph).longest_m
+            return self.setup.road.longest_m
         length = np.asarray(self.setup.chain.moves.length_m, dtype=np.float64)
         return float(np.nanmax(length)) if length.size and not np.isnan(length).all() else float("nan")
 
@@ -117,20 +117,39 @@ class FilterBase:
                     model, "log_likelihood_many")
         raise DataError(f"observations: route {rows.start + r} step {m}: the summed log-likelihood holds NaN or +inf")
 
-    def _tabulated_likelihood(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Tabulated model ``k``: (K, N) likelihood per outcome (rows scaled to a maximum of 1), the log of each
-        row's scale, and each row averaged over the start prior."""
+    def _tabulated_likelihood(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Tabulated model ``k``: (K, C) likelihood per outcome (rows scaled to a maximum of 1 over the states),
+        the log of each row's scale, each row averaged over the start prior, and the column of each filter state.
+
+        The columns are the graph states (the last entry None: a filter state reads its graph state's) or, for a
+        model held by classes of states on a large map (:meth:`~mapfilter._setup.ObservationSetup.reads_classes`),
+        the classes (the last entry then the class of each filter state): a 16-pattern BSD model's likelihood on
+        a 10⁶-state map is then 16 × 16 numbers, not a 128 MB table. On a small map the classes' rows are spread
+        out over the graph states: the numbers of the full table, which is never built.
+        """
         s = self.setup
         hit = self._tabulated.get(k)
         if hit is None:
-            log_t = np.asarray(s.obs.tables[k])
-            hi = log_t.max(axis=0)
+            classed = s.obs.classed[k]
+            log_t = np.asarray(s.obs.table(k) if classed is None else classed[1])
+            # the scale of each outcome's row: its largest value over the states (over the classes that occur)
+            occurs = None if classed is None else np.bincount(classed[0], minlength=log_t.shape[0]) > 0
+            hi = (log_t if occurs is None else log_t[occurs]).max(axis=0)
             hi = np.where(np.isfinite(hi), hi, 0.0)
             lik_t = np.array(log_t.T, dtype=np.float64, order="C")  # a copy: the model's table stays its own
             lik_t -= hi[:, None]
+            if occurs is not None:
+                lik_t[:, ~occurs] = -np.inf  # no state reads them: 0 (nor may they overflow)
             np.exp(lik_t, out=lik_t)
-            hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]))
+            at = None
+            if classed is not None and not s.obs.reads_classes(k):  # a small map: each state's row spread out
+                lik_t = np.ascontiguousarray(lik_t[:, classed[0]])
+            elif classed is not None:
+                at = classed[0] if s.identity else classed[0][s.chain.loc]
+            hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]), at)
         if hit[0] != s.prior_version:
-            hit = (s.prior_version, hit[1], hit[2], hit[1] @ s.start_graph)
+            weight = s.start_graph if hit[4] is None else np.bincount(s.obs.classed[k][0], weights=s.start_graph,
+                                                                     minlength=hit[1].shape[1])
+            hit = (s.prior_version, hit[1], hit[2], hit[1] @ weight, hit[4])
         self._tabulated[k] = hit
-        return hit[1], hit[2], hit[3]
+        return hit[1], hit[2], hit[3], hit[4]

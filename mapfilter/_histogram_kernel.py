@@ -109,15 +109,16 @@ def _background_evidence(ev_tab, ev_mass):
 
 
 @njit(cache=True, inline="always")
-def _lik(lik, loc, j, identity, log_lik, hi):
-    """Likelihood of filter state ``j``: linear, or ``exp(log - hi)`` (``hi = inf``: every state excluded)."""
-    i = _U(j) if identity else _U(loc[_U(j)])
+def _lik(lik, at, j, direct, log_lik, hi):
+    """Likelihood of filter state ``j``: ``lik[j]`` (``direct``) or ``lik[at[j]]`` (its graph state's or its
+    class's), linear or ``exp(log - hi)`` (``hi = inf``: every state excluded)."""
+    i = _U(j) if direct else _U(at[_U(j)])
     if log_lik:
         return np.exp(lik[i] - hi)
     return lik[i]
 
 
-def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik, loc, identity, log_lik, hi, f, nb,
+def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik, lik_at, lik_direct, log_lik, hi, f, nb,
           threshold):
     """The dense step of a chain without a conditional model or a jump: ``nb[j] = f · Σ src[pred] · w_pull
     (· ev_tab[ev_pull] with ``pull_has_ev``) · lik(j)`` (linear, or ``exp(lik - hi)`` with ``log_lik``) at
@@ -139,7 +140,7 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
             else:
                 for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
                     acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
-            v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
+            v = f * acc * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
             nb[_U(j)] = v
             kept += v
             if v > best_v:
@@ -174,7 +175,7 @@ def _count_at_least(v, floor):
 count_at_least_threaded = compiled(_count_at_least, "count_at_least_threaded", parallel=True)
 
 
-def _jump_update(nb, start, lik, loc, identity, log_lik, hi, a, c, fold_c):
+def _jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c):
     """The update of a step with a jump (or the background written out): ``nb[j] = (a · nb[j] + c · start[j]) ·
     lik(j)`` at every state, negated where the state's own mass ``a · nb[j]`` is at most ``fold_c`` × its
     background floor (it may fold back into the background: :func:`_compact`); (kept, best, best_v, n_above) —
@@ -189,7 +190,7 @@ def _jump_update(nb, start, lik, loc, identity, log_lik, hi, a, c, fold_c):
     for ch in prange(n_chunks):
         kept, best, best_v, n_above = 0.0, 0, 0.0, 0
         for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
-            lj = _lik(lik, loc, j, identity, log_lik, hi)
+            lj = _lik(lik, lik_at, j, lik_direct, log_lik, hi)
             own = a * nb[_U(j)]
             st = start[_U(j)]
             v = (own + c * st) * lj
@@ -273,7 +274,7 @@ compact_threaded = compiled(_compact, "compact_threaded", parallel=True)
 
 
 @njit(cache=True)
-def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, loc, identity, start,
+def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, materialise, lik_at, lik_direct, start,
                start_idx, fwd_indptr, fwd_dst, w_fwd, ev_fwd, cond_fwd, pred_indptr, pred_src, w_pull, ev_pull,
                cond_pull, has_ev, pull_has_ev, ev_tab, has_cond, cond_tab, cond_sorted, prune, jump, bg, lik, log_lik,
                hi, lik_mean, threshold, push_limit, road, road_on, threaded=False):
@@ -303,6 +304,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         at every state (the exact filter's jump, or a fallback to the full map).
     start_idx
         The start prior's support when it is small (an active first step), else size 0.
+    lik, lik_at, lik_direct, log_lik, hi
+        The step's likelihood: filter state ``j`` reads ``lik[j]`` with ``lik_direct``, else
+        ``lik[lik_at[j]]`` (its graph state's, or its class's for a model held by classes of states);
+        linear, or ``exp(lik - hi)`` with ``log_lik``.
     threshold, push_limit
         States below ``threshold`` × the largest are dropped (0: exact, dense);
         an active set larger than ``push_limit`` states runs dense.
@@ -355,7 +360,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         if sparse:
             for i in range(start_idx.shape[0]):
                 j = start_idx[i]
-                v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                v = start[j] * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                 if v > 0.0:
                     nb[j] = v
                     nact[n_new] = j
@@ -365,7 +370,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                         best, best_v = j, v
         else:
             for j in range(s_count):
-                v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                v = start[j] * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                 nb[j] = v
                 kept += v
                 if v > best_v:
@@ -439,7 +444,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             fold_c = (FOLD - 1.0) * c
             for i in range(n_new):
                 j = nact[i]
-                lj = _lik(lik, loc, j, identity, log_lik, hi)
+                lj = _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                 own = a * (nb[j] * post)
                 floor_j = c * start[j]
                 written += floor_j * lj
@@ -454,7 +459,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         else:
             for i in range(n_new):
                 j = nact[i]
-                v = post * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                v = post * nb[j] * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                 nb[j] = v
                 kept += v
                 if v > best_v:
@@ -475,11 +480,11 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
             if threaded:
                 moved, kept, best, best_v, n_big = predict_dense_threaded(
                     road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, scale, nb, fused, jump > 0.0, lik,
-                    log_lik, hi, thr_run)
+                    lik_at, lik_direct, log_lik, hi, thr_run)
             else:
                 moved, kept, best, best_v, n_big = predict_dense(
                     road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, scale, nb, fused, jump > 0.0, lik,
-                    log_lik, hi, thr_run)
+                    lik_at, lik_direct, log_lik, hi, thr_run)
         elif has_cond:
             floor = prune * b_max
             for s in range(s_count):
@@ -533,15 +538,15 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 # Falling back (materialise), they all compete.
                 fold_c = (FOLD - 1.0) * c if (active and not materialise) else -1.0
                 if threaded:
-                    kept, best, best_v, n_above = jump_update_threaded(nb, start, lik, loc, identity, log_lik, hi, a,
+                    kept, best, best_v, n_above = jump_update_threaded(nb, start, lik, lik_at, lik_direct, log_lik, hi, a,
                                                                        c, fold_c)
                 else:
-                    kept, best, best_v, n_above = jump_update(nb, start, lik, loc, identity, log_lik, hi, a, c, fold_c)
+                    kept, best, best_v, n_above = jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c)
                 deferred_fold = fold_c > 0.0
                 c = 0.0
             else:
                 for j in range(s_count):
-                    v = a * nb[j] * _lik(lik, loc, j, identity, log_lik, hi)
+                    v = a * nb[j] * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                     nb[_U(j)] = v
                     kept += v
                     if v > best_v:
@@ -550,10 +555,10 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         elif threaded and not has_cond:
             # a large map: the same pull on every thread
             kept, best, best_v, n_big = pull_threaded(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev,
-                                                      src, lik, loc, identity, log_lik, hi, f, nb, thr_run)
+                                                      src, lik, lik_at, lik_direct, log_lik, hi, f, nb, thr_run)
         elif not (has_cond or pull_has_ev or log_lik):
             # the common case written plainly (a sparse map, turn codes folded into the weights): one pass
-            if identity:
+            if lik_direct:
                 for j in range(s_count):
                     acc = 0.0
                     for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
@@ -569,7 +574,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                     acc = 0.0
                     for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
                         acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
-                    v = f * acc * lik[_U(loc[_U(j)])]
+                    v = f * acc * lik[_U(lik_at[_U(j)])]
                     nb[_U(j)] = v
                     kept += v
                     if v > best_v:
@@ -596,7 +601,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
                 else:
                     for t in range(pred_indptr[_U(j)], pred_indptr[_U(j + 1)]):
                         acc += src[_U(pred_src[_U(t)])] * w_pull[_U(t)]
-                v = f * acc * _lik(lik, loc, j, identity, log_lik, hi)
+                v = f * acc * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
                 nb[_U(j)] = v
                 kept += v
                 if v > best_v:
@@ -617,7 +622,7 @@ def step_route(b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, first, 
         fallback = kept == 0.0 and bg_mass > 0.0 and np.isfinite(bg_mass)
         kept, best, best_v = 0.0, 0, 0.0
         for j in range(s_count):
-            v = start[j] * _lik(lik, loc, j, identity, log_lik, hi)
+            v = start[j] * _lik(lik, lik_at, j, lik_direct, log_lik, hi)
             nb[j] = v
             kept += v
             if v > best_v:
@@ -829,12 +834,14 @@ def _state_mass(nb, q, identity, loc_ptr, loc_members):
 @njit(cache=True, parallel=True)
 def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, cond_fwd, pred_indptr, pred_src,
                w_pull_rows, ev_pull, cond_pull, row_of, has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune,
-               jump, lik_t, lik_means, codes, n_graph, threshold, push_limit, fallback_share, ev_mass, road, road_on,
-               query, loc_ptr, loc_members):
+               jump, lik_t, lik_at, lik_direct, lik_means, codes, n_graph, threshold, push_limit, fallback_share,
+               ev_mass, road, road_on, query, loc_ptr, loc_members):
     """Whole routes of tabulated observations in parallel (``prange`` over routes), every step in the kernel.
 
-    ``lik_t`` (K, N) likelihood of each outcome at each graph state (each row's
-    maximum 1) and ``lik_means`` (K,) each row averaged over the start prior;
+    ``lik_t`` (K, C) likelihood of each outcome (each row's maximum 1), read by
+    each filter state as :func:`step_route` reads ``lik`` through ``lik_at`` /
+    ``lik_direct`` (C: the graph states, or a model's classes of states), and
+    ``lik_means`` (K,) each row averaged over the start prior;
     ``codes`` (R, L) observed outcomes; ``w_fwd_rows`` / ``w_pull_rows`` (U, T)
     prior transition weights (× the evidence, when it is precomputed:
     ``has_ev`` False), ``row_of`` (R, max(L-1, 1)) the row of each route and
@@ -870,7 +877,7 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
             jump_m = 0.0 if m == 0 else jump
             bg_moved = bg * _background_evidence(ev_tabs[r, mm], ev_mass) if m > 0 else bg
             z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, _ = step_route(
-                b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, m == 0, materialise, loc, identity, start,
+                b, b_scale, b_max, nb, nb_dirty, act, n_act, nact, scale, m == 0, materialise, lik_at, lik_direct, start,
                 start_idx, fwd_indptr, fwd_dst, w_fwd_rows[u], ev_fwd, cond_fwd, pred_indptr, pred_src,
                 w_pull_rows[u], ev_pull, cond_pull, has_ev, has_ev, ev_tabs[r, mm], has_cond, cond_tabs[r, mm], cond_sorted,
                 prune, jump_m, bg_moved, lik_t[code], False, 0.0, lik_means[code], threshold, push_limit, road,

@@ -62,11 +62,11 @@ def _draw(cdf, uniforms, state, logw):
 
 
 @njit(cache=True)
-def _start_cdf(start, loc, lik):
+def _start_cdf(start, lik_at, lik):
     cdf = np.empty(start.shape[0])
     acc = 0.0
     for k in range(start.shape[0]):
-        acc += start[k] * lik[loc[k]]
+        acc += start[k] * lik[lik_at[k]]
         cdf[k] = acc
     if not acc > 0.0:  # the likelihood excludes every start state: the prior alone
         acc = 0.0
@@ -106,11 +106,12 @@ def _propagate(state, logw, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd
 
 @njit(cache=True)
 def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tab, cond_fwd,
-               cond_tab, jump, lik, uniforms, scheme, ess_frac, node, query):
+               cond_tab, jump, lik, lik_at, uniforms, scheme, ess_frac, node, query):
     """One step of one route in place. Returns (best graph state, its probability, reinitialised, resampled, the
     probability of graph state ``query``; 0 when ``query`` < 0).
 
-    ``lik`` (N,) likelihood over graph states (exponentiated, maximum 1);
+    ``lik`` likelihood (exponentiated, maximum 1) that filter state ``s`` reads at ``lik_at[s]``: its graph
+    state (``lik_at`` the chain's locations) or its class (a model held by classes of states);
     ``start_cdf`` (S,) CDF of the start prior (for jumps); ``uniforms`` (3, P);
     ``node`` (N,) zeroed scratch, left zeroed.
     """
@@ -129,12 +130,12 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
                     state[i] = min(np.searchsorted(start_cdf, target, side="right"), start_cdf.shape[0] - 1)
         for i in range(n_p):
             if logw[i] > -np.inf:
-                lv = lik[loc[state[i]]]
+                lv = lik[lik_at[state[i]]]
                 logw[i] = logw[i] + np.log(lv) if lv > 0.0 else -np.inf
                 if logw[i] > -np.inf:
                     alive = True
     if first or not alive:  # first step, or every particle excluded: (re)draw from prior × likelihood
-        _draw(_start_cdf(start, loc, lik), uniforms[2], state, logw)
+        _draw(_start_cdf(start, lik_at, lik), uniforms[2], state, logw)
         reinit = not first
     hi = -np.inf
     for i in range(n_p):
@@ -175,8 +176,9 @@ def route_step(state, logw, first, loc, start, start_cdf, fwd_indptr, indices, w
 
 @njit(cache=True, parallel=True)
 def run_many(states, logws, first, loc, start, start_cdf, fwd_indptr, indices, w_fwd, ev_fwd, ev_tabs, cond_fwd,
-             cond_tabs, jump, lik_rows, row_of, scheme, ess_frac, seed, route_ids, m, nodes, query):
+             cond_tabs, jump, lik_rows, lik_at, row_of, scheme, ess_frac, seed, route_ids, m, nodes, query):
     """:func:`route_step` for a chunk of routes (rows of ``states``); route ``k`` weighs by ``lik_rows[row_of[k]]``
+    read through ``lik_at``
     (a tabulated model's rows and the observed outcomes, or one row per route), ``*_tabs`` (R, C);
     ``nodes`` (threads, N) zeroed scratch, left zeroed; ``query`` (R,) graph states whose probability is
     returned too (size 0: none)."""
@@ -193,7 +195,7 @@ def run_many(states, logws, first, loc, start, start_cdf, fwd_indptr, indices, w
             _fill_uniforms(seed, route_ids[k], m, u)
             b, p, f, _, p_q = route_step(states[k], logws[k], first, loc, start, start_cdf, fwd_indptr, indices,
                                          w_fwd, ev_fwd, ev_tabs[k], cond_fwd, cond_tabs[k], jump, lik_rows[row_of[k]],
-                                         u, scheme, ess_frac, nodes[c], query[k] if asked else -1)
+                                         lik_at, u, scheme, ess_frac, nodes[c], query[k] if asked else -1)
             est[k], pmax[k], reinit[k] = b, p, f
             if asked:
                 pq[k] = p_q

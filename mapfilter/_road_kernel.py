@@ -670,8 +670,8 @@ def _later_tiers(acc, row_ptr, codes, i, n_cut, pos, n_h, h, cond_tab, cond_limi
 
 @njit(cache=True)
 def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes,
-           exc_owner, exc_ptr, exc, kc_u, kw, g, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, log_lik, hi_ll,
-           threshold, r0, r1):
+           exc_owner, exc_ptr, exc, kc_u, kw, g, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, lik_at, lik_direct,
+           log_lik, hi_ll, threshold, r0, r1):
     """Pass 2 of :func:`_predict_dense` over runs ``r0 .. r1-1`` (the entries' view array by array); (moved,
     kept, best, best_v, n_big) of them.
 
@@ -738,7 +738,8 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
                 acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
             k_exc += 1
         if fuse:
-            lj = np.exp(lik[_U(j)] - hi_ll) if log_lik else lik[_U(j)]
+            i = _U(j) if lik_direct else _U(lik_at[_U(j)])
+            lj = np.exp(lik[i] - hi_ll) if log_lik else lik[i]
             v = acc * post * lj
             nb[_U(j)] = v
             kept += v
@@ -753,7 +754,7 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
 
 
 def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_limit, g, nb, fuse, need_moved, lik,
-                   log_lik, hi_ll, threshold):
+                   lik_at, lik_direct, log_lik, hi_ll, threshold):
     """``nb`` ← the belief ``b · b_scale`` moved one step, at every state (× the likelihood with ``fuse``).
 
     Each source moves ``g = b · (b_scale / z)`` with a conditional model
@@ -762,7 +763,8 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
     ``cond_limit`` weigh 0 and end a kernel or a row. ``g``: (N,) scratch.
 
     With ``fuse`` each run's states are updated as soon as they are predicted
-    (``v = pred · lik``, the likelihood linear or ``exp(lik - hi_ll)``) and the
+    (``v = pred · lik``, the likelihood ``lik[j]`` with ``lik_direct``, else
+    ``lik[lik_at[j]]`` (a class's); linear or ``exp(lik - hi_ll)``) and the
     update's sums come back: (moved, kept, best, best_v, n_big) — ``n_big`` the
     states above ``threshold`` × the largest value so far within their chunk
     (an over-count of those above ``threshold`` × the final largest, which is
@@ -797,8 +799,8 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
     for ch in prange(n_chunks):
         m, k, bi, bv, nbg = _moved(run_start, run_kernel, kern_ptr, tier_lo, e_tree, e_other, e_ev, e_lo, e_hi, e_base,
                                    e_ptr, e_codes, e_exc_owner, e_exc_ptr, e_exc, kc_u, kw, g, nb, post, ev_tab, cond_tab,
-                                   cond_limit, fuse, lik, log_lik, hi_ll, threshold, ch * n_runs // n_chunks,
-                                   (ch + 1) * n_runs // n_chunks)
+                                   cond_limit, fuse, lik, lik_at, lik_direct, log_lik, hi_ll, threshold,
+                                   ch * n_runs // n_chunks, (ch + 1) * n_runs // n_chunks)
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
         best_c[ch], big_c[ch] = bi, nbg
     moved, kept = 0.0, 0.0

@@ -176,30 +176,107 @@ def per_model(values: Any, n_models: int, what: str) -> list[Any]:
     return list(values)
 
 
+def check_class_table(value: Any, n: int, model: Any) -> tuple[np.ndarray, np.ndarray]:
+    """A model's :meth:`~observation_models.base.ObservationModel.class_table` as (classes (N,) int64, rows (C, K)
+    float64); a DataError naming the model for anything else."""
+    where = f"{model_name(model)}.class_table"
+    if not (isinstance(value, tuple) and len(value) == 2):
+        raise DataError(f"{where}: expected (classes, rows), got {type(value).__name__}")
+    classes = np.asarray(value[0])
+    if classes.shape != (n,) or classes.dtype.kind not in "iu":
+        raise DataError(f"{where}: expected ({n},) integer classes, got {classes.dtype} of shape {classes.shape}")
+    rows = np.asarray(value[1])
+    if rows.ndim != 2 or rows.shape[0] < 1 or rows.shape[1] < 1:
+        raise DataError(f"{where}: expected (classes, outcomes) rows, got shape {rows.shape}")
+    rows = checked(rows, rows.shape, model, "class_table")
+    if n and not (0 <= classes.min() and classes.max() < rows.shape[0]):
+        raise DataError(f"{where}: classes must lie in 0 .. {rows.shape[0] - 1} (the rows), got "
+                        f"{int(classes.min())} .. {int(classes.max())}")
+    return classes.astype(np.int64), rows
+
+
 class ObservationSetup:
-    """The observation models of a filter on one graph: per-step log-likelihoods over graph states."""
+    """The observation models of a filter on one graph: per-step log-likelihoods over graph states.
+
+    A discrete model is held as its table, or, when it gives one, by classes of
+    states (:meth:`~observation_models.base.ObservationModel.class_table`): a
+    row per class and the class of each state; its (N, K) table is then only
+    built when asked for (:meth:`table`).
+    """
 
     def __init__(self, graph: LocationGraph, models: Any) -> None:
         self.graph = graph
         self.models = check_models(models, ObservationModel, "observations")
-        n = graph.n_states
-        self.tables: list[np.ndarray | None] = []
+        n, n_models = graph.n_states, len(self.models)
+        self._tables: list[np.ndarray | None] = []
+        #: per model: (classes (N,) int64, rows (C, K) log-likelihoods) when it is held by classes, else None
+        self.classed: list[tuple[np.ndarray, np.ndarray] | None] = []
+        #: per model: how many outcomes it tabulates (None: not discrete)
+        self.n_outcomes: list[int | None] = []
         for k, m in enumerate(self.models):
-            t = call_model("observation", k, len(self.models), m, "table", graph)
-            if t is not None:
-                t = checked(t, (n, np.shape(t)[1] if np.ndim(t) == 2 else -1), m, "table")
-            self.tables.append(t)
-        self._tables_t: list[np.ndarray | None] = [None] * len(self.models)
+            c = call_model("observation", k, n_models, m, "class_table", graph)
+            t = None
+            if c is not None:
+                c = check_class_table(c, n, m)
+            else:
+                t = call_model("observation", k, n_models, m, "table", graph)
+                if t is not None:
+                    t = checked(t, (n, np.shape(t)[1] if np.ndim(t) == 2 else -1), m, "table")
+            self.classed.append(c)
+            self._tables.append(t)
+            self.n_outcomes.append(c[1].shape[1] if c is not None else (None if t is None else t.shape[1]))
+        self._tables_t: list[np.ndarray | None] = [None] * n_models
+        self._rows_t: list[np.ndarray | None] = [None] * n_models
+
+    def reads_classes(self, k: int) -> bool:
+        """Whether a filter reads model ``k``'s likelihood through its classes of states: held by classes, and its
+        (K, N) linear table would exceed :data:`SPREAD_CLASSES_BYTES`. Smaller, the filter spreads the table out
+        over the states (the numbers of the full table exactly): on unionsquare5k's 5,000 states a row is read 8 %
+        faster than a gather through the classes (``bench_filters``, uniform motion, measured)."""
+        c = self.classed[k]
+        return c is not None and c[1].shape[1] * c[0].shape[0] * 8 > SPREAD_CLASSES_BYTES
+
+    def tabulated(self, k: int) -> bool:
+        """Whether model ``k`` is discrete (a table, or classes of states)."""
+        return self.n_outcomes[k] is not None
+
+    def table(self, k: int) -> np.ndarray:
+        """(N, K) log table of tabulated model ``k`` (built from its classes the first time, when it has them)."""
+        if self._tables[k] is None:
+            classes, rows = self.classed[k]  # type: ignore[misc]
+            self._tables[k] = rows[classes]
+        return self._tables[k]  # type: ignore[return-value]
 
     def table_t(self, k: int) -> np.ndarray:
         """(K, N) contiguous log table of model ``k`` (one row per outcome)."""
         if self._tables_t[k] is None:
-            self._tables_t[k] = np.ascontiguousarray(np.asarray(self.tables[k]).T)
+            self._tables_t[k] = np.ascontiguousarray(np.asarray(self.table(k)).T)
         return self._tables_t[k]  # type: ignore[return-value]
+
+    def log_rows(self, k: int, codes: Any) -> np.ndarray:
+        """(..., N) log-likelihood of the outcomes ``codes`` of tabulated model ``k`` at every state (gathered from
+        its classes' rows when it has them, without building the table)."""
+        if self.classed[k] is None:
+            return self.table_t(k)[codes]
+        if self._rows_t[k] is None:
+            self._rows_t[k] = np.ascontiguousarray(self.classed[k][1].T)  # type: ignore[index]
+        return self._rows_t[k][codes][..., self.classed[k][0]]  # type: ignore[index]
 
     @property
     def all_tabulated(self) -> bool:
-        return bool(self.models) and all(t is not None for t in self.tables)
+        return bool(self.models) and all(c is not None for c in self.n_outcomes)
+
+    def table_bytes(self, n_states: int) -> int:
+        """What a filter with ``n_states`` states holds of these likelihoods: per model held by classes, the class of
+        each graph state and of each filter state (int64); per table, the table and the filter's linear copy."""
+        n, total = self.graph.n_states, 0
+        for k, (c, k_out) in enumerate(zip(self.classed, self.n_outcomes)):
+            if c is not None:
+                total += 8 * n + (8 * n_states if self.reads_classes(k) and n_states != n else 0)
+                total += 0 if self.reads_classes(k) else 8 * k_out * n  # type: ignore[operator]
+            elif k_out is not None:
+                total += TABLE_BYTES_PER_OUTCOME * k_out * n
+        return total
 
     def check(self, observation: Any) -> list[Any]:
         """One checked observation per model (None where nothing was observed), by each model's
@@ -210,7 +287,7 @@ class ObservationSetup:
 
     def code(self, k: int, observation: Any) -> int:
         """The outcome code of a checked observation of tabulated model ``k`` (a refusal names the model)."""
-        m, n_codes = self.models[k], np.shape(self.tables[k])[1]
+        m, n_codes = self.models[k], self.n_outcomes[k]
         code = call_model("observation", k, len(self.models), m, "encode", observation)
         try:
             c = int(np.asarray(code).reshape(-1)[0])
@@ -232,8 +309,8 @@ class ObservationSetup:
         for k, (m, obs) in enumerate(zip(self.models, self.check(observation))):
             if obs is None:
                 continue
-            if self.tables[k] is not None:
-                ll = self.table_t(k)[self.code(k, obs)]
+            if self.tabulated(k):
+                ll = self.log_rows(k, self.code(k, obs))
             else:
                 ll = checked(call_model("observation", k, len(self.models), m, "log_likelihood", obs, self.graph),
                              (n,), m, "log_likelihood")
@@ -246,8 +323,8 @@ class ObservationSetup:
         total = np.zeros((n_routes, n))
         for k, (m, b) in enumerate(zip(self.models, batch)):
             part = m.select(b, routes, step)
-            if self.tables[k] is not None:
-                total += self.table_t(k)[np.asarray(m.encode(part), dtype=np.int64).reshape(n_routes)]
+            if self.tabulated(k):
+                total += self.log_rows(k, np.asarray(m.encode(part), dtype=np.int64).reshape(n_routes))
             else:
                 total += checked(m.log_likelihood_many(part, self.graph), (n_routes, n), m, "log_likelihood_many")
         return total
@@ -434,17 +511,29 @@ class TransitionSetup:
 SETUP_BYTES_PER_STATE = 48
 SETUP_BYTES_PER_TRANSITION = 110
 SETUP_FIXED_BYTES = 1 << 20  # Python objects and small arrays, whatever the map
-#: per graph state and outcome of a tabulated observation model: its log table and the filter's linear copy
+#: a model held by classes of states is read through them when its (K, N) linear table would take more than this;
+#: below, a filter spreads the table out over the states (:meth:`ObservationSetup.reads_classes`)
+SPREAD_CLASSES_BYTES = 32 << 20
+#: per graph state and outcome of a tabulated observation model: its log table and the filter's linear copy (an
+#: upper bound, counted before the models are asked: a model held by classes of states takes 8 B per state)
 TABLE_BYTES_PER_OUTCOME = 16
 
 
-def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float, what: str) -> int:
+def _table_bytes(graph: LocationGraph, obs: ObservationSetup | None, n_states: int) -> int:
+    """What the filter holds of its observation models' likelihoods (without ``obs``: one 16-outcome table)."""
+    if obs is None:
+        return TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states
+    return obs.table_bytes(n_states)
+
+
+def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float, what: str,
+                       obs: ObservationSetup | None = None) -> int:
     """Refuse (a :class:`DataError` with the estimate) a filter whose chain and arrays exceed the memory available.
 
     Called before the chain is built: the motion model's
-    :meth:`~mapfilter.motion.MotionModel.size_estimate` gives its size. The
-    observation models' own tables are theirs (like any model's output) and
-    are not counted here; 16 outcomes (BSD) add 256 B per graph state.
+    :meth:`~mapfilter.motion.MotionModel.size_estimate` gives its size, and
+    ``obs`` what the likelihoods take (:meth:`ObservationSetup.table_bytes`;
+    without it, 256 B per graph state: a 16-outcome table and its linear copy).
     """
     from maps.memory import check_filter_memory
 
@@ -452,18 +541,18 @@ def check_setup_memory(graph: LocationGraph, motion: Any, extra_per_state: float
     n_states, n_transitions = estimate(graph) if callable(estimate) else (graph.n_states, graph.n_edges)
     return check_filter_memory(int(n_states), int(n_transitions), SETUP_BYTES_PER_STATE + extra_per_state,
                                SETUP_BYTES_PER_TRANSITION, f"{what} with {motion!r}",
-                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states + SETUP_FIXED_BYTES)
+                               fixed=_table_bytes(graph, obs, int(n_states)) + SETUP_FIXED_BYTES)
 
 
 def check_road_memory(graph: LocationGraph, motion: Any, size: tuple[int, int], extra_per_state: float,
-                      what: str) -> int:
+                      what: str, obs: ObservationSetup | None = None) -> int:
     """:func:`check_setup_memory` for the along-road moves of ``motion``: ``size`` (states, crossing moves)."""
     from maps.memory import check_filter_memory
 
     n_states, n_crossing = size
     return check_filter_memory(int(n_states), int(n_crossing), ROAD_BYTES_PER_STATE + extra_per_state,
                                ROAD_BYTES_PER_CROSSING, f"{what} with {motion!r} along the roads",
-                               fixed=TABLE_BYTES_PER_OUTCOME * 16 * graph.n_states + SETUP_FIXED_BYTES)
+                               fixed=_table_bytes(graph, obs, int(n_states)) + SETUP_FIXED_BYTES)
 
 
 class FilterSetup:
@@ -492,8 +581,10 @@ class FilterSetup:
         #: how the motion is stepped: "along the roads" or "pairs" (with why, where along the roads was possible)
         self.representation = "pairs"
         road_size = self._road_size(graph, models) if along_road else None
+        # the observation models first: held by classes of states, a BSD model takes 8 B per state, not 256
+        self.obs = ObservationSetup(graph, observations)
         if road_size is not None:
-            self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what)
+            self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what, self.obs)
             self.road = road_setup(graph, self.motion.road_moves(graph), models, model_groups(models),
                                    _MAX_JOINT_CODES)
             self.representation = ("along the roads" if self.road is not None else
@@ -501,11 +592,10 @@ class FilterSetup:
         elif along_road and callable(getattr(self.motion, "road_size_estimate", None)) \
                 and self.motion.road_size_estimate(graph) is not None:
             self.representation = "pairs (a transition model has no move codes)"
-        self.obs = ObservationSetup(graph, observations)
         if self.road is not None:
             self._along_road(graph, models)
         else:
-            self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what)
+            self.memory_estimate = check_setup_memory(graph, self.motion, extra_per_state, what, self.obs)
             self._pairwise(graph, models)
         # filter states in order of their graph state (MotionModel.chain numbers them so): a large lifted chain
         # then sums its marginal in chunks of graph states on every thread

@@ -186,6 +186,8 @@ class RoadSetup:
         Conditional codes ascend along every kernel (a step may stop at the cut-off; crossings are sorted by code).
     n_moves, n_crossing, n_demoted
         All moves; the crossing ones; kernel moves the models' codes turned into crossings.
+    longest_m
+        The longest path length of any move, metres (:attr:`RoadMoves.longest_m`).
     """
 
     tables: RoadTables
@@ -194,6 +196,7 @@ class RoadSetup:
     n_moves: int
     n_crossing: int
     n_demoted: int
+    longest_m: float
 
     @property
     def nbytes(self) -> int:
@@ -274,12 +277,20 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
     tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
     exits = _view(road.run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo, bounded=False)
+    n_crossing = int(c_cond.shape[0])
     by_target = np.argsort(cross_dst, kind="stable")
     entry_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
-    entries = _view(road.run_start, entry_ptr, src_of[by_target], cross_len[by_target], c_ev[by_target],
-                    c_cond[by_target], tier_lo, bounded=True)
-    n_crossing = int(c_cond.shape[0])
-    del src_of, c_ev, c_cond, by_target
+    # each array in target order, its order by source freed at once: the build's peak, 4 B per crossing each
+    e_src = src_of[by_target]
+    del src_of
+    e_ev = c_ev[by_target]
+    del c_ev
+    e_cond = c_cond[by_target]
+    del c_cond
+    e_len = cross_len[by_target]
+    del by_target
+    entries = _view(road.run_start, entry_ptr, e_src, e_len, e_ev, e_cond, tier_lo, bounded=True)
+    del e_src, e_len, e_ev, e_cond
     # ---- the kernels, cut, and shared by the runs with the same codes
     keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
         if cut.size else np.arange(road.kern_len.shape[0])
@@ -291,7 +302,7 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
                            inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
                            max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
-                     n_crossing=n_crossing, n_demoted=n_demoted)
+                     n_crossing=n_crossing, n_demoted=n_demoted, longest_m=road.longest_m)
 
 
 def _view(run_start: np.ndarray, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray, ev: np.ndarray,

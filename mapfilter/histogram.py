@@ -149,7 +149,7 @@ class HistogramFilter(FilterBase):
         """
         s = self.setup
         first = self.t == 0
-        lik, log_lik, lik_hi, log_hi, mean = self._step_likelihood(observation, first)
+        lik, log_lik, lik_hi, log_hi, mean, lik_at, lik_direct = self._step_likelihood(observation, first)
         ev, cond, ev_hi = self._step_tables(None if first else between)
         has_ev = bool(s.trans.groups["evidence"]) and not first and between is not None
         w_pull, pull_has_ev = self._pull_weights(ev) if has_ev else (s.w_pull, False)
@@ -160,7 +160,7 @@ class HistogramFilter(FilterBase):
         threaded = s.chain.n_states >= THREADED_STATES
         z, kept, flag, best, best_v, n_new, bg_mass, b_dirty, fallback = K.step_route(
             self._b, self._b_scale, self._b_max, self._nb, self._nb_dirty, self._act, self._n_act, self._nact,
-            self._scale, first, self._materialise, s.chain.loc, s.identity, s.start, s.start_idx, s.chain.indptr,
+            self._scale, first, self._materialise, lik_at, lik_direct, s.start, s.start_idx, s.chain.indptr,
             s.chain.indices, s.w_fwd, s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr,
             s.pred_src, w_pull, s.trans.pull["evidence"], s.trans.pull["conditional"], has_ev, pull_has_ev, ev,
             s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, 0.0 if first else s.jump, bg_moved, lik,
@@ -222,24 +222,30 @@ class HistogramFilter(FilterBase):
             return s.w_pull, True
         return row, False
 
-    def _step_likelihood(self, observation: Any, first: bool) -> tuple[np.ndarray, bool, float, float, float]:
-        """The likelihood of one step for the kernel: (values, in log form?, their max, log of the scale, prior mean).
+    def _step_likelihood(self, observation: Any, first: bool
+                         ) -> tuple[np.ndarray, bool, float, float, float, np.ndarray, bool]:
+        """The likelihood of one step for the kernel: (values, in log form?, their max, log of the scale, prior mean,
+        and where each filter state reads it: ``lik_at`` and ``lik_direct`` of :func:`~mapfilter._histogram_kernel.
+        step_route`).
 
         One tabulated model: its linear table row (gathered at the states a
-        step touches). Otherwise the summed (N,) log-likelihood of the models.
+        step touches; a row of classes for a model held by classes of states).
+        Otherwise the summed (N,) log-likelihood of the models.
         """
         s = self.setup
-        if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
+        if len(s.obs.models) == 1 and s.obs.tabulated(0) and observation is not None:
             code = s.obs.code(0, s.obs.check(observation)[0])
-            lik_t, row_hi, means = self._tabulated_likelihood(0)
-            return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code])
+            lik_t, row_hi, means, at = self._tabulated_likelihood(0)
+            if at is not None:
+                return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code]), at, False
+            return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code]), s.chain.loc, s.identity
         ll = s.obs.log_likelihood(observation)
         hi = float(ll.max()) if ll.size else -np.inf
-        if not hi > -np.inf:
-            return ll, True, np.inf, -np.inf, 0.0  # every state excluded: each likelihood is exp(-inf) = 0
+        if not hi > -np.inf:  # every state excluded: each likelihood is exp(-inf) = 0
+            return ll, True, np.inf, -np.inf, 0.0, s.chain.loc, s.identity
         need_mean = not first and not self._materialise and (self._bg > 0.0 or s.jump > 0.0)
         mean = K.prior_mean_likelihood(ll, hi, s.start_graph) if need_mean else 0.0
-        return ll, True, hi, hi, mean
+        return ll, True, hi, hi, mean, s.chain.loc, s.identity
 
     # ---------------------------------------------------------- many routes
     def run_batch(self, observations: Any, between: Any = None,
@@ -307,13 +313,14 @@ class HistogramFilter(FilterBase):
                     w_pull_rows = np.ascontiguousarray(s.w_pull[None, :] * rows_ev[:, s.trans.pull["evidence"]])
                     row_of = np.ascontiguousarray(inverse.reshape(ev.shape[:2]), dtype=np.int64)
                     has_ev = False
-            lik_t, _, means = self._tabulated_likelihood(0)
+            lik_t, _, means, at = self._tabulated_likelihood(0)
             return K.run_routes(s.chain.loc, s.start, s.start_idx, s.chain.indptr, s.chain.indices, w_fwd_rows,
                                 s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr, s.pred_src,
                                 w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
-                                s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, means,
-                                codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables, s.road is not None,
-                                query, loc_ptr, loc_members)
+                                s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t,
+                                s.chain.loc if at is None else at, at is None and s.identity, means, codes, n, thr,
+                                push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables, s.road is not None, query,
+                                loc_ptr, loc_members)
         bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
         acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
         n_acts = np.full(n_rows, -1, dtype=np.int64)

@@ -31,6 +31,8 @@ particle, and ``along_road=False`` use the pairwise :meth:`~OdometryMotion.chain
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 import scipy.sparse
 from numba import njit
@@ -204,7 +206,14 @@ class OdometryMotion(MotionModel):
         self.max_distance_m = float(max_distance_m)
         self.junction_area_m = float(junction_area_m)
         self.along_road = bool(along_road)
-        self._roads: tuple[LocationGraph, RoadMoves] | None = None
+        # the along-road moves of the last graph, held only while a filter's setup holds them: they are consumed
+        # into its tables (on a 10⁶-state 2 m map 170 MiB that would otherwise stay resident beside them)
+        self._roads: tuple[LocationGraph, weakref.ref[RoadMoves]] | None = None
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state["_roads"] = None  # a cache by weak reference (which cannot be pickled): rebuilt where it is needed
+        return state
 
     def build_chain(self, graph: LocationGraph) -> Chain:
         if not graph.positions_known:
@@ -219,16 +228,18 @@ class OdometryMotion(MotionModel):
                      indices=dst.astype(np.int64), weight=weight, moves=Moves(graph, src, dst, length))
 
     def road_moves(self, graph: LocationGraph) -> RoadMoves | None:
-        """The moves of :meth:`chain` grouped along the roads (built once per graph), or None with ``along_road``
-        False."""
+        """The moves of :meth:`chain` grouped along the roads (built once per graph while someone holds them), or
+        None with ``along_road`` False."""
         if not self.along_road:
             return None
-        if self._roads is None or self._roads[0] is not graph:
+        moves = self._roads[1]() if self._roads is not None and self._roads[0] is graph else None
+        if moves is None:
             if not graph.positions_known:
                 raise DataError(f"{graph.name}: odometry motion needs metric positions for every state")
             indptr, indices = self._successors(graph)
-            self._roads = (graph, build_road_moves(indptr, indices, graph, self.max_distance_m, _reachable))
-        return self._roads[1]
+            moves = build_road_moves(indptr, indices, graph, self.max_distance_m, _reachable)
+            self._roads = (graph, weakref.ref(moves))
+        return moves
 
     def road_size_estimate(self, graph: LocationGraph, sample: int = 2000) -> tuple[int, int] | None:
         """States and crossing moves of :meth:`road_moves` (moves that leave their run, extrapolated from

@@ -103,13 +103,13 @@ class ParticleFilter(FilterBase):
     def step(self, observation: Any = None, between: Any = None) -> Belief:
         """Absorb one observation and what was measured since the previous one (see HistogramFilter.step)."""
         s = self.setup
-        lik = self._step_likelihood(observation)
+        lik, lik_at = self._step_likelihood(observation)
         first = self.t == 0
         ev, cond, _ = self._step_tables(None if first else between)
         best, _, reinit, resampled, _ = K.route_step(
             self.state, self.logw, first, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
             s.w_fwd, s.trans.fwd["evidence"], ev, s.trans.fwd["conditional"], cond, 0.0 if first else s.jump, lik,
-            self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node, -1)
+            lik_at, self.rng.random((3, self.n_particles)), self._scheme, self.ess_threshold, self._node, -1)
         self.n_resampled += int(resampled)
         w = np.ones(self.n_particles) if resampled else np.exp(self.logw - self.logw.max())
         idx, p = K.particle_support(self.locations, w / w.sum(), self._node)
@@ -118,12 +118,14 @@ class ParticleFilter(FilterBase):
         self.t += 1
         return belief
 
-    def _step_likelihood(self, observation: Any) -> np.ndarray:
-        """(N,) likelihood over graph states, maximum 1: a tabulated model's row, else exp of the summed models."""
+    def _step_likelihood(self, observation: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The likelihood, maximum 1, and the entry each filter state reads: a tabulated model's row (over graph
+        states, or over its classes of states), else exp of the summed models over graph states."""
         s = self.setup
-        if len(s.obs.models) == 1 and s.obs.tables[0] is not None and observation is not None:
-            return self._tabulated_likelihood(0)[0][s.obs.code(0, s.obs.check(observation)[0])]
-        return scaled_exp(s.obs.log_likelihood(observation))[0]
+        if len(s.obs.models) == 1 and s.obs.tabulated(0) and observation is not None:
+            lik_t, _, _, at = self._tabulated_likelihood(0)
+            return lik_t[s.obs.code(0, s.obs.check(observation)[0])], s.chain.loc if at is None else at
+        return scaled_exp(s.obs.log_likelihood(observation))[0], s.chain.loc
 
     def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,
                   chunk: int = 64, first_route: int = 0) -> BatchResult:
@@ -160,23 +162,24 @@ class ParticleFilter(FilterBase):
             if tabulated:  # the outcome's row of the linear table: no (R, N) likelihoods per step
                 m0 = s.obs.models[0]
                 codes = np.asarray(m0.encode(m0.select(obs[0], rows)), dtype=np.int64).reshape(k, n_steps)
-                lik_t = self._tabulated_likelihood(0)[0]
+                lik_t, _, _, at = self._tabulated_likelihood(0)
+                tab_at = s.chain.loc if at is None else at
             for m in range(n_steps):
                 if tabulated:
-                    lik_rows, row_of = lik_t, np.ascontiguousarray(codes[:, m])
+                    lik_rows, row_of, lik_at = lik_t, np.ascontiguousarray(codes[:, m]), tab_at
                 else:
                     ll = s.obs.log_likelihood_many(obs, rows, m, k)
                     if np.isnan(ll).any() or np.isposinf(ll).any():
                         self._explain_bad_likelihood(obs, rows, m, 0)
                     lik_rows = scaled_exp_rows(ll)
-                    row_of = np.arange(k, dtype=np.int64)
+                    row_of, lik_at = np.arange(k, dtype=np.int64), s.chain.loc
                 mm = max(m - 1, 0)
                 q_m = _NO_QUERY if query is None else np.ascontiguousarray(query[:, m])
                 est[rows, m], pmax[rows, m], reinit[rows, m], pq = K.run_many(
                     states, logws, m == 0, s.chain.loc, s.start, self._start_cdf, s.chain.indptr, s.chain.indices,
                     s.w_fwd, s.trans.fwd["evidence"], np.ascontiguousarray(ev_all[:, mm]),
                     s.trans.fwd["conditional"], np.ascontiguousarray(cond_all[:, mm]), 0.0 if m == 0 else s.jump,
-                    lik_rows, row_of, self._scheme, self.ess_threshold, seed, ids, m, nodes, q_m)
+                    lik_rows, lik_at, row_of, self._scheme, self.ess_threshold, seed, ids, m, nodes, q_m)
                 if p_query is not None:
                     p_query[rows, m] = pq
         out = {"estimates": est, "max_probability": pmax, "reinitialised": reinit}

@@ -112,7 +112,9 @@ class ObservationModel(Parametrised, _Batched, ABC):
     Subclasses implement :meth:`log_likelihood` and :meth:`simulate` and set
     :attr:`consumes`; they may override :meth:`check_observation`. Discrete
     models may also implement :meth:`table` and :meth:`encode` (the numba fast
-    path); :meth:`log_likelihood_many` and :meth:`simulate_many` batch.
+    path), and :meth:`class_table` when a state's row of the table depends on
+    the state only through a few classes (then the filters hold the classes,
+    not the table); :meth:`log_likelihood_many` and :meth:`simulate_many` batch.
     """
 
     #: What one observation is, e.g. ``"bsd bits (4,) uint8"``.
@@ -150,6 +152,16 @@ class ObservationModel(Parametrised, _Batched, ABC):
 
     def table(self, graph: LocationGraph) -> np.ndarray | None:
         """(N, K) log-likelihood of each of K discrete outcomes at each state, or None if not discrete."""
+        return None
+
+    def class_table(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray] | None:
+        """:meth:`table` by classes of states, or None: ``(classes, rows)`` with ``classes`` (N,) integers in
+        ``0 .. C-1`` and ``rows`` (C, K), so that ``table(graph) == rows[classes]``.
+
+        A BSD model's likelihood depends on a state only through its four map
+        bits: 16 classes, so a filter on a 10⁶-state map holds 1 MB of classes
+        instead of two 128 MB tables (the model's and its own linear copy).
+        """
         return None
 
     def encode(self, observations: Any) -> np.ndarray:
@@ -306,6 +318,10 @@ class Tempered(ObservationModel):
     def table(self, graph: LocationGraph) -> np.ndarray | None:
         t = self.model.table(graph)
         return None if t is None else self.temperature * t
+
+    def class_table(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray] | None:
+        ct = self.model.class_table(graph)
+        return None if ct is None else (ct[0], self.temperature * np.asarray(ct[1], dtype=np.float64))
 
     def encode(self, observations: Any) -> np.ndarray:
         return self.model.encode(observations)

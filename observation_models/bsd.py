@@ -32,6 +32,13 @@ from observation_models.parameters import FreeParameter
 from observation_models.values import numeric_array, real, shown
 
 
+def _bits_log_table(p1: np.ndarray) -> np.ndarray:
+    """(n, 16) log-likelihood of each observed code from (n, 4) per-bit ``P(observed bit = 1)`` (bits independent)."""
+    p1 = np.clip(p1, 1e-12, 1 - 1e-12)
+    lp1, lp0 = np.log(p1), np.log1p(-p1)
+    return lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
+
+
 class _BitTableModel(ObservationModel):
     """Shared machinery: a tabulated model of the 16 bit patterns, by default from a per-state, per-bit
     probability ``p1[s, k] = P(observed bit k = 1 | state s)`` (bits independent given the state)."""
@@ -41,11 +48,32 @@ class _BitTableModel(ObservationModel):
     def p_one(self, graph: LocationGraph) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def p_one_by_pattern(self) -> np.ndarray | None:
+        """(16, 4) ``P(observed bit k = 1 | the state's map pattern)`` when :meth:`p_one` depends on a state only
+        through its four map bits (the model is then tabulated by pattern: :meth:`class_table`), else None."""
+        return None
+
+    def pattern_log_table(self) -> np.ndarray | None:
+        """(16, 16) log-likelihood of each observed code (columns) given each map pattern (rows), or None when
+        the likelihood depends on more than a state's map bits."""
+        p1 = self.p_one_by_pattern()
+        return None if p1 is None else _bits_log_table(p1)
+
     def _log_table(self, graph: LocationGraph) -> np.ndarray:
-        """(N, 16) log-likelihood table, computed (``table`` caches it)."""
-        p1 = np.clip(self.p_one(graph), 1e-12, 1 - 1e-12)
-        lp1, lp0 = np.log(p1), np.log1p(-p1)
-        return lp0 @ (1 - PATTERN_BITS.T) + lp1 @ PATTERN_BITS.T
+        """(N, 16) log-likelihood table, computed (``table`` caches it): by pattern where it can be (each row
+        then is its pattern's, the filters' :meth:`class_table` exactly), else state by state."""
+        rows = self.pattern_log_table()
+        if rows is not None:
+            return rows[bsd_codes(graph.bsd, "map bits")]
+        return _bits_log_table(self.p_one(graph))
+
+    def class_table(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray] | None:
+        """(the map pattern of each state as uint8, :meth:`pattern_log_table`), or None (see
+        :meth:`~observation_models.base.ObservationModel.class_table`)."""
+        rows = self.pattern_log_table()
+        if rows is None:
+            return None
+        return bsd_codes(graph.bsd, "map bits").astype(np.uint8), rows
 
     def table(self, graph: LocationGraph) -> np.ndarray:
         """(N, 16) log-likelihood of each of the 16 outcomes (code = Σ bit_k 2^k) at each state."""
@@ -116,6 +144,9 @@ class BSDModel(_BitTableModel):
     def p_one(self, graph: LocationGraph) -> np.ndarray:
         return np.where(graph.bsd == 1, self.q, 1.0 - self.q)
 
+    def p_one_by_pattern(self) -> np.ndarray:
+        return np.where(PATTERN_BITS == 1, self.q, 1.0 - self.q)
+
     def __repr__(self) -> str:
         return f"BSDModel(q={self.q:g})"
 
@@ -163,6 +194,9 @@ class ConfusionBSDModel(_BitTableModel):
 
     def p_one(self, graph: LocationGraph) -> np.ndarray:
         return np.where(graph.bsd == 1, self.tpr, 1.0 - self.tnr)
+
+    def p_one_by_pattern(self) -> np.ndarray:
+        return np.where(PATTERN_BITS == 1, self.tpr, 1.0 - self.tnr)
 
     def scaled_to_accuracy(self, q: float, map_bits: np.ndarray) -> ConfusionBSDModel:
         """The same confusion with each bit's mean accuracy on ``map_bits`` (the training table) set to ``q``.
@@ -336,6 +370,30 @@ class RawConfusionBSDModel(_BitTableModel):
     def p_one(self, graph: LocationGraph) -> np.ndarray:
         return self.p_one_table(graph.bsd, raw_table(graph))  # p1[k, category of bit k at state s]
 
+    def class_table(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray] | None:
+        """States classed by their four bits' categories (map bit × bin of the raw measurement), as int32, and
+        each class's row; None beyond 2³¹ classes (see
+        :meth:`~observation_models.base.ObservationModel.class_table`)."""
+        cats, n_cat = table_categories(graph.bsd, raw_table(graph), self.junction_edges, self.gap_edges)
+        if n_cat != self.p1.shape[1]:
+            raise DataError(f"RawConfusionBSDModel: fitted with {self.p1.shape[1]} categories, table gives {n_cat}")
+        if n_cat ** N_BSD_BITS >= 2 ** 31:
+            return None
+        key = cats[:, 0].astype(np.int64)
+        for k in range(1, N_BSD_BITS):
+            key = key * n_cat + cats[:, k]
+        present, classes = np.unique(key, return_inverse=True)
+        digits = np.empty((present.size, N_BSD_BITS), dtype=np.int64)
+        for k in range(N_BSD_BITS - 1, -1, -1):
+            present, digits[:, k] = np.divmod(present, n_cat)
+        return classes.astype(np.int32), _bits_log_table(self.p1[np.arange(N_BSD_BITS)[None, :], digits])
+
+    def _log_table(self, graph: LocationGraph) -> np.ndarray:
+        classed = self.class_table(graph)
+        if classed is None:
+            return _bits_log_table(self.p_one(graph))
+        return classed[1][classed[0]]  # each state its class's row: the filters' class_table exactly
+
     def scaled_to_accuracy(self, q: float, graph: LocationGraph, states: np.ndarray) -> RawConfusionBSDModel:
         """The same model with each bit's mean accuracy at ``states`` of ``graph`` (its training table) set to ``q``."""
         states = np.asarray(states, dtype=np.int64)
@@ -438,9 +496,9 @@ class JointBSDModel(_BitTableModel):
         return JointBSDModel(keep * self.confusion + (1.0 - keep) / 16.0,
                              label=f"shrunk to mean accuracy {q:g} (weight {keep:.3f} on the fit)")
 
-    def _log_table(self, graph: LocationGraph) -> np.ndarray:
+    def pattern_log_table(self) -> np.ndarray:
         with np.errstate(divide="ignore"):
-            return np.log(self.confusion)[bsd_codes(graph.bsd, "map bits")]
+            return np.log(self.confusion)
 
     def simulate_many(self, states: np.ndarray, graph: LocationGraph, rng: np.random.Generator) -> np.ndarray:
         """Observed bits at ``states`` (any shape), each pattern drawn from its map pattern's row."""

@@ -320,7 +320,7 @@ def test_memory_estimate_covers_what_the_filter_allocates(city, dense_city, moti
     """The estimate the filters check before allocating is at least what they then allocate (tracemalloc)."""
     import tracemalloc
 
-    from mapfilter._setup import SETUP_FIXED_BYTES, check_setup_memory
+    from mapfilter._setup import SETUP_FIXED_BYTES, ObservationSetup, check_setup_memory
     from mapfilter.histogram import BYTES_PER_STATE
     from mapfilter.motion import motion_by_name
 
@@ -331,7 +331,7 @@ def test_memory_estimate_covers_what_the_filter_allocates(city, dense_city, moti
     between = (8.0, 0) if motion == "odometry" else 0
     warm = HistogramFilter(graph, BSDModel(0.8), trans, make())  # numba's loading of the kernels allocates too
     warm.step(graph.bsd[0]), warm.step(graph.bsd[1], between)
-    estimate = check_setup_memory(graph, make(), BYTES_PER_STATE, "test")
+    estimate = check_setup_memory(graph, make(), BYTES_PER_STATE, "test", ObservationSetup(graph, BSDModel(0.8)))
     tracemalloc.start()
     try:
         hf = HistogramFilter(graph, BSDModel(0.8), trans, make())
