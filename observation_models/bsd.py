@@ -56,8 +56,19 @@ class _BitTableModel(ObservationModel):
     def pattern_log_table(self) -> np.ndarray | None:
         """(16, 16) log-likelihood of each observed code (columns) given each map pattern (rows), or None when
         the likelihood depends on more than a state's map bits."""
-        p1 = self.p_one_by_pattern()
+        p1 = self.p_one_by_pattern() if self._written_with("p_one_by_pattern", "p_one") else None
         return None if p1 is None else _bits_log_table(p1)
+
+    def _written_with(self, name: str, *others: str) -> bool:
+        """Whether method ``name`` is defined at or below every one of ``others`` in this class's hierarchy: a
+        subclass that overrides one of them (a user's own ``p_one``) is computed its way, state by state, and
+        never bypassed by a class form written for its parent."""
+        mro = type(self).__mro__
+
+        def owner(attr: str) -> type:
+            return next(c for c in mro if attr in c.__dict__)
+
+        return all(issubclass(owner(name), owner(o)) for o in others)
 
     def _log_table(self, graph: LocationGraph) -> np.ndarray:
         """(N, 16) log-likelihood table, computed (``table`` caches it): by pattern where it can be (each row
@@ -70,7 +81,7 @@ class _BitTableModel(ObservationModel):
     def class_table(self, graph: LocationGraph) -> tuple[np.ndarray, np.ndarray] | None:
         """(the map pattern of each state as uint8, :meth:`pattern_log_table`), or None (see
         :meth:`~observation_models.base.ObservationModel.class_table`)."""
-        rows = self.pattern_log_table()
+        rows = self.pattern_log_table() if self._written_with("pattern_log_table", "_log_table") else None
         if rows is None:
             return None
         return bsd_codes(graph.bsd, "map bits").astype(np.uint8), rows
@@ -374,6 +385,8 @@ class RawConfusionBSDModel(_BitTableModel):
         """States classed by their four bits' categories (map bit × bin of the raw measurement), as int32, and
         each class's row; None beyond 2³¹ classes (see
         :meth:`~observation_models.base.ObservationModel.class_table`)."""
+        if not self._written_with("class_table", "p_one", "_log_table", "p_one_table"):
+            return None
         cats, n_cat = table_categories(graph.bsd, raw_table(graph), self.junction_edges, self.gap_edges)
         if n_cat != self.p1.shape[1]:
             raise DataError(f"RawConfusionBSDModel: fitted with {self.p1.shape[1]} categories, table gives {n_cat}")

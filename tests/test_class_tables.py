@@ -194,3 +194,23 @@ def test_a_bad_class_table_is_refused_with_the_model_named(city, classes, rows, 
     with pytest.raises(DataError, match="BadClasses") as err:
         ObservationSetup(city, BadClasses(classes, rows))
     assert says in str(err.value)
+
+
+def test_a_subclass_with_its_own_p_one_is_not_classed_by_its_parents_patterns(city):
+    """A user's model that derives from ours and overrides how a state's bits are read is computed its way."""
+
+    class Noisier(BSDModel):
+        def p_one(self, graph):
+            p = super().p_one(graph).copy()
+            p[::2] = 0.5  # every other state: no information, whatever its map bits
+            return p
+
+    class OwnTable(JointBSDModel):
+        def _log_table(self, graph):
+            return np.zeros((graph.n_states, 16))
+
+    for model in (Noisier(0.8), OwnTable(np.full((16, 16), 1 / 16))):
+        assert model.class_table(city) is None
+    np.testing.assert_array_equal(Noisier(0.8).table(city)[0], np.log(np.full(16, 0.5 ** 4)))
+    setup = ObservationSetup(city, Noisier(0.8))
+    assert setup.classed[0] is None and setup.tabulated(0)
