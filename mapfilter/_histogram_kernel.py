@@ -118,6 +118,24 @@ def _lik(lik, at, j, direct, log_lik, hi):
     return lik[i]
 
 
+@njit(cache=True)
+def _chunks(n, n_sums):
+    """The scratch of a pass over ``n`` states in :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks: (how many
+    chunks, (chunks, n_sums) sums, (chunks,) best state, (chunks,) count)."""
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    return (n_chunks, np.zeros((n_chunks, n_sums)), np.zeros(n_chunks, dtype=np.int64),
+            np.zeros(n_chunks, dtype=np.int64))
+
+
+@njit(cache=True)
+def _in_chunk_order(chunk_sums):
+    """The chunks' sums added in chunk order, as one pass over the states adds them."""
+    total = 0.0
+    for ch in range(chunk_sums.shape[0]):
+        total += chunk_sums[ch]
+    return total
+
+
 def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik, lik_at, lik_direct, log_lik, hi, f, nb,
           threshold):
     """The dense step of a chain without a conditional model or a jump: ``nb[j] = f · Σ src[pred] · w_pull
@@ -126,10 +144,7 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
     chunk order (the serial and the threaded build give the same numbers); (kept, best, best_v, n_big) as
     :func:`step_route`'s loops count them."""
     n = nb.shape[0]
-    n_chunks = max(1, min(STEP_CHUNKS, n))
-    sums = np.zeros((n_chunks, 2))  # kept, best_v of each chunk
-    best_c = np.zeros(n_chunks, dtype=np.int64)
-    big_c = np.zeros(n_chunks, dtype=np.int64)
+    n_chunks, sums, best_c, big_c = _chunks(n, 2)  # sums: kept, best_v of each chunk
     for ch in prange(n_chunks):
         kept, best, best_v, n_big = 0.0, 0, 0.0, 0
         for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
@@ -147,11 +162,8 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
                 best, best_v = j, v
             n_big += v > threshold * best_v
         sums[ch, 0], sums[ch, 1], best_c[ch], big_c[ch] = kept, best_v, best, n_big
-    kept = 0.0
-    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
-        kept += sums[ch, 0]
     best, best_v = first_largest(best_c, sums[:, 1], 0.0)
-    return kept, best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
+    return _in_chunk_order(sums[:, 0]), best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
 
 
 #: the dense step of a large chain on every thread (:func:`_pull`; ``HistogramFilter.step``)
@@ -183,10 +195,7 @@ def _jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c):
     of states, each summed apart and added in chunk order: the serial and the threaded build give the same
     numbers."""
     n = nb.shape[0]
-    n_chunks = max(1, min(STEP_CHUNKS, n))
-    sums = np.zeros((n_chunks, 2))  # kept, best_v of each chunk
-    best_c = np.zeros(n_chunks, dtype=np.int64)
-    above_c = np.zeros(n_chunks, dtype=np.int64)
+    n_chunks, sums, best_c, above_c = _chunks(n, 2)  # sums: kept, best_v of each chunk
     for ch in prange(n_chunks):
         kept, best, best_v, n_above = 0.0, 0, 0.0, 0
         for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
@@ -203,11 +212,8 @@ def _jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c):
                 n_above += v > 0.0
             nb[_U(j)] = v
         sums[ch, 0], sums[ch, 1], best_c[ch], above_c[ch] = kept, best_v, best, n_above
-    kept = 0.0
-    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
-        kept += sums[ch, 0]
     best, best_v = first_largest(best_c, sums[:, 1], 0.0)
-    return kept, best, best_v, above_c.sum()
+    return _in_chunk_order(sums[:, 0]), best, best_v, above_c.sum()
 
 
 #: :func:`_jump_update` serially (small maps, the batch's routes) and on every thread (a large map stepped alone)
@@ -228,10 +234,7 @@ def _compact(nb, nact, thr, fold, push_limit):
     chunk order (the serial and the threaded build give the same numbers).
     """
     n = nb.shape[0]
-    n_chunks = max(1, min(STEP_CHUNKS, n))
-    sums = np.zeros((n_chunks, 3))  # folded, dropped, best_v of each chunk
-    best_c = np.zeros(n_chunks, dtype=np.int64)
-    listed_c = np.zeros(n_chunks, dtype=np.int64)
+    n_chunks, sums, best_c, listed_c = _chunks(n, 3)  # sums: folded, dropped, best_v of each chunk
     for ch in prange(n_chunks):
         j0 = ch * n // n_chunks
         k = j0
@@ -251,10 +254,7 @@ def _compact(nb, nact, thr, fold, push_limit):
                 best, best_v = j, av
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = folded, dropped, best_v
         best_c[ch], listed_c[ch] = best, k - j0
-    folded, dropped = 0.0, 0.0
-    for ch in range(n_chunks):
-        folded += sums[ch, 0]
-        dropped += sums[ch, 1]
+    folded, dropped = _in_chunk_order(sums[:, 0]), _in_chunk_order(sums[:, 1])
     best, best_v = first_largest(best_c, sums[:, 2], 0.0)
     k = listed_c.sum()
     if k > push_limit:
