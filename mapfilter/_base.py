@@ -28,7 +28,7 @@ class FilterBase:
 
     def __init__(self, graph: LocationGraph, observations: Any = None, transitions: Any = None,
                  motion: MotionModel | None = None, prior: np.ndarray | None = None) -> None:
-        self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = {}
+        self._tabulated: dict[int, tuple[int, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]] = {}
         self.setup = FilterSetup(graph, motion, observations, transitions, prior,
                                  extra_per_state=self._extra_bytes_per_state(), what=type(self).__name__,
                                  along_road=self.along_road)
@@ -117,15 +117,17 @@ class FilterBase:
                     model, "log_likelihood_many")
         raise DataError(f"observations: route {rows.start + r} step {m}: the summed log-likelihood holds NaN or +inf")
 
-    def _tabulated_likelihood(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    def _tabulated_likelihood(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
         """Tabulated model ``k``: (K, C) likelihood per outcome (rows scaled to a maximum of 1 over the states),
-        the log of each row's scale, each row averaged over the start prior, and the column of each filter state.
+        the log of each row's scale, each row averaged over the start prior, and where each filter state reads
+        its column: ``lik_at`` and ``lik_direct`` of :func:`~mapfilter._histogram_kernel.step_route` (state ``j``
+        reads column ``j`` when direct, else ``lik_at[j]``).
 
-        The columns are the graph states (the last entry None: a filter state reads its graph state's) or, for a
-        model held by classes of states on a large map (:meth:`~mapfilter._setup.ObservationSetup.reads_classes`),
-        the classes (the last entry then the class of each filter state): a 16-pattern BSD model's likelihood on
-        a 10⁶-state map is then 16 × 16 numbers, not a 128 MB table. On a small map the classes' rows are spread
-        out over the graph states: the numbers of the full table, which is never built.
+        The columns are the graph states (``lik_at`` the chain's locations) or, for a model held by classes of
+        states on a large map (:meth:`~mapfilter._setup.ObservationSetup.reads_classes`), the classes (``lik_at``
+        the class of each filter state): a 16-pattern BSD model's likelihood on a 10⁶-state map is then 16 × 16
+        numbers, not a 128 MB table. On a small map the classes' rows are spread out over the graph states: the
+        numbers of the full table, which is never built.
         """
         s = self.setup
         hit = self._tabulated.get(k)
@@ -141,15 +143,15 @@ class FilterBase:
             if occurs is not None:
                 lik_t[:, ~occurs] = -np.inf  # no state reads them: 0 (nor may they overflow)
             np.exp(lik_t, out=lik_t)
-            at = None
+            at, direct = s.chain.loc, s.identity
             if classed is not None and not s.obs.reads_classes(k):  # a small map: each state's row spread out
                 lik_t = np.ascontiguousarray(lik_t[:, classed[0]])
             elif classed is not None:
-                at = classed[0] if s.identity else classed[0][s.chain.loc]
-            hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]), at)
+                at, direct = (classed[0] if s.identity else classed[0][s.chain.loc]), False
+            hit = (-1, lik_t, hi, np.zeros(lik_t.shape[0]), at, direct)
         if hit[0] != s.prior_version:
-            weight = s.start_graph if hit[4] is None else np.bincount(s.obs.classed[k][0], weights=s.start_graph,
-                                                                     minlength=hit[1].shape[1])
-            hit = (s.prior_version, hit[1], hit[2], hit[1] @ weight, hit[4])
+            weight = np.bincount(s.obs.classed[k][0], weights=s.start_graph, minlength=hit[1].shape[1]) \
+                if s.obs.reads_classes(k) else s.start_graph
+            hit = (s.prior_version, *hit[1:3], hit[1] @ weight, *hit[4:])
         self._tabulated[k] = hit
-        return hit[1], hit[2], hit[3], hit[4]
+        return hit[1], hit[2], hit[3], hit[4], hit[5]

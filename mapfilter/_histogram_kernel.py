@@ -50,8 +50,10 @@ from numba import njit, prange
 from mapfilter._road_kernel import (  # _U: unsigned array indices in the hot loops (see its comment)
     _U,
     STEP_CHUNKS,
+    chunk_scratch,
     compiled,
     first_largest,
+    in_chunk_order,
     predict_dense,
     predict_dense_threaded,
     push_active,
@@ -118,24 +120,6 @@ def _lik(lik, at, j, direct, log_lik, hi):
     return lik[i]
 
 
-@njit(cache=True)
-def _chunks(n, n_sums):
-    """The scratch of a pass over ``n`` states in :data:`~mapfilter._road_kernel.STEP_CHUNKS` chunks: (how many
-    chunks, (chunks, n_sums) sums, (chunks,) best state, (chunks,) count)."""
-    n_chunks = max(1, min(STEP_CHUNKS, n))
-    return (n_chunks, np.zeros((n_chunks, n_sums)), np.zeros(n_chunks, dtype=np.int64),
-            np.zeros(n_chunks, dtype=np.int64))
-
-
-@njit(cache=True)
-def _in_chunk_order(chunk_sums):
-    """The chunks' sums added in chunk order, as one pass over the states adds them."""
-    total = 0.0
-    for ch in range(chunk_sums.shape[0]):
-        total += chunk_sums[ch]
-    return total
-
-
 def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik, lik_at, lik_direct, log_lik, hi, f, nb,
           threshold):
     """The dense step of a chain without a conditional model or a jump: ``nb[j] = f · Σ src[pred] · w_pull
@@ -144,7 +128,7 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
     chunk order (the serial and the threaded build give the same numbers); (kept, best, best_v, n_big) as
     :func:`step_route`'s loops count them."""
     n = nb.shape[0]
-    n_chunks, sums, best_c, big_c = _chunks(n, 2)  # sums: kept, best_v of each chunk
+    n_chunks, sums, best_c, big_c = chunk_scratch(n, 2)  # sums: kept, best_v of each chunk
     for ch in prange(n_chunks):
         kept, best, best_v, n_big = 0.0, 0, 0.0, 0
         for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
@@ -163,7 +147,7 @@ def _pull(pred_indptr, pred_src, w_pull, ev_pull, ev_tab, pull_has_ev, src, lik,
             n_big += v > threshold * best_v
         sums[ch, 0], sums[ch, 1], best_c[ch], big_c[ch] = kept, best_v, best, n_big
     best, best_v = first_largest(best_c, sums[:, 1], 0.0)
-    return _in_chunk_order(sums[:, 0]), best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
+    return in_chunk_order(sums[:, 0]), best, best_v, states_above(sums[:, 1], big_c, threshold * best_v)
 
 
 #: the dense step of a large chain on every thread (:func:`_pull`; ``HistogramFilter.step``)
@@ -195,7 +179,7 @@ def _jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c):
     of states, each summed apart and added in chunk order: the serial and the threaded build give the same
     numbers."""
     n = nb.shape[0]
-    n_chunks, sums, best_c, above_c = _chunks(n, 2)  # sums: kept, best_v of each chunk
+    n_chunks, sums, best_c, above_c = chunk_scratch(n, 2)  # sums: kept, best_v of each chunk
     for ch in prange(n_chunks):
         kept, best, best_v, n_above = 0.0, 0, 0.0, 0
         for j in range(ch * n // n_chunks, (ch + 1) * n // n_chunks):
@@ -213,7 +197,7 @@ def _jump_update(nb, start, lik, lik_at, lik_direct, log_lik, hi, a, c, fold_c):
             nb[_U(j)] = v
         sums[ch, 0], sums[ch, 1], best_c[ch], above_c[ch] = kept, best_v, best, n_above
     best, best_v = first_largest(best_c, sums[:, 1], 0.0)
-    return _in_chunk_order(sums[:, 0]), best, best_v, above_c.sum()
+    return in_chunk_order(sums[:, 0]), best, best_v, above_c.sum()
 
 
 #: :func:`_jump_update` serially (small maps, the batch's routes) and on every thread (a large map stepped alone)
@@ -234,7 +218,7 @@ def _compact(nb, nact, thr, fold, push_limit):
     chunk order (the serial and the threaded build give the same numbers).
     """
     n = nb.shape[0]
-    n_chunks, sums, best_c, listed_c = _chunks(n, 3)  # sums: folded, dropped, best_v of each chunk
+    n_chunks, sums, best_c, listed_c = chunk_scratch(n, 3)  # sums: folded, dropped, best_v of each chunk
     for ch in prange(n_chunks):
         j0 = ch * n // n_chunks
         k = j0
@@ -254,7 +238,7 @@ def _compact(nb, nact, thr, fold, push_limit):
                 best, best_v = j, av
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = folded, dropped, best_v
         best_c[ch], listed_c[ch] = best, k - j0
-    folded, dropped = _in_chunk_order(sums[:, 0]), _in_chunk_order(sums[:, 1])
+    folded, dropped = in_chunk_order(sums[:, 0]), in_chunk_order(sums[:, 1])
     best, best_v = first_largest(best_c, sums[:, 2], 0.0)
     k = listed_c.sum()
     if k > push_limit:

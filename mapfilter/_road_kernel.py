@@ -803,13 +803,28 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
                                    ch * n_runs // n_chunks, (ch + 1) * n_runs // n_chunks)
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
         best_c[ch], big_c[ch] = bi, nbg
-    moved, kept = 0.0, 0.0
-    for ch in range(n_chunks):  # in chunk order, as one pass over the states adds them
-        moved += sums[ch, 0]
-        kept += sums[ch, 1]
+    moved, kept = in_chunk_order(sums[:, 0]), in_chunk_order(sums[:, 1])
     best, best_v = first_largest(best_c, sums[:, 2], 0.0)
     n_big = states_above(sums[:, 2], big_c, threshold * best_v)
     return moved, kept, best, best_v, n_big
+
+
+@njit(cache=True)
+def chunk_scratch(n, n_sums):
+    """The scratch of a pass over ``n`` states in :data:`STEP_CHUNKS` chunks: (how many chunks, (chunks, n_sums)
+    sums, (chunks,) best state, (chunks,) count)."""
+    n_chunks = max(1, min(STEP_CHUNKS, n))
+    return (n_chunks, np.zeros((n_chunks, n_sums)), np.zeros(n_chunks, dtype=np.int64),
+            np.zeros(n_chunks, dtype=np.int64))
+
+
+@njit(cache=True)
+def in_chunk_order(chunk_sums):
+    """The chunks' sums added in chunk order, as one pass over the states adds them."""
+    total = 0.0
+    for ch in range(chunk_sums.shape[0]):
+        total += chunk_sums[ch]
+    return total
 
 
 @njit(cache=True)

@@ -271,9 +271,9 @@ class ObservationSetup:
         each graph state and of each filter state (int64); per table, the table and the filter's linear copy."""
         n, total = self.graph.n_states, 0
         for k, (c, k_out) in enumerate(zip(self.classed, self.n_outcomes)):
-            if c is not None:
-                total += 8 * n + (8 * n_states if self.reads_classes(k) and n_states != n else 0)
-                total += 0 if self.reads_classes(k) else 8 * k_out * n  # type: ignore[operator]
+            if c is not None:  # the classes, and the class of each filter state or the rows spread out
+                filter_side = (8 * n_states if n_states != n else 0) if self.reads_classes(k) else 8 * k_out * n
+                total += 8 * n + filter_side  # type: ignore[operator]
             elif k_out is not None:
                 total += TABLE_BYTES_PER_OUTCOME * k_out * n
         return total

@@ -235,10 +235,8 @@ class HistogramFilter(FilterBase):
         s = self.setup
         if len(s.obs.models) == 1 and s.obs.tabulated(0) and observation is not None:
             code = s.obs.code(0, s.obs.check(observation)[0])
-            lik_t, row_hi, means, at = self._tabulated_likelihood(0)
-            if at is not None:
-                return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code]), at, False
-            return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code]), s.chain.loc, s.identity
+            lik_t, row_hi, means, at, direct = self._tabulated_likelihood(0)
+            return lik_t[code], False, 0.0, float(row_hi[code]), float(means[code]), at, direct
         ll = s.obs.log_likelihood(observation)
         hi = float(ll.max()) if ll.size else -np.inf
         if not hi > -np.inf:  # every state excluded: each likelihood is exp(-inf) = 0
@@ -313,14 +311,13 @@ class HistogramFilter(FilterBase):
                     w_pull_rows = np.ascontiguousarray(s.w_pull[None, :] * rows_ev[:, s.trans.pull["evidence"]])
                     row_of = np.ascontiguousarray(inverse.reshape(ev.shape[:2]), dtype=np.int64)
                     has_ev = False
-            lik_t, _, means, at = self._tabulated_likelihood(0)
+            lik_t, _, means, at, direct = self._tabulated_likelihood(0)
             return K.run_routes(s.chain.loc, s.start, s.start_idx, s.chain.indptr, s.chain.indices, w_fwd_rows,
                                 s.trans.fwd["evidence"], s.trans.fwd["conditional"], s.pred_indptr, s.pred_src,
                                 w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
-                                s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t,
-                                s.chain.loc if at is None else at, at is None and s.identity, means, codes, n, thr,
-                                push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables, s.road is not None, query,
-                                loc_ptr, loc_members)
+                                s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, at, direct,
+                                means, codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables,
+                                s.road is not None, query, loc_ptr, loc_members)
         bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
         acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
         n_acts = np.full(n_rows, -1, dtype=np.int64)

@@ -123,8 +123,8 @@ class ParticleFilter(FilterBase):
         states, or over its classes of states), else exp of the summed models over graph states."""
         s = self.setup
         if len(s.obs.models) == 1 and s.obs.tabulated(0) and observation is not None:
-            lik_t, _, _, at = self._tabulated_likelihood(0)
-            return lik_t[s.obs.code(0, s.obs.check(observation)[0])], s.chain.loc if at is None else at
+            lik_t, _, _, at, _ = self._tabulated_likelihood(0)  # the kernels read every state through ``at``
+            return lik_t[s.obs.code(0, s.obs.check(observation)[0])], at
         return scaled_exp(s.obs.log_likelihood(observation))[0], s.chain.loc
 
     def run_batch(self, observations: Any, between: Any = None, collect: Sequence[Collector] | None = None,
@@ -162,8 +162,7 @@ class ParticleFilter(FilterBase):
             if tabulated:  # the outcome's row of the linear table: no (R, N) likelihoods per step
                 m0 = s.obs.models[0]
                 codes = np.asarray(m0.encode(m0.select(obs[0], rows)), dtype=np.int64).reshape(k, n_steps)
-                lik_t, _, _, at = self._tabulated_likelihood(0)
-                tab_at = s.chain.loc if at is None else at
+                lik_t, _, _, tab_at, _ = self._tabulated_likelihood(0)
             for m in range(n_steps):
                 if tabulated:
                     lik_rows, row_of, lik_at = lik_t, np.ascontiguousarray(codes[:, m]), tab_at
