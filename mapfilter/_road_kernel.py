@@ -443,9 +443,57 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
             pos[t_other[n_tree + i]] = -1
         n_tree += m
     tree_ptr[n_runs] = n_tree
+    # every crossing in a row (no exception: the usual case) leaves the codes whole, not copied (2 B a crossing)
+    codes = codes if n_codes == n_cross else codes[:n_codes].copy()
     return (tree_ptr, t_other[:n_tree].copy(), t_ev[:n_tree].copy(), own_lo, own_hi, row_base,
-            row_ptr[:n_rows + 1].copy(), codes[:n_codes].copy(), exc_owner[:n_exc].copy(),
+            row_ptr[:n_rows + 1].copy(), codes, exc_owner[:n_exc].copy(),
             exc_ptr[:n_exc + 1].copy(), exc[:n_excx].copy())
+
+
+@njit(cache=True)
+def by_target(cross_ptr, cross_dst, cross_len):
+    """The crossings listed by source (CSR ``cross_ptr``, ``cross_dst``, ``cross_len``) listed by target instead:
+    (entry CSR pointers, each entry's source, its length), by source within a target.
+
+    A stable counting sort that scatters each field straight to its place, so
+    no permutation array (8 B a crossing) exists beside the fields; the codes
+    follow with :func:`codes_by_target`, once the lengths by source are freed.
+    """
+    n = cross_ptr.shape[0] - 1
+    n_cross = cross_dst.shape[0]
+    entry_ptr = np.zeros(n + 1, dtype=np.int64)
+    for k in range(n_cross):
+        entry_ptr[cross_dst[k] + 1] += 1
+    for s in range(n):
+        entry_ptr[s + 1] += entry_ptr[s]
+    at = entry_ptr[:-1].copy()
+    e_src = np.empty(n_cross, dtype=np.int32)
+    e_len = np.empty(n_cross, dtype=cross_len.dtype)
+    for s in range(n):
+        for k in range(cross_ptr[s], cross_ptr[s + 1]):
+            t = cross_dst[k]
+            i = at[t]
+            at[t] = i + 1
+            e_src[i] = s
+            e_len[i] = cross_len[k]
+    return entry_ptr, e_src, e_len
+
+
+@njit(cache=True)
+def codes_by_target(cross_dst, entry_ptr, ev, cond):
+    """The codes of the crossings (``ev``, ``cond`` by source, in ``cross_dst``'s order) in the order of
+    :func:`by_target` (the same stable counting sort)."""
+    n_cross = cross_dst.shape[0]
+    at = entry_ptr[:-1].copy()
+    e_ev = np.empty(n_cross, dtype=ev.dtype)
+    e_cond = np.empty(n_cross, dtype=cond.dtype)
+    for k in range(n_cross):
+        t = cross_dst[k]
+        i = at[t]
+        at[t] = i + 1
+        e_ev[i] = ev[k]
+        e_cond[i] = cond[k]
+    return e_ev, e_cond
 
 
 @njit(cache=True)

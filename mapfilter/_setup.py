@@ -25,6 +25,7 @@ from mapfilter._road_kernel import empty_tables, move_mass_per_code
 from mapfilter.along_road import (
     ROAD_BYTES_PER_CROSSING,
     ROAD_BYTES_PER_STATE,
+    SHARED_SETUPS,
     RoadSetup,
     codes_available,
     road_setup,
@@ -32,6 +33,7 @@ from mapfilter.along_road import (
 from mapfilter.motion import Chain, MotionModel, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
+from maps.memory import RELEASE_AFTER_STATES, release_free_memory
 from observation_models.base import Moves, ObservationModel, TransitionModel
 
 #: a start prior on at most this share of the filter states starts on the active set (else the first step is dense)
@@ -578,6 +580,7 @@ class FilterSetup:
         self.jump = float(getattr(self.motion, "jump_probability", 0.0))
         models = check_models(transitions, TransitionModel, "transitions")
         self.road: RoadSetup | None = None
+        self.road_shared = False
         #: how the motion is stepped: "along the roads" or "pairs" (with why, where along the roads was possible)
         self.representation = "pairs"
         road_size = self._road_size(graph, models) if along_road else None
@@ -585,8 +588,17 @@ class FilterSetup:
         self.obs = ObservationSetup(graph, observations)
         if road_size is not None:
             self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what, self.obs)
-            self.road = road_setup(graph, self.motion.road_moves(graph), models, model_groups(models),
-                                   _MAX_JOINT_CODES)
+            groups = model_groups(models)
+            key = SHARED_SETUPS.key(self.motion, models, groups, _MAX_JOINT_CODES)
+            self.road = SHARED_SETUPS.get(graph, key)
+            #: whether the along-road tables are another filter's (the same graph, motion and models' codes)
+            self.road_shared = self.road is not None
+            if self.road is None:
+                self.road = road_setup(graph, self.motion.road_moves(graph), models, groups, _MAX_JOINT_CODES)
+                if self.road is not None:
+                    SHARED_SETUPS.put(graph, key, self.road)
+                    if graph.n_states >= RELEASE_AFTER_STATES:
+                        release_free_memory()  # the build's scratch (crossings in both orders), freed in pieces
             self.representation = ("along the roads" if self.road is not None else
                                    "pairs (the transition models' joint codes exceed the along-road tables)")
         elif along_road and callable(getattr(self.motion, "road_size_estimate", None)) \

@@ -44,6 +44,7 @@ another order still works, with shorter runs.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -220,6 +221,64 @@ def codes_available(models: Sequence[Any], graph: LocationGraph) -> bool:
     return all(m.move_codes(probe) is not None for m in models)
 
 
+class SharedRoadSetups:
+    """The along-road tables of the filters alive, by graph, motion and transition models' codes, so that filters
+    on one graph share them instead of each building its own.
+
+    A setup is found by the graph (the same object) and the keys of the motion
+    (:meth:`~mapfilter.motion.MotionModel.road_key`) and of each transition
+    model (:meth:`~observation_models.base.TransitionModel.move_codes_key`):
+    equal keys promise the same moves and codes, so the tables are the very
+    ones a build would make. A motion or model without a key (None: a user's,
+    by default) gets its own tables. Setups are held by weak reference: they go
+    with the last filter that uses them. The tables are read, never written, by
+    every filter.
+    """
+
+    def __init__(self) -> None:
+        self._held: dict[tuple[Any, ...], tuple[weakref.ref[LocationGraph], weakref.ref[RoadSetup]]] = {}
+
+    @staticmethod
+    def key(motion: Any, models: Sequence[Any], groups: dict[str, list[int]], max_joint: int
+            ) -> tuple[Any, ...] | None:
+        """The key of the tables of ``motion`` and ``models`` (None: not to be shared)."""
+        road_key = getattr(motion, "road_key", None)
+        parts = [road_key() if callable(road_key) else None]
+        for m in models:
+            codes_key = getattr(m, "move_codes_key", None)
+            parts.append(codes_key() if callable(codes_key) else None)
+        if any(p is None for p in parts):
+            return None
+        return (*parts, tuple((g, tuple(ks)) for g, ks in sorted(groups.items())), int(max_joint))
+
+    def get(self, graph: LocationGraph, key: tuple[Any, ...] | None) -> RoadSetup | None:
+        """The setup held for ``graph`` and ``key``, or None."""
+        held = self._held.get((id(graph), key)) if key is not None else None
+        if held is None or held[0]() is not graph:
+            return None
+        return held[1]()
+
+    def put(self, graph: LocationGraph, key: tuple[Any, ...] | None, setup: RoadSetup) -> None:
+        """Hold ``setup`` for ``graph`` and ``key`` (while a filter holds it)."""
+        if key is None:
+            return
+        full = (id(graph), key)
+
+        def gone(ref: weakref.ref[Any], full: tuple[Any, ...] = full) -> None:
+            held = self._held.get(full)
+            if held is not None and ref in held:  # not a newer setup of the same key
+                del self._held[full]
+
+        self._held[full] = (weakref.ref(graph, gone), weakref.ref(setup, gone))
+
+    def __len__(self) -> int:
+        return sum(1 for g, s in self._held.values() if g() is not None and s() is not None)
+
+
+#: the tables of every filter alive (:class:`SharedRoadSetups`)
+SHARED_SETUPS = SharedRoadSetups()
+
+
 def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], groups: dict[str, list[int]],
                max_joint: int) -> RoadSetup | None:
     """The tables of ``road`` for ``models``, or None when a group's joint codes would exceed ``max_joint``.
@@ -228,14 +287,8 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     chain holds); joint codes per group (evidence, conditional) are formed as
     :class:`~mapfilter._setup.TransitionSetup` forms them.
     """
-    n_models = len(models)
     # ---- pass 1: how many codes each model uses (the joint layout needs them all)
-    n_codes = [1] * n_models
-    for moves in _all_moves(graph, road):
-        for k, m in enumerate(models):
-            c = _checked_codes(m, moves)
-            if c.size:
-                n_codes[k] = max(n_codes[k], int(c.max()) + 1)
+    n_codes = _code_counts(graph, road, models)
     for ks in groups.values():
         if ks and int(np.prod([n_codes[k] for k in ks])) > max_joint:
             return None
@@ -251,6 +304,59 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         return out[0], out[1]
 
     # ---- pass 2: the kernels' codes, cut where a model's codes differ between the sources of a run
+    ksize, rep_ev, rep_cond = _kernel_codes(graph, road, joint)
+    # ---- kernel moves beyond a cut become crossings
+    cross_ptr, cross_dst, cross_len = road.cross_ptr, road.cross_dst, road.cross_len
+    cut = np.flatnonzero(ksize < road.kernel_sizes())
+    n_demoted = 0
+    if cut.size:
+        cross_ptr, cross_dst, cross_len, n_demoted = _demote(road, ksize, cut)
+    # ---- the kernels, cut, and shared by the runs with the same codes
+    keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
+        if cut.size else np.arange(road.kern_len.shape[0])
+    run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
+    ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
+    run_start, n_moves, longest_m = road.run_start, road.n_moves, road.longest_m
+    del keep, rep_ev, rep_cond
+    # ---- crossing codes; the crossings by source (exits) and by target (entries) as trees and rows
+    codes = _crossing_codes(graph, cross_ptr, cross_dst, cross_len, joint)
+    if codes is None:
+        return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
+    c_ev, c_cond = codes
+    tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
+    exits = _view(run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo, bounded=False)
+    n_crossing = int(c_cond.shape[0])
+    # the crossings by target, scattered (a stable counting sort: no permutation array): their ends and lengths,
+    # then, with the moves freed (unless the caller holds them: the motion keeps them only by weak reference), their
+    # codes; the build's peak is then the crossings in both orders, about 12 B each, not 20 plus the moves
+    entry_ptr, e_src, e_len = K.by_target(cross_ptr, cross_dst, cross_len)
+    del road, cross_len, cross_ptr
+    e_ev, e_cond = K.codes_by_target(cross_dst, entry_ptr, c_ev, c_cond)
+    del c_ev, c_cond, codes, cross_dst
+    entries = _view(run_start, entry_ptr, e_src, e_len, e_ev, e_cond, tier_lo, bounded=True)
+    del e_src, e_len, e_ev, e_cond
+    lengths = np.diff(run_start)
+    tables = K.road_tables(run_start=run_start, run_kernel=run_kernel, kern_ptr=kern_ptr, kern_ev=kern_ev,
+                           kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
+                           inv_count=1.0 / np.maximum(n_moves, 1).astype(np.float64),
+                           max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
+    return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=int(n_moves.sum()),
+                     n_crossing=n_crossing, n_demoted=n_demoted, longest_m=longest_m)
+
+
+def _code_counts(graph: LocationGraph, road: RoadMoves, models: Sequence[Any]) -> list[int]:
+    """How many codes each model uses on the moves of ``road`` (its largest code + 1, at least 1)."""
+    n_codes = [1] * len(models)
+    for moves in _all_moves(graph, road):
+        for k, m in enumerate(models):
+            c = _checked_codes(m, moves)
+            if c.size:
+                n_codes[k] = max(n_codes[k], int(c.max()) + 1)
+    return n_codes
+
+
+def _kernel_codes(graph: LocationGraph, road: RoadMoves, joint: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(kernel size of each run, cut where a model's codes differ between its sources; the codes at each offset)."""
     ksize = road.kernel_sizes().copy()
     rep_ev = np.full(road.kern_len.shape[0], -1, dtype=np.int32)
     rep_cond = np.zeros(road.kern_len.shape[0], dtype=np.int32)
@@ -258,51 +364,7 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         src, dst, run, off = K.kernel_moves(road.run_start, road.kern_ptr, r0, r1)
         ev, cond = joint(Moves(graph, src, dst, road.kern_len[road.kern_ptr[run] + off]))
         K.first_mismatch(run, off, ev, cond, road.kern_ptr, rep_ev, rep_cond, ksize)
-    # ---- kernel moves beyond a cut become crossings
-    cross_ptr, cross_dst, cross_len = road.cross_ptr, road.cross_dst, road.cross_len
-    cut = np.flatnonzero(ksize < road.kernel_sizes())
-    n_demoted = 0
-    if cut.size:
-        cross_ptr, cross_dst, cross_len, n_demoted = _demote(road, ksize, cut)
-    # ---- crossing codes; the crossings by source (exits) and by target (entries) as trees and rows
-    n = road.n_states
-    c_ev = np.empty(cross_dst.shape[0], dtype=np.int32)
-    c_cond = np.empty(cross_dst.shape[0], dtype=np.int32)
-    src_of = np.repeat(np.arange(n, dtype=np.int32), np.diff(cross_ptr))
-    for lo in range(0, cross_dst.shape[0], CHUNK_MOVES):
-        hi = min(lo + CHUNK_MOVES, cross_dst.shape[0])
-        c_ev[lo:hi], c_cond[lo:hi] = joint(Moves(graph, src_of[lo:hi].astype(np.int64),
-                                                 cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi]))
-    if max(int(c_ev.max(initial=0)), int(c_cond.max(initial=0))) >= K.CODE_LIMIT:
-        return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
-    tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
-    exits = _view(road.run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo, bounded=False)
-    n_crossing = int(c_cond.shape[0])
-    by_target = np.argsort(cross_dst, kind="stable")
-    entry_ptr = np.concatenate([[0], np.cumsum(np.bincount(cross_dst, minlength=n))]).astype(np.int64)
-    # each array in target order, its order by source freed at once: the build's peak, 4 B per crossing each
-    e_src = src_of[by_target]
-    del src_of
-    e_ev = c_ev[by_target]
-    del c_ev
-    e_cond = c_cond[by_target]
-    del c_cond
-    e_len = cross_len[by_target]
-    del by_target
-    entries = _view(road.run_start, entry_ptr, e_src, e_len, e_ev, e_cond, tier_lo, bounded=True)
-    del e_src, e_len, e_ev, e_cond
-    # ---- the kernels, cut, and shared by the runs with the same codes
-    keep = np.concatenate([np.arange(road.kern_ptr[r], road.kern_ptr[r] + ksize[r]) for r in range(road.n_runs)]) \
-        if cut.size else np.arange(road.kern_len.shape[0])
-    run_kernel, kern_ptr, kern_ev, kern_cond = _shared_kernels(ksize, rep_ev[keep], rep_cond[keep])
-    ascending = bool(np.all((np.diff(kern_cond.astype(np.int64)) >= 0) | _kernel_starts(kern_ptr)))
-    lengths = np.diff(road.run_start)
-    tables = K.road_tables(run_start=road.run_start, run_kernel=run_kernel, kern_ptr=kern_ptr, kern_ev=kern_ev,
-                           kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
-                           inv_count=1.0 / np.maximum(road.n_moves, 1).astype(np.float64),
-                           max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
-    return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=road.n_moves_total,
-                     n_crossing=n_crossing, n_demoted=n_demoted, longest_m=road.longest_m)
+    return ksize, rep_ev, rep_cond
 
 
 def _view(run_start: np.ndarray, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray, ev: np.ndarray,
@@ -311,6 +373,8 @@ def _view(run_start: np.ndarray, own_ptr: np.ndarray, other: np.ndarray, length:
     ``bounded``: each row within its run's first (:func:`~mapfilter._road_kernel.compact_crossings`)."""
     parts = K.compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded)
     view = K.Crossings(*parts)
+    if tier_lo.shape[0] == 1:  # one tier (every code below the first bound): the rows as they are, not a copy
+        return view._replace(row_ptr=view.row_ptr.reshape(1, -1))
     row_ptr, codes = K.tier_rows(view.row_ptr, view.codes, tier_lo)
     return view._replace(row_ptr=row_ptr, codes=codes)
 
@@ -380,10 +444,45 @@ def _all_moves(graph: LocationGraph, road: RoadMoves) -> Iterator[Moves]:
     for r0, r1 in _kernel_chunks(road):
         src, dst, run, off = K.kernel_moves(road.run_start, road.kern_ptr, r0, r1)
         yield Moves(graph, src, dst, road.kern_len[road.kern_ptr[run] + off])
-    src_of = np.repeat(np.arange(road.n_states, dtype=np.int64), np.diff(road.cross_ptr))
-    for lo in range(0, road.n_crossing, CHUNK_MOVES):
-        hi = min(lo + CHUNK_MOVES, road.n_crossing)
-        yield Moves(graph, src_of[lo:hi], road.cross_dst[lo:hi].astype(np.int64), road.cross_len[lo:hi])
+    for s0, s1 in _source_chunks(road.cross_ptr):
+        if road.cross_ptr[s1] > road.cross_ptr[s0]:
+            yield _crossings_of(graph, road.cross_ptr, road.cross_dst, road.cross_len, s0, s1)
+
+
+def _source_chunks(cross_ptr: np.ndarray) -> Iterator[tuple[int, int]]:
+    """Ranges of sources ``s0 .. s1-1`` with about :data:`CHUNK_MOVES` crossings (at least one source each)."""
+    n = cross_ptr.shape[0] - 1
+    s0 = 0
+    while s0 < n:
+        s1 = int(np.searchsorted(cross_ptr, cross_ptr[s0] + CHUNK_MOVES, side="right")) - 1
+        s1 = min(max(s1, s0 + 1), n)
+        yield s0, s1
+        s0 = s1
+
+
+def _crossings_of(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.ndarray, cross_len: np.ndarray,
+                  s0: int, s1: int) -> Moves:
+    """The crossings of sources ``s0 .. s1-1`` as moves."""
+    lo, hi = int(cross_ptr[s0]), int(cross_ptr[s1])
+    src = np.repeat(np.arange(s0, s1, dtype=np.int64), np.diff(cross_ptr[s0:s1 + 1]))
+    return Moves(graph, src, cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi])
+
+
+def _crossing_codes(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.ndarray, cross_len: np.ndarray,
+                    joint: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(evidence, conditional) joint codes of every crossing, uint16 (what the rows and exceptions hold), or None
+    where a code reaches :data:`~mapfilter._road_kernel.CODE_LIMIT`."""
+    c_ev = np.empty(cross_dst.shape[0], dtype=np.uint16)
+    c_cond = np.empty(cross_dst.shape[0], dtype=np.uint16)
+    for s0, s1 in _source_chunks(cross_ptr):
+        lo, hi = int(cross_ptr[s0]), int(cross_ptr[s1])
+        if hi == lo:
+            continue
+        ev, cond = joint(_crossings_of(graph, cross_ptr, cross_dst, cross_len, s0, s1))
+        if max(int(ev.max(initial=0)), int(cond.max(initial=0))) >= K.CODE_LIMIT:
+            return None
+        c_ev[lo:hi], c_cond[lo:hi] = ev, cond
+    return c_ev, c_cond
 
 
 def _demote(road: RoadMoves, ksize: np.ndarray, cut: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:

@@ -29,6 +29,7 @@ for other successor preferences (e.g. favouring straight on), or
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -173,6 +174,11 @@ class MotionModel:
 
     def road_size_estimate(self, graph: LocationGraph) -> tuple[int, int] | None:
         """(states, crossing moves) of :meth:`road_moves` without building them (memory checks), or None."""
+        return None
+
+    def road_key(self) -> Hashable | None:
+        """A key of :meth:`road_moves`: two motions with equal keys give the same moves on every graph, so the
+        filters built with them on one graph share their along-road tables. None (the default): never shared."""
         return None
 
     def __repr__(self) -> str:

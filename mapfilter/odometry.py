@@ -32,6 +32,7 @@ particle, and ``along_road=False`` use the pairwise :meth:`~OdometryMotion.chain
 from __future__ import annotations
 
 import weakref
+from collections.abc import Hashable
 
 import numpy as np
 import scipy.sparse
@@ -240,6 +241,13 @@ class OdometryMotion(MotionModel):
             moves = build_road_moves(indptr, indices, graph, self.max_distance_m, _reachable)
             self._roads = (graph, weakref.ref(moves))
         return moves
+
+    def road_key(self) -> Hashable | None:
+        """The reach and junction areas, which are all :meth:`road_moves` depends on (None for a subclass, which
+        may move otherwise, and with ``along_road`` False)."""
+        if type(self) is not OdometryMotion or not self.along_road:
+            return None
+        return OdometryMotion, self.max_distance_m, self.junction_area_m
 
     def road_size_estimate(self, graph: LocationGraph, sample: int = 2000) -> tuple[int, int] | None:
         """States and crossing moves of :meth:`road_moves` (moves that leave their run, extrapolated from

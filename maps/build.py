@@ -8,7 +8,7 @@ import numpy as np
 
 from maps.bsd import compute_bsd
 from maps.location_graph import LocationGraph
-from maps.memory import build_nbytes, check_fits
+from maps.memory import RELEASE_AFTER_STATES, build_nbytes, check_fits, release_free_memory
 from maps.roads import Buildings, RoadNetwork
 from maps.sampling import count_states, sample_locations
 
@@ -69,6 +69,10 @@ def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: floa
                                                if junctions == "degree+turn" else "")
     if bsd_options:
         params += " " + " ".join(f"{k}={v}" for k, v in sorted(bsd_options.items()))
-    return LocationGraph(xy=states.xy, heading=states.heading, succ_indptr=states.succ_indptr,
-                         succ_indices=states.succ_indices, bsd=bits, latlon=states.latlon, raw=raw,
-                         name=name or roads.name, source=f"{source} [{params}]".strip())
+    graph = LocationGraph(xy=states.xy, heading=states.heading, succ_indptr=states.succ_indptr,
+                          succ_indices=states.succ_indices, bsd=bits, latlon=states.latlon, raw=raw,
+                          name=name or roads.name, source=f"{source} [{params}]".strip())
+    del states, bits, raw
+    if n_states >= RELEASE_AFTER_STATES:
+        release_free_memory()  # the ray casting's and sampling's scratch
+    return graph

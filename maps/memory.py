@@ -163,3 +163,36 @@ def check_filter_memory(n_states: int, n_transitions: int, per_state: float, per
     """:func:`check_fits` for a filter of :func:`filter_nbytes` bytes; the filters call it before allocating."""
     return check_fits(filter_nbytes(n_states, n_transitions, per_state, per_transition, fixed),
                       f"{what} on {n_states:,} states and {n_transitions:,} transitions")
+
+
+#: builds of at least this many states hand their scratch back to the system when they end (below it the heap's
+#: free pages are few, and a small build — the tests make thousands — should not pay the call)
+RELEASE_AFTER_STATES = 100_000
+
+
+def release_free_memory() -> bool:
+    """Hand the C heap's free pages back to the system (glibc's ``malloc_trim``); False where there is none.
+
+    A large build (a map, a filter's along-road tables) frees arrays of tens of
+    MiB in an order the heap cannot return by itself: glibc serves allocations
+    below its mmap threshold (which grows up to 32 MiB as large arrays are
+    freed) from the heap and keeps their pages once freed. On a 10⁶-state 2 m
+    map a filter's build left 312 MiB resident for 141 MiB of live arrays
+    (measured); after this call 141. It frees nothing that is in use and takes
+    a few milliseconds.
+    """
+    global _TRIM
+    if _TRIM is None:
+        import ctypes
+        import ctypes.util
+
+        name = ctypes.util.find_library("c")
+        lib = ctypes.CDLL(name) if name else None
+        _TRIM = getattr(lib, "malloc_trim", False) if lib is not None else False
+    if not _TRIM:
+        return False
+    _TRIM(0)
+    return True
+
+
+_TRIM = None  # malloc_trim, once looked up (False where the C library has none: musl, macOS, Windows)

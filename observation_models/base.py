@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import functools
 from abc import ABC, abstractmethod
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Any
 
@@ -253,6 +254,11 @@ class TransitionModel(Parametrised, _Batched, ABC):
 
     def move_codes(self, moves: Moves) -> np.ndarray | None:
         """(M,) integer code of each move (e.g. its turn class, its length in bins), or None: no fast path."""
+        return None
+
+    def move_codes_key(self) -> Hashable | None:
+        """A key of :meth:`move_codes`: two models with equal keys give every move the same code, so filters on
+        one graph may share the tables built from them. None (the default): never shared."""
         return None
 
     def code_log_likelihood(self, measurement: Any, n_codes: int) -> np.ndarray:

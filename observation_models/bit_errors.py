@@ -17,6 +17,7 @@ code the pair of map patterns (16 × 16 each).
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,10 @@ class BitErrorRunModel(TransitionModel):
 
     def check_many(self, measurements: Any) -> np.ndarray:
         return self.check(measurements)
+
+    def move_codes_key(self) -> Hashable | None:
+        """One for all: codes are the map's bits at both ends (None for a subclass, which may code otherwise)."""
+        return None if type(self) is not BitErrorRunModel else (BitErrorRunModel,)
 
     def move_codes(self, moves: Moves) -> np.ndarray:
         bsd = moves.graph.bsd

@@ -14,6 +14,7 @@ instead of killing the true track.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import Any
 
 import numpy as np
@@ -83,6 +84,10 @@ class HeadingChangeModel(TransitionModel):
 
     def log_likelihood(self, measurement: Any, moves: Moves) -> np.ndarray:
         return self._log_density(self.check(measurement), moves.heading_change_deg)
+
+    def move_codes_key(self) -> Hashable | None:
+        """One for all: codes are heading changes in fixed bins (None for a subclass, which may code otherwise)."""
+        return None if type(self) is not HeadingChangeModel else (HeadingChangeModel,)
 
     def move_codes(self, moves: Moves) -> np.ndarray:
         return np.rint((_wrap_deg(moves.heading_change_deg) + 180.0) / BIN_DEG).astype(np.int64)

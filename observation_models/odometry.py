@@ -17,6 +17,7 @@ move by its length in 1/64 m bins.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import Any
 
 import numpy as np
@@ -89,6 +90,10 @@ class OdometryModel(TransitionModel):
         if np.isnan(moves.length_m).any():
             raise DataError(f"odometry: the map {moves.graph.name} has no metric positions (move lengths unknown)")
         return self._log_weight(self.check(measurement), moves.length_m)
+
+    def move_codes_key(self) -> Hashable | None:
+        """One for all: codes are lengths in fixed bins (None for a subclass, which may code otherwise)."""
+        return None if type(self) is not OdometryModel else (OdometryModel,)
 
     def move_codes(self, moves: Moves) -> np.ndarray:
         if np.isnan(moves.length_m).any():

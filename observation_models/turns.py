@@ -10,6 +10,7 @@ route search.
 
 from __future__ import annotations
 
+from collections.abc import Hashable
 from typing import Any
 
 import numpy as np
@@ -87,6 +88,10 @@ class TurnModel(TransitionModel):
 
     def check_many(self, measurements: Any) -> np.ndarray:
         return self._codes(measurements)
+
+    def move_codes_key(self) -> Hashable | None:
+        """The mode and threshold, all the codes depend on (None for a subclass, which may code otherwise)."""
+        return None if type(self) is not TurnModel else (TurnModel, self.mode, self.threshold)
 
     def move_codes(self, moves: Moves) -> np.ndarray:
         return self.codes_of(moves.heading_change_deg)

@@ -331,6 +331,7 @@ def test_memory_estimate_covers_what_the_filter_allocates(city, dense_city, moti
     between = (8.0, 0) if motion == "odometry" else 0
     warm = HistogramFilter(graph, BSDModel(0.8), trans, make())  # numba's loading of the kernels allocates too
     warm.step(graph.bsd[0]), warm.step(graph.bsd[1], between)
+    del warm  # and its along-road tables, which the filter measured would otherwise share (SHARED_SETUPS)
     estimate = check_setup_memory(graph, make(), BYTES_PER_STATE, "test", ObservationSetup(graph, BSDModel(0.8)))
     tracemalloc.start()
     try:

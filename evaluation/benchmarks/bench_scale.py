@@ -3,7 +3,10 @@
 For each map, in one run and printed side by side:
 
 * map build time and peak memory (each map is built in a fresh subprocess, so
-  its peak RSS is its own; the filters then run in that same process);
+  its peak RSS is its own; the filters then run in that same process). Before
+  every stage the process frees what the stages before it left (garbage, and
+  the C heap's free pages: :func:`settle`), so a stage's peak counts from the
+  memory in use, the same way for both trees of a comparison;
 * ``HistogramFilter.step()`` and ``run_batch`` time per step for uniform and
   no-U-turn motion, and odometry motion on dense maps (spacing ≤ 2 m; on a
   10 m map odometry is meaningless): the exact filter (``active_threshold=0``)
@@ -331,6 +334,22 @@ def peak_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB; the fallback is approximate
 
 
+def settle() -> bool:
+    """Free what the stages before left: garbage, and the C heap's free pages (glibc's ``malloc_trim``, called here
+    so that both trees of a comparison get it), so that a stage's peak counts from the memory in use and not from
+    pages an earlier stage freed but the heap kept. False where the C library has no ``malloc_trim``."""
+    import ctypes
+    import ctypes.util
+
+    gc.collect()
+    name = ctypes.util.find_library("c")
+    trim = getattr(ctypes.CDLL(name), "malloc_trim", None) if name else None
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
 def current_mib() -> float:
     """Resident memory now, MiB (NaN where /proc is missing)."""
     try:
@@ -417,7 +436,7 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     out.update(build_s=time.perf_counter() - t, build_cpu_s=time.process_time() - cpu, build_peak_mib=peak_mib(),
                rss_before_build_mib=base,
                n_states=graph.n_states, n_edges=graph.n_edges, name=spec_label(spec))
-    gc.collect()
+    out["settled"] = settle()  # every stage's peak below counts from here: the map and the libraries
     out["map_rss_mib"] = current_mib()
     _log(f"{out['name']}: {graph.n_states:,} states built in {out['build_s']:.1f} s, peak {out['build_peak_mib']:.0f} MiB")
     dense = spec["spacing"] <= DENSE_SPACING_M
@@ -426,9 +445,11 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
     motions = ("uniform",) if methods == "uniform" else MOTIONS + (("odometry",) if dense else ())
     for motion in motions:
         case, long_case = make_cases(graph, motion, STEPS), _long_case(graph, motion)
-        gc.collect()
+        settle()
+        r0 = current_mib()
         reset_peak()
         r = histogram_rows(graph, motion, case, long_case, q)
+        r["rss_at_start_mib"] = r0  # the map, the cases, and what the rows before left in use
         r["peak_mib"] = peak_mib()  # map + this filter (+ the observation table) + the exact one beside it
         r["bound_s"], r["bound_bytes"] = stream_seconds(r.pop("streamed"))
         if motion == "odometry" and r.get("representation") == "along the roads" and along_road_supported():
@@ -437,6 +458,7 @@ def run_map(spec: dict[str, Any], methods: str = "all") -> dict[str, Any]:
                                             make_filter(graph, motion, q, exact=True, pairs=True), case)
             gc.collect()
         if methods == "all" and motion in ("uniform", "odometry"):
+            settle()
             reset_peak()
             r["particle"] = particle_rows(graph, motion, case, q, N_PARTICLES)
             r["particle"]["peak_mib"] = peak_mib()
