@@ -49,3 +49,31 @@ def test_the_bound_reads_every_byte_as_words():
     assert bench_scale._words(np.zeros((3, 4), dtype=np.int64)[:, 1]).size == 3  # a strided view is copied first
     seconds, n_bytes = bench_scale.stream_seconds([codes, np.ones(5)])
     assert n_bytes == 18 + 40 and seconds > 0
+
+
+@pytest.mark.slow
+def test_bench_memory_end_to_end(tmp_path, capsys):
+    from evaluation.benchmarks import bench_memory
+
+    out = tmp_path / "bm"
+    assert bench_memory.main(["--states", "1500", "--out", str(out)]) == 0
+    now = json.loads((out / "bench_memory.json").read_text())
+    assert all(s in now for s in bench_memory.STAGES) and now["n_states"] > 1000
+    assert now["representation"] == "along the roads" and now["twin_shares_tables"]
+    assert now["process peak"] >= now["map"] + now["build peak"] - 1e-6 and now["build peak"] > 0
+    # the before of a comparison: printed as before → now
+    assert bench_memory.main(["--states", "1500", "--before", str(out / "bench_memory.json")]) == 0
+    assert "→" in capsys.readouterr().out
+
+
+def test_bench_memory_refuses_bad_input(tmp_path, capsys):
+    from evaluation.benchmarks import bench_memory
+
+    bad = tmp_path / "not.json"
+    bad.write_text("{")
+    out = tmp_path / "never"
+    assert bench_memory.main(["--before", str(bad), "--out", str(out)]) == 2
+    assert "--before" in capsys.readouterr().err and not out.exists()
+    assert bench_memory.main(["--tree", str(tmp_path), "--out", str(out)]) == 2
+    assert "--tree" in capsys.readouterr().err and not out.exists()
+    assert bench_memory.main(["--states", "10"]) == 2

@@ -1,0 +1,177 @@
+"""Benchmark: the memory of one dense odometry filter and its active-set twin, stage by stage, in one process.
+
+:mod:`evaluation.benchmarks.bench_scale` measures every motion on a map in
+one process, row after row; this one measures only what issue 18's memory
+goal is about: the map, then the exact odometry filter (``active_threshold=0``,
+the benchmark's design: BSD at q = 0.8, hard binary turns, odometry within
+30 m), its steps, and the default active-set filter beside it. The kernels
+are loaded first on a small city, and the process settles before every stage
+(:func:`settle`: garbage collection and glibc's ``malloc_trim``), so each figure is the
+memory the stage itself takes, above the map:
+
+* ``build peak`` / ``resident``: the filter's construction, its peak RSS and
+  what stays resident after it;
+* ``steps peak``: 40 steps of 4 routes, then ``run_batch`` of them;
+* the twin's ``build peak`` / ``resident``, built while the exact filter lives;
+* ``process peak``: the largest of them plus the map: the process's RSS, libraries included.
+
+Run from the repository root::
+
+    python -m evaluation.benchmarks.bench_memory --out /tmp/bm                       # 10⁶ states, ~1 min
+    python -m evaluation.benchmarks.bench_memory --tree /tmp/before --out /tmp/bm_before
+    python -m evaluation.benchmarks.bench_memory --before /tmp/bm_before/bench_memory.json --out /tmp/bm
+
+``--tree`` runs another checkout's filters (the before of a comparison) with
+this script. Writes ``bench_memory.json`` and ``bench_memory.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from evaluation.exits import script
+
+REPO = Path(__file__).resolve().parents[2]
+STAGES = ("map", "build peak", "resident", "steps peak", "twin build peak", "twin resident", "process peak")
+
+
+def settle() -> None:
+    """:func:`evaluation.benchmarks.bench_scale.settle`, written here too: another tree's benchmark may lack it."""
+    import ctypes
+    import ctypes.util
+    import gc
+
+    gc.collect()
+    name = ctypes.util.find_library("c")
+    trim = getattr(ctypes.CDLL(name), "malloc_trim", None) if name else None
+    if trim is not None:
+        trim(0)
+
+
+def measure(n_states: float, seed: int) -> dict[str, Any]:
+    """The stages of one run (MiB; the map's and the process peak as RSS, every other above the map's)."""
+    from evaluation.benchmarks import bench_scale as B
+    from maps.synthetic import CityParams, params_for_states, synthetic_city
+
+    small = synthetic_city(seed=1, params=CityParams(blocks_x=4, blocks_y=3), spacing=B.DENSE_SPACING_M)
+    warm_case = B.make_cases(small, "odometry", 10)
+    for exact in (True, False):  # load every kernel the stages below call, so that none is counted there
+        warm = B.make_filter(small, "odometry", B.ACCURACY, exact=exact)
+        B.timed_steps(warm, warm_case), B.timed_batch(warm, warm_case)
+        del warm
+    libraries = (settle(), B.current_mib())[1]
+    t = time.perf_counter()
+    graph = synthetic_city(seed=seed, params=params_for_states(n_states, B.DENSE_SPACING_M),
+                           spacing=B.DENSE_SPACING_M)
+    build_s = time.perf_counter() - t
+    case = B.make_cases(graph, "odometry", B.STEPS)
+    settle()
+    base = B.current_mib()
+    out: dict[str, Any] = {"n_states": graph.n_states, "libraries_mib": libraries, "map": base,
+                           "map_build_s": build_s}
+
+    def stage(name: str, peak: bool) -> None:
+        out[name] = (B.peak_mib() if peak else (settle(), B.current_mib())[1]) - base
+
+    B.reset_peak()
+    t = time.perf_counter()
+    exact = B.make_filter(graph, "odometry", B.ACCURACY, exact=True)
+    out["setup_s"] = time.perf_counter() - t
+    stage("build peak", True)
+    stage("resident", False)
+    B.reset_peak()
+    B.timed_steps(exact, case), B.timed_batch(exact, case)
+    stage("steps peak", True)
+    settle()
+    B.reset_peak()
+    t = time.perf_counter()
+    twin = B.make_filter(graph, "odometry", B.ACCURACY, exact=False)
+    out["twin_setup_s"] = time.perf_counter() - t
+    stage("twin build peak", True)
+    stage("twin resident", False)
+    out["twin_shares_tables"] = bool(getattr(twin.setup, "road_shared", False))
+    # the process's peak over the stages (each stage's peak was reset at its start), the map and libraries in
+    out["process peak"] = base + max(out["build peak"], out["steps peak"], out["twin build peak"])
+    out["representation"] = getattr(exact.setup, "representation", "pairs")
+    return out
+
+
+def _run(n_states: float, seed: int, tree: Path | None) -> dict[str, Any]:
+    """:func:`measure` in a fresh interpreter (its own peak RSS), with this tree's filters or ``tree``'s."""
+    root = REPO if tree is None else tree
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", str(n_states), "--seed", str(seed)]
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(root), env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
+    proc = subprocess.run(cmd, cwd=root, env=env, stdout=subprocess.PIPE, text=True, check=False)
+    lines = proc.stdout.strip().splitlines()
+    if proc.returncode != 0 or not lines:
+        raise RuntimeError(f"bench_memory worker exit code {proc.returncode}")
+    return json.loads(lines[-1])
+
+
+def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
+    """The stages as a markdown table (``before → now`` with a before)."""
+    def cell(k: str) -> str:
+        v = f"{now[k]:,.0f}"
+        return v if before is None else f"{before[k]:,.0f} → {v}"
+
+    head = "| " + " | ".join(f"{s} MiB" for s in STAGES) + " | setup s | twin shares the tables |"
+    setup = f"{now['setup_s']:.2f}" if before is None else f"{before['setup_s']:.2f} → {now['setup_s']:.2f}"
+    row = "| " + " | ".join(cell(s) for s in STAGES) + f" | {setup} | {now['twin_shares_tables']} |"
+    title = (f"{now['n_states']:,} states (2 m); `map` is RSS after the build (libraries {now['libraries_mib']:,.0f} "
+             "MiB) and `process peak` the largest RSS, the others above the map")
+    return "\n".join([title, "", head, "|" + "---|" * (len(STAGES) + 2), row])
+
+
+@script("python -m evaluation.benchmarks.bench_memory")
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--states", type=float, default=1e6, help="states of the 2 m synthetic city (default 10⁶)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--tree", type=Path, default=None, help="another checkout whose filters to measure")
+    p.add_argument("--before", type=Path, default=None, help="a bench_memory.json to print as the before")
+    p.add_argument("--out", type=Path, default=None, help="folder for bench_memory.json and .md")
+    p.add_argument("--worker", type=float, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.worker is not None:
+        print(json.dumps(measure(args.worker, args.seed)))
+        return 0
+    from maps.errors import DataError
+
+    if not args.states >= 1000:
+        raise DataError(f"--states: expected at least 1000 states, got {args.states:g}")
+    before = None
+    if args.before is not None:
+        try:
+            before = json.loads(args.before.read_text())
+        except (OSError, ValueError) as exc:
+            raise DataError(f"--before {args.before}: expected a bench_memory.json ({exc})") from None
+        if not isinstance(before, dict) or any(k not in before for k in (*STAGES, "setup_s")):
+            raise DataError(f"--before {args.before}: expected a bench_memory.json (stages {', '.join(STAGES)})")
+    if args.out is not None and args.out.exists() and not args.out.is_dir():
+        raise DataError(f"--out {args.out}: expected a folder")
+    if args.tree is not None and not (args.tree / "mapfilter").is_dir():
+        raise DataError(f"--tree: {args.tree} is not a mapfilter checkout (no mapfilter/ folder)")
+    now = _run(args.states, args.seed, args.tree)
+    text = table(now, before)
+    print(text)
+    if args.out is not None:
+        from maps.atomic import atomic_open, write_json
+
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_json(args.out / "bench_memory.json", now)
+        with atomic_open(args.out / "bench_memory.md") as fh:
+            fh.write(text + "\n")
+        print(f"wrote {args.out / 'bench_memory.json'} and .md", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
