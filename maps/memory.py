@@ -187,7 +187,10 @@ def release_free_memory() -> bool:
         import ctypes.util
 
         name = ctypes.util.find_library("c")
-        lib = ctypes.CDLL(name) if name else None
+        try:
+            lib = ctypes.CDLL(name) if name else None
+        except OSError:  # a C library that cannot be loaded by name: nothing to hand back through it
+            lib = None
         _TRIM = getattr(lib, "malloc_trim", False) if lib is not None else False
     if not _TRIM:
         return False

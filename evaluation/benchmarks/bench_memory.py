@@ -6,7 +6,7 @@ goal is about: the map, then the exact odometry filter (``active_threshold=0``,
 the benchmark's design: BSD at q = 0.8, hard binary turns, odometry within
 30 m), its steps, and the default active-set filter beside it. The kernels
 are loaded first on a small city, and the process settles before every stage
-(:func:`settle`: garbage collection and glibc's ``malloc_trim``), so each figure is the
+(:func:`~evaluation.benchmarks.bench_scale.settle`), so each figure is the
 memory the stage itself takes, above the map:
 
 * ``build peak`` / ``resident``: the filter's construction, its peak RSS and
@@ -22,7 +22,7 @@ Run from the repository root::
     python -m evaluation.benchmarks.bench_memory --before /tmp/bm_before/bench_memory.json --out /tmp/bm
 
 ``--tree`` runs another checkout's filters (the before of a comparison) with
-this script. Writes ``bench_memory.json`` and ``bench_memory.md``.
+this tree's benchmark design. Writes ``bench_memory.json`` and ``bench_memory.md``.
 """
 
 from __future__ import annotations
@@ -42,23 +42,24 @@ REPO = Path(__file__).resolve().parents[2]
 STAGES = ("map", "build peak", "resident", "steps peak", "twin build peak", "twin resident", "process peak")
 
 
-def settle() -> None:
-    """:func:`evaluation.benchmarks.bench_scale.settle`, written here too: another tree's benchmark may lack it."""
-    import ctypes
-    import ctypes.util
-    import gc
+def _bench_scale() -> Any:
+    """This tree's :mod:`~evaluation.benchmarks.bench_scale` (its design and :func:`settle`), loaded from beside
+    this file: with ``--tree`` the imports resolve to the other checkout, whose benchmark may differ or predate
+    them, while the filters measured must be that checkout's."""
+    import importlib.util
 
-    gc.collect()
-    name = ctypes.util.find_library("c")
-    trim = getattr(ctypes.CDLL(name), "malloc_trim", None) if name else None
-    if trim is not None:
-        trim(0)
+    spec = importlib.util.spec_from_file_location("_bench_scale_of_this_tree", Path(__file__).with_name("bench_scale.py"))
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
 
 
 def measure(n_states: float, seed: int) -> dict[str, Any]:
     """The stages of one run (MiB; the map's and the process peak as RSS, every other above the map's)."""
-    from evaluation.benchmarks import bench_scale as B
     from maps.synthetic import CityParams, params_for_states, synthetic_city
+
+    B = _bench_scale()
+    settle = B.settle
 
     small = synthetic_city(seed=1, params=CityParams(blocks_x=4, blocks_y=3), spacing=B.DENSE_SPACING_M)
     warm_case = B.make_cases(small, "odometry", 10)
