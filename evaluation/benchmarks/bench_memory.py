@@ -81,22 +81,22 @@ def measure(n_states: float, seed: int) -> dict[str, Any]:
     def stage(name: str, peak: bool) -> None:
         out[name] = (B.peak_mib() if peak else (settle(), B.current_mib())[1]) - base
 
-    B.reset_peak()
-    t = time.perf_counter()
-    exact = B.make_filter(graph, "odometry", B.ACCURACY, exact=True)
-    out["setup_s"] = time.perf_counter() - t
-    stage("build peak", True)
-    stage("resident", False)
+    def built(exact: bool, prefix: str) -> Any:
+        """A filter built from a settled process: its setup time, build peak and resident memory."""
+        settle()
+        B.reset_peak()
+        t = time.perf_counter()
+        filt = B.make_filter(graph, "odometry", B.ACCURACY, exact=exact)
+        out[f"{prefix}setup_s"] = time.perf_counter() - t
+        stage(f"{prefix.replace('_', ' ')}build peak", True)
+        stage(f"{prefix.replace('_', ' ')}resident", False)
+        return filt
+
+    exact = built(True, "")
     B.reset_peak()
     B.timed_steps(exact, case), B.timed_batch(exact, case)
     stage("steps peak", True)
-    settle()
-    B.reset_peak()
-    t = time.perf_counter()
-    twin = B.make_filter(graph, "odometry", B.ACCURACY, exact=False)
-    out["twin_setup_s"] = time.perf_counter() - t
-    stage("twin build peak", True)
-    stage("twin resident", False)
+    twin = built(False, "twin_")
     out["twin_shares_tables"] = bool(getattr(twin.setup, "road_shared", False))
     # the process's peak over the stages (each stage's peak was reset at its start), the map and libraries in
     out["process peak"] = base + max(out["build peak"], out["steps peak"], out["twin build peak"])
