@@ -242,11 +242,17 @@ class SharedRoadSetups:
     def key(motion: Any, models: Sequence[Any], groups: dict[str, list[int]], max_joint: int
             ) -> tuple[Any, ...] | None:
         """The key of the tables of ``motion`` and ``models`` (None: not to be shared)."""
-        road_key = getattr(motion, "road_key", None)
-        parts = [road_key() if callable(road_key) else None]
-        for m in models:
-            codes_key = getattr(m, "move_codes_key", None)
-            parts.append(codes_key() if callable(codes_key) else None)
+        owners = [(motion, "road_key"), *((m, "move_codes_key") for m in models)]
+        parts = []
+        for owner, method in owners:
+            get = getattr(owner, method, None)
+            part = get() if callable(get) else None
+            try:
+                hash(part)
+            except TypeError:
+                raise DataError(f"{type(owner).__name__}.{method}: expected a hashable key or None, "
+                                f"got {type(part).__name__}") from None
+            parts.append(part)
         if any(p is None for p in parts):
             return None
         return (*parts, tuple((g, tuple(ks)) for g, ks in sorted(groups.items())), int(max_joint))

@@ -125,3 +125,15 @@ def test_release_free_memory_frees_nothing_in_use():
     del freed
     assert isinstance(release_free_memory(), bool)
     assert int(keep.sum()) == 999_999 * 1_000_000 // 2
+
+
+class ListKeyed(TurnModel):
+    def move_codes_key(self):
+        return ["not", "hashable"]
+
+
+def test_an_unhashable_key_is_one_line_naming_the_model(city):
+    from maps.errors import DataError
+
+    with pytest.raises(DataError, match=r"^ListKeyed\.move_codes_key: expected a hashable key or None, got list$"):
+        _filter(city, turns=ListKeyed("lr", 0.1, 30.0))
