@@ -176,10 +176,9 @@ def release_free_memory() -> bool:
     A large build (a map, a filter's along-road tables) frees arrays of tens of
     MiB in an order the heap cannot return by itself: glibc serves allocations
     below its mmap threshold (which grows up to 32 MiB as large arrays are
-    freed) from the heap and keeps their pages once freed. On a 10⁶-state 2 m
-    map a filter's build left 312 MiB resident for 141 MiB of live arrays
-    (measured); after this call 141. It frees nothing that is in use and takes
-    a few milliseconds.
+    freed) from the heap and keeps their pages once freed, so a large build
+    can leave far more resident than it holds. This frees nothing in use and
+    takes milliseconds.
     """
     global _TRIM
     if _TRIM is None:
