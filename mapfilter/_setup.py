@@ -587,12 +587,14 @@ class FilterSetup:
         # the observation models first: held by classes of states, a BSD model takes 8 B per state, not 256
         self.obs = ObservationSetup(graph, observations)
         if road_size is not None:
-            self.memory_estimate = check_road_memory(graph, self.motion, road_size, extra_per_state, what, self.obs)
             groups = model_groups(models)
             key = SHARED_SETUPS.key(self.motion, models, groups, _MAX_JOINT_CODES)
             self.road = SHARED_SETUPS.get(graph, key)
             #: whether the along-road tables are another filter's (the same graph, motion and models' codes)
             self.road_shared = self.road is not None
+            # tables another filter holds are not allocated again: only the per-state part is checked then
+            size = (road_size[0], 0) if self.road_shared else road_size
+            self.memory_estimate = check_road_memory(graph, self.motion, size, extra_per_state, what, self.obs)
             if self.road is None:
                 self.road = road_setup(graph, self.motion.road_moves(graph), models, groups, _MAX_JOINT_CODES)
                 if self.road is not None:

@@ -137,3 +137,21 @@ def test_an_unhashable_key_is_one_line_naming_the_model(city):
 
     with pytest.raises(DataError, match=r"^ListKeyed\.move_codes_key: expected a hashable key or None, got list$"):
         _filter(city, turns=ListKeyed("lr", 0.1, 30.0))
+
+
+def test_a_filter_sharing_the_tables_is_not_refused_for_them(city, monkeypatch):
+    """The memory check before a build counts the crossings' tables only when they will be built."""
+    from maps import memory
+    from maps.errors import DataError
+
+    first = _filter(city)
+    fresh = _filter(synthetic_city(seed=2, params=CityParams(blocks_x=3, blocks_y=3), spacing=2.0))
+    shared = _filter(city)
+    assert shared.setup.road_shared and shared.setup.memory_estimate < fresh.setup.memory_estimate
+    # between the two estimates: a filter that would build its tables is refused, one that shares them is not
+    room = (shared.setup.memory_estimate + fresh.setup.memory_estimate) // 2
+    monkeypatch.setattr(memory, "available_bytes", lambda: (room, "a test's limit"))
+    assert _filter(city).setup.road_shared
+    with pytest.raises(DataError, match="along the roads"):
+        _filter(synthetic_city(seed=2, params=CityParams(blocks_x=3, blocks_y=3), spacing=2.0))
+    del first
