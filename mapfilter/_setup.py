@@ -33,7 +33,7 @@ from mapfilter.along_road import (
 from mapfilter.motion import Chain, MotionModel, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
-from maps.memory import RELEASE_AFTER_STATES, release_free_memory
+from maps.memory import release_free_memory
 from observation_models.base import Moves, ObservationModel, TransitionModel
 
 #: a start prior on at most this share of the filter states starts on the active set (else the first step is dense)
@@ -599,8 +599,7 @@ class FilterSetup:
                 self.road = road_setup(graph, self.motion.road_moves(graph), models, groups, _MAX_JOINT_CODES)
                 if self.road is not None:
                     SHARED_SETUPS.put(graph, key, self.road)
-                    if graph.n_states >= RELEASE_AFTER_STATES:
-                        release_free_memory()  # the build's scratch (crossings in both orders), freed in pieces
+                    release_free_memory(graph.n_states)  # the build's scratch (crossings in both orders), freed in pieces
             self.representation = ("along the roads" if self.road is not None else
                                    "pairs (the transition models' joint codes exceed the along-road tables)")
         elif along_road and callable(getattr(self.motion, "road_size_estimate", None)) \

@@ -8,7 +8,7 @@ import numpy as np
 
 from maps.bsd import compute_bsd
 from maps.location_graph import LocationGraph
-from maps.memory import RELEASE_AFTER_STATES, build_nbytes, check_fits, release_free_memory
+from maps.memory import build_nbytes, check_fits, release_free_memory
 from maps.roads import Buildings, RoadNetwork
 from maps.sampling import count_states, sample_locations
 
@@ -73,6 +73,5 @@ def build_location_graph(roads: RoadNetwork, buildings: Buildings, spacing: floa
                           succ_indices=states.succ_indices, bsd=bits, latlon=states.latlon, raw=raw,
                           name=name or roads.name, source=f"{source} [{params}]".strip())
     del states, bits, raw
-    if n_states >= RELEASE_AFTER_STATES:
-        release_free_memory()  # the ray casting's and sampling's scratch
+    release_free_memory(n_states)  # the ray casting's and sampling's scratch
     return graph

@@ -170,8 +170,9 @@ def check_filter_memory(n_states: int, n_transitions: int, per_state: float, per
 RELEASE_AFTER_STATES = 100_000
 
 
-def release_free_memory() -> bool:
-    """Hand the C heap's free pages back to the system (glibc's ``malloc_trim``); False where there is none.
+def release_free_memory(n_states: int | None = None) -> bool:
+    """Hand the C heap's free pages back to the system (glibc's ``malloc_trim``); False where there is none, or
+    after a build of ``n_states`` below :data:`RELEASE_AFTER_STATES` (None: whatever the build).
 
     A large build (a map, a filter's along-road tables) frees arrays of tens of
     MiB in an order the heap cannot return by itself: glibc serves allocations
@@ -181,6 +182,8 @@ def release_free_memory() -> bool:
     takes milliseconds.
     """
     global _TRIM
+    if n_states is not None and n_states < RELEASE_AFTER_STATES:
+        return False
     if _TRIM is None:
         import ctypes
         import ctypes.util

@@ -124,6 +124,7 @@ def test_release_free_memory_frees_nothing_in_use():
     freed = [np.ones(200_000) for _ in range(20)]
     del freed
     assert isinstance(release_free_memory(), bool)
+    assert release_free_memory(1_000) is False  # a small build releases nothing
     assert int(keep.sum()) == 999_999 * 1_000_000 // 2
 
 
