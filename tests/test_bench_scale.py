@@ -77,3 +77,10 @@ def test_bench_memory_refuses_bad_input(tmp_path, capsys):
     assert bench_memory.main(["--tree", str(tmp_path), "--out", str(out)]) == 2
     assert "--tree" in capsys.readouterr().err and not out.exists()
     assert bench_memory.main(["--states", "10"]) == 2
+    assert "--states" in capsys.readouterr().err
+    # an output that would overwrite the input --before: refused before any work
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    (kept / "bench_memory.json").write_text('{"a": 1}')
+    assert bench_memory.main(["--before", str(kept / "bench_memory.json"), "--out", str(kept)]) == 2
+    assert "overwrite" in capsys.readouterr().err and (kept / "bench_memory.json").read_text() == '{"a": 1}'

@@ -133,46 +133,49 @@ def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
 
 @script("python -m evaluation.benchmarks.bench_memory")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--states", type=float, default=1e6, help="states of the 2 m synthetic city (default 10⁶)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--tree", type=Path, default=None, help="another checkout whose filters to measure")
-    p.add_argument("--before", type=Path, default=None, help="a bench_memory.json to print as the before")
-    p.add_argument("--out", type=Path, default=None, help="folder for bench_memory.json and .md")
+    from evaluation.arguments import existing_dir, existing_file, float_in, output_dir, seed
+    from evaluation.cli import CommandParser
+    from evaluation.outputs import OutputPlan
+    from maps.atomic import atomic_open, write_json
+    from maps.errors import DataError
+
+    p = CommandParser(prog="python -m evaluation.benchmarks.bench_memory", description=__doc__.splitlines()[0])
+    p.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
+                   help="states of the 2 m synthetic city (default 10⁶)")
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--tree", type=existing_dir, default=None, help="another checkout whose filters to measure")
+    p.add_argument("--before", type=existing_file, default=None, help="a bench_memory.json to print as the before")
+    p.add_argument("--out", type=output_dir, default=None, help="folder for bench_memory.json and .md")
     p.add_argument("--worker", type=float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker is not None:
         print(json.dumps(measure(args.worker, args.seed)))
         return 0
-    from maps.errors import DataError
-
-    if not args.states >= 1000:
-        raise DataError(f"--states: expected at least 1000 states, got {args.states:g}")
-    before = None
-    if args.before is not None:
-        try:
-            before = json.loads(args.before.read_text())
-        except (OSError, ValueError) as exc:
-            raise DataError(f"--before {args.before}: expected a bench_memory.json ({exc})") from None
-        if not isinstance(before, dict) or any(k not in before for k in (*STAGES, "setup_s")):
-            raise DataError(f"--before {args.before}: expected a bench_memory.json (stages {', '.join(STAGES)})")
-    if args.out is not None and args.out.exists() and not args.out.is_dir():
-        raise DataError(f"--out {args.out}: expected a folder")
-    if args.tree is not None and not (args.tree / "mapfilter").is_dir():
-        raise DataError(f"--tree: {args.tree} is not a mapfilter checkout (no mapfilter/ folder)")
-    now = _run(args.states, args.seed, args.tree)
-    text = table(now, before)
-    print(text)
-    if args.out is not None:
-        from maps.atomic import atomic_open, write_json
-
-        args.out.mkdir(parents=True, exist_ok=True)
-        write_json(args.out / "bench_memory.json", now)
-        with atomic_open(args.out / "bench_memory.md") as fh:
-            fh.write(text + "\n")
-        print(f"wrote {args.out / 'bench_memory.json'} and .md", file=sys.stderr)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        if args.out is not None:  # declared before the work: neither may overwrite --before
+            plan.file(Path(args.out) / "bench_memory.json", "--out")
+            plan.file(Path(args.out) / "bench_memory.md", "--out")
+        before = None
+        if args.before is not None:
+            try:
+                before = json.loads(Path(args.before).read_text())
+            except (OSError, ValueError) as exc:
+                raise DataError(f"--before {args.before}: expected a bench_memory.json ({exc})") from None
+            if not isinstance(before, dict) or any(k not in before for k in (*STAGES, "setup_s")):
+                raise DataError(f"--before {args.before}: expected a bench_memory.json (stages {', '.join(STAGES)})")
+        tree = None if args.tree is None else Path(args.tree)
+        if tree is not None and not (tree / "mapfilter").is_dir():
+            raise DataError(f"--tree: {tree} is not a mapfilter checkout (no mapfilter/ folder)")
+        now = _run(args.states, args.seed, tree)
+        text = table(now, before)
+        print(text)
+        if args.out is not None:
+            write_json(Path(args.out) / "bench_memory.json", now)
+            with atomic_open(Path(args.out) / "bench_memory.md") as fh:
+                fh.write(text + "\n")
+            print(f"wrote {Path(args.out) / 'bench_memory.json'} and .md", file=sys.stderr)
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())
