@@ -1,0 +1,44 @@
+"""The transfer-gap study: the in-area bound is the area's own fit, labelled as leaking, beside the transferred fit."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import pytest
+
+from evaluation.calibration.shipped import shipped_calibrations
+from evaluation.studies import transfer_gap
+from maps.errors import DataError
+
+
+def test_the_in_area_bound_is_the_fit_made_on_that_area_alone():
+    fits = shipped_calibrations()
+    for name in ("unionsquare5k", "wallstreet5k"):
+        fit = transfer_gap.in_area_fit(SimpleNamespace(name=name, folder=name), fits)
+        assert fit.areas == (name,)  # never the pooled fit, which also saw the other area
+    with pytest.raises(DataError, match="no shipped calibration was fitted on elsewhere alone"):
+        transfer_gap.in_area_fit(SimpleNamespace(name="elsewhere", folder="elsewhere"), fits)
+
+
+def test_goals_read_off_a_run():
+    run = {"ece": 0.031, "at_0.99": {"accuracy": 0.995, "count": 10}}
+    assert transfer_gap.goals(run) == {"ece_at_most_0.03": False, "right_at_p_0.99_at_least_99": True}
+    run = {"ece": 0.02, "at_0.99": {"accuracy": None, "count": 0}}
+    assert transfer_gap.goals(run) == {"ece_at_most_0.03": True, "right_at_p_0.99_at_least_99": True}
+
+
+@pytest.mark.slow
+def test_each_area_is_run_with_the_other_areas_fit_and_with_its_own(streetlearn_dir, tmp_path, capsys):
+    areas = [str(streetlearn_dir / a) for a in ("unionsquare5k", "wallstreet5k")]
+    out = tmp_path / "gap.json"
+    assert transfer_gap.main([*areas, "--sources", "es:s1", "--routes", "10", "--json", str(out),
+                              "--markdown", str(tmp_path / "gap.md")]) == 0
+    result = json.loads(out.read_text())
+    assert "never a result" in result["in_area"]
+    for name, other in (("unionsquare5k", "wallstreet5k"), ("wallstreet5k", "unionsquare5k")):
+        pair = result["areas"][name]["runs"]["es:s1"]
+        assert pair["transferred"]["calibration"].startswith(f"{other} (fitted on {other};")  # the leakage rule's
+        assert pair["in_area"]["calibration"].startswith(f"{name} (fitted on {name};")
+        assert pair["transferred"]["ece"] != pair["in_area"]["ece"]  # two different fits were applied
+    assert "IN-AREA (leaks" in (tmp_path / "gap.md").read_text()
