@@ -42,3 +42,12 @@ def test_each_area_is_run_with_the_other_areas_fit_and_with_its_own(streetlearn_
         assert pair["in_area"]["calibration"].startswith(f"{name} (fitted on {name};")
         assert pair["transferred"]["ece"] != pair["in_area"]["ece"]  # two different fits were applied
     assert "IN-AREA (leaks" in (tmp_path / "gap.md").read_text()
+
+
+def test_a_source_an_area_lacks_is_refused_before_any_run(streetlearn_dir, tmp_path, capsys):
+    out = tmp_path / "gap.json"
+    code = transfer_gap.main([str(streetlearn_dir / "unionsquare5k"), "--sources", "es:s1,bsd:nonet",
+                              "--json", str(out)])
+    assert code == 2 and not out.exists()
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "bsd:nonet" in err[0]

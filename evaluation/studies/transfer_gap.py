@@ -38,6 +38,7 @@ from evaluation.calibration.shipped import Calibration, shipped_calibrations
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes.evaluate import dataset_task, evaluate_task
+from evaluation.routes.sources import resolve_sources
 from evaluation.studies.calibrated_fusion import FUSED, LENGTHS, SINGLES, checks
 from maps.atomic import atomic_open, write_json
 from maps.errors import DataError
@@ -104,6 +105,11 @@ def markdown(result: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _share(r: dict[str, Any]) -> str:
+    h = r["at_0.99"]["accuracy"]
+    return "—" if h is None else f"{100 * h:.2f} %"
+
+
 @script("python -m evaluation.studies.transfer_gap")
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m evaluation.studies.transfer_gap", description=__doc__,
@@ -118,7 +124,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     sources = [s.strip() for s in args.sources.split(",")] if args.sources else [*SINGLES, *FUSED]
     fits = shipped_calibrations()
     areas = [StreetLearnArea(folder) for folder in args.areas]
-    own = {a.name: in_area_fit(a, fits) for a in areas}  # every area checked before the first run
+    own = {a.name: in_area_fit(a, fits) for a in areas}  # every area and source checked before the first run
+    for a in areas:
+        for source in sources:
+            resolve_sources(a, source)  # a malformed spec, or a source the area lacks: one line
     with OutputPlan() as plan:
         plan.declare_args(args)
         result: dict[str, Any] = {"how": "python -m evaluation.studies.transfer_gap", "method": "bayes",
@@ -132,7 +141,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 per["runs"][source] = pair
                 t, o = pair["transferred"], pair["in_area"]
                 print(f"{area.name:14s} {source:36s} ECE {t['ece']:.3f} -> {o['ece']:.3f} in-area; right at "
-                      f"p >= 0.99 {t['at_0.99']['accuracy']} -> {o['at_0.99']['accuracy']} in-area", flush=True)
+                      f"p >= 0.99 {_share(t)} -> {_share(o)} in-area", flush=True)
             per["checks"] = {when: checks(area, {s: v[when] for s, v in per["runs"].items()}, args.routes)
                              for when in ("transferred", "in_area")}
             result["areas"][area.name] = per
