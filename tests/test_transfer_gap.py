@@ -3,22 +3,23 @@
 from __future__ import annotations
 
 import json
-from types import SimpleNamespace
 
 import pytest
 
 from evaluation.calibration.shipped import shipped_calibrations
 from evaluation.studies import transfer_gap
 from maps.errors import DataError
+from maps.streetlearn import StreetLearnArea
 
 
-def test_the_in_area_bound_is_the_fit_made_on_that_area_alone():
+def test_the_in_area_bound_is_the_fit_made_on_that_area_alone(streetlearn_dir):
     fits = shipped_calibrations()
     for name in ("unionsquare5k", "wallstreet5k"):
-        fit = transfer_gap.in_area_fit(SimpleNamespace(name=name, folder=name), fits)
-        assert fit.areas == (name,)  # never the pooled fit, which also saw the other area
-    with pytest.raises(DataError, match="no shipped calibration was fitted on elsewhere alone"):
-        transfer_gap.in_area_fit(SimpleNamespace(name="elsewhere", folder="elsewhere"), fits)
+        area = StreetLearnArea(streetlearn_dir / name)
+        assert transfer_gap.in_area_fit(area, fits).areas == (name,)  # never the pooled fit, which saw both
+        others = [c for c in fits if c.areas != (name,)]
+        with pytest.raises(DataError, match=f"no shipped calibration was fitted on {name}'s panoramas alone"):
+            transfer_gap.in_area_fit(area, others)
 
 
 def test_goals_read_off_a_run():

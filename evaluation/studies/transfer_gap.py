@@ -50,10 +50,11 @@ IN_AREA = "IN-AREA (leaks: the fit has seen this area; an upper bound, never a r
 
 
 def in_area_fit(area: StreetLearnArea, fits: Sequence[Calibration]) -> Calibration:
-    """The shipped fit made on ``area`` alone (it leaks into it by construction)."""
-    own = [c for c in fits if c.areas == (area.name,)]
+    """The fit made on ``area``'s panoramas alone: a one-area fit that saw them (by the leakage rule's test,
+    so a copy of the area under another name finds it too); never the pooled fit, which also saw another."""
+    own = [c for c in fits if len(c.areas) == 1 and c.leaks_into(area)]
     if not own:
-        raise DataError(f"{area.folder}: no shipped calibration was fitted on {area.name} alone "
+        raise DataError(f"{area.folder}: no shipped calibration was fitted on {area.name}'s panoramas alone "
                         f"(fits: {', '.join(c.name for c in fits)}); the in-area bound needs one")
     return own[0]
 
