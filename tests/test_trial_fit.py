@@ -67,3 +67,41 @@ def test_fit_on_the_development_area_moves_only_the_fields_asked(tmp_path):
         fit_design(inputs, CHOSEN, ["heading_change_map_deg"], max_evaluations=2, progress=False)
     with pytest.raises(DataError, match="cannot fit"):
         fit_design(inputs, CHOSEN, ["q"], max_evaluations=2, progress=False)
+
+
+def test_the_turn_code_beside_a_heading_change_sensor_has_its_own_error_rate():
+    from evaluation.dense.filters import transition_models
+
+    design = dataclasses.replace(CHOSEN, turn_eps=0.05, heading_change_turn_eps=0.4)
+    alone = transition_models(TrialSetup(), design)
+    beside = transition_models(TrialSetup(heading_change_deg=10.0), design)
+    assert [type(m).__name__ for m in alone] == ["OdometryModel", "TurnModel"]
+    assert [type(m).__name__ for m in beside] == ["OdometryModel", "TurnModel", "HeadingChangeModel"]
+    assert alone[1].eps == 0.05 and beside[1].eps == 0.4
+    unset = dataclasses.replace(design, heading_change_turn_eps=None)  # a design from before: turn_eps for both
+    assert transition_models(TrialSetup(heading_change_deg=10.0), unset)[1].eps == 0.05
+    block = {k: v for k, v in design.as_dict().items() if k != "heading_change_turn_eps"}
+    assert TrialDesign.from_dict(block, "old file").heading_change_turn_eps is None
+
+
+def test_the_turn_error_beside_a_heading_change_is_fitted_only_with_one():
+    from types import SimpleNamespace
+
+    from evaluation.dense.fit import fit_design
+
+    with pytest.raises(DataError, match="with --heading-change given"):
+        fit_design(SimpleNamespace(setup=TrialSetup()), CHOSEN, ["heading_change_turn_eps"], progress=False)
+    with pytest.raises(DataError, match="without turn_eps"):
+        fit_design(SimpleNamespace(setup=TrialSetup(heading_change_deg=10.0)), CHOSEN,
+                   ["turn_eps", "heading_change_turn_eps"], progress=False)
+
+
+def test_the_stages_to_refit_are_checked():
+    import argparse
+
+    from evaluation.studies.trial_fit import _stages
+
+    assert _stages("3") == (3,) and _stages("3,1") == (1, 3) and _stages("1,2,3") == (1, 2, 3)
+    for bad in ("", "4", "1,x", "0"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected some of 1,2,3"):
+            _stages(bad)

@@ -76,6 +76,10 @@ class TrialDesign:
         The filter's odometry error (relative, floor in metres); the simulated sensor's is a setup field.
     turn_eps
         The filter's probability that an observed turn code is wrong.
+    heading_change_turn_eps
+        The same beside a heading-change sensor (None: ``turn_eps``). The turn code and the heading change are
+        read off the same headings, so with both the fit weighs them together: a product of the two counts
+        what they share twice (:mod:`evaluation.dense.fit`).
     heading_change_outlier
         Weight of the uniform component of the filter's heading-change model (a change the map does not explain).
     compass_map_deg, heading_change_map_deg
@@ -111,6 +115,9 @@ class TrialDesign:
                                           check=lambda v: v > 0, expected="a distance > 0 m")
     turn_eps: float = setting(0.15, "--turn-eps", "the filter's turn-code error rate",
                               check=_unit, expected="an error rate in [0, 1)")
+    heading_change_turn_eps: float | None = setting(
+        None, "--heading-change-turn-eps", "the filter's turn-code error rate beside a heading-change sensor "
+        "(fitted with it; default: --turn-eps)", check=_unit, expected="an error rate in [0, 1)")
     heading_change_outlier: float = setting(0.05, "--heading-change-outlier",
                                             "weight of the uniform component of the filter's heading-change model",
                                             check=_unit, expected="a weight in [0, 1)", metavar="W")
@@ -131,6 +138,12 @@ class TrialDesign:
     def compass_sigma(self, sensor_deg: float) -> float:
         """The filter's compass σ for a sensor of ``sensor_deg``: the map's heading error added in quadrature."""
         return float(np.hypot(sensor_deg, self.compass_map_deg))
+
+    def turn_eps_for(self, heading_change: bool) -> float:
+        """The filter's turn-code error rate, beside a heading-change sensor or not."""
+        if heading_change and self.heading_change_turn_eps is not None:
+            return float(self.heading_change_turn_eps)
+        return float(self.turn_eps)
 
     def heading_change_sigma(self, sensor_deg: float) -> float:
         """The filter's heading-change σ for a sensor of ``sensor_deg`` (the map's error added in quadrature)."""

@@ -95,6 +95,19 @@ def sensor_models(setup: TrialSetup, design: TrialDesign, users: bool = True) ->
     return [*compass, *(setup.user_observation_models if users else ())]
 
 
+def transition_models(setup: TrialSetup, design: TrialDesign) -> list[Any]:
+    """The filter's models of what is measured between observations: the odometry, the turn code (with its own
+    error rate beside a heading-change sensor, :meth:`TrialDesign.turn_eps_for`), the heading change, then the
+    user's models as given."""
+    between: list[Any] = [OdometryModel(design.odometry_sigma_rel, design.odometry_sigma_min_m)]
+    if setup.turns != "none":
+        between.append(TurnModel(setup.turns, design.turn_eps_for(bool(setup.heading_change_deg)), setup.threshold))
+    if setup.heading_change_deg:
+        between.append(HeadingChangeModel(design.heading_change_sigma(setup.heading_change_deg),
+                                          design.heading_change_outlier))
+    return between + list(setup.user_transition_models)
+
+
 def make_filter(inputs: TrialInputs, design: TrialDesign, method: str = "bayes", particles: int = 20_000,
                 seed: int = 0) -> tuple[Any, dict[str, Any]]:
     """The filter of ``design`` on the inputs' dense map, and the JSON record of its models."""
@@ -114,13 +127,7 @@ def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup
     if method not in METHODS:
         raise DataError(f"--method {method!r}: expected one of {', '.join(METHODS)}")
     bits, record = bits_model(design, calibration)
-    between: list[Any] = [OdometryModel(design.odometry_sigma_rel, design.odometry_sigma_min_m)]
-    if setup.turns != "none":
-        between.append(TurnModel(setup.turns, design.turn_eps, setup.threshold))
-    if setup.heading_change_deg:
-        between.append(HeadingChangeModel(design.heading_change_sigma(setup.heading_change_deg),
-                                          design.heading_change_outlier))
-    between += list(setup.user_transition_models)
+    between = transition_models(setup, design)
     if design.error_runs:
         if calibration is None or calibration.pair_states is None:
             record["error_runs"] = "FALLBACK: no calibration area to fit the error runs on; not modelled"

@@ -12,8 +12,9 @@ and counted.
 What may be fitted, by design field (:data:`FITTABLE`): the bits' temperature,
 the compass σ and the heading-change σ (the filter's; the design keeps the
 map's part, the fitted σ less the simulated sensor's in quadrature), the
-heading-change outlier weight, the turn error rate and the odometry σ
-(relative and floor). Which ones a fit moves is the
+heading-change outlier weight, the turn error rate (alone, or beside a
+heading-change sensor: the two read the same headings, so they are fitted
+together) and the odometry σ (relative and floor). Which ones a fit moves is the
 caller's choice (``only``): a sensor the setup does not simulate has nothing
 to fit. :func:`fit_design` returns the design with the fitted values and the
 record of the fit (what, where, the scores, convergence), which
@@ -42,6 +43,7 @@ from observation_models.parameters import free_parameters
 FITTABLE = {"temperature": "bits.temperature", "compass_map_deg": "compass.sigma_deg",
             "heading_change_map_deg": "heading-change.sigma_deg",
             "heading_change_outlier": "heading-change.outlier_weight", "turn_eps": "turns.eps",
+            "heading_change_turn_eps": "turns.eps",
             "odometry_sigma_rel": "odometry.sigma_rel", "odometry_sigma_min_m": "odometry.sigma_min_m"}
 
 
@@ -73,6 +75,9 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     unknown = [f for f in fields if f not in FITTABLE]
     if unknown:
         raise DataError(f"fit: cannot fit {unknown}; expected some of {', '.join(FITTABLE)}")
+    if "heading_change_turn_eps" in fields and ("turn_eps" in fields or not inputs.setup.heading_change_deg):
+        raise DataError("fit: heading_change_turn_eps is the turn model's error beside a heading-change sensor: "
+                        "fit it with --heading-change given and without turn_eps (the same model's parameter)")
     filt, models = make_filter(inputs, design)
     obs_models, trans_models = list(filt.observation_models), list(filt.transition_models)
     if "temperature" not in {p.name for p in free_parameters(obs_models[0])}:  # a bits' model without one

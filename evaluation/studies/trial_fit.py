@@ -7,8 +7,13 @@ the true state (:mod:`evaluation.dense.fit`), on the development area only:
    with the sensors every trial has (bits, odometry, turns);
 2. the map's heading error against a compass (``--compass``, default 15°),
    the first fit's values kept;
-3. the map's heading-change error and the heading-change outlier weight
-   (``--heading-change``, default 10°), the first fit's values kept.
+3. the map's heading-change error, the heading-change outlier weight and the
+   turn code's error beside it (``--heading-change``, default 10°; the turn
+   code and the heading change read the same headings, so they are weighed
+   together), the first fit's values kept.
+
+``--stages 3`` refits only the third, from the chosen design (the others'
+values as they are).
 
 The design file it writes (``--out``) is what ``mapfilter trial --design
 FILE`` reads; its ``fits`` say what was fitted, where, and how well.
@@ -50,18 +55,23 @@ BASE_FIELDS = ("temperature", "turn_eps", "odometry_sigma_rel")
 
 def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: int | None, compass_deg: float,
                heading_change_deg: float, cache_dir: Any, max_evaluations: int, progress: bool,
-               start: TrialDesign = CHOSEN) -> tuple[TrialDesign, list[dict[str, Any]]]:
-    """The three fits in turn; the design with every fitted value, and the fits' records."""
+               start: TrialDesign = CHOSEN, only: Sequence[int] = (1, 2, 3)
+               ) -> tuple[TrialDesign, list[dict[str, Any]]]:
+    """The fits in turn (``only``: which of the three); the design with every fitted value, and the fits'
+    records (each with its ``stage``)."""
     records = []
     design = start
     stages: list[tuple[TrialSetup, Sequence[str]]] = [
         (TrialSetup(n_routes=routes), BASE_FIELDS),
         (TrialSetup(n_routes=routes, compass_deg=compass_deg), ("compass_map_deg",)),
         (TrialSetup(n_routes=routes, heading_change_deg=heading_change_deg),
-         ("heading_change_map_deg", "heading_change_outlier"))]
-    for setup, fields in stages:
+         ("heading_change_map_deg", "heading_change_outlier", "heading_change_turn_eps"))]
+    for k, (setup, fields) in enumerate(stages, start=1):
+        if k not in only:
+            continue
         inputs = prepare(setup, dataset, osm, calibrate_on, cache_dir, progress=progress, map_definition=design.map)
         fitted, record = fit_design(inputs, design, fields, max_evaluations=max_evaluations, progress=progress)
+        record["stage"] = k
         record["sensors"] = {"compass_deg": setup.compass_deg, "heading_change_deg": setup.heading_change_deg}
         records.append(record)
         design = fitted
@@ -70,6 +80,17 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
               f"({'converged' if record['converged'] else 'did NOT converge: ' + record['message']}; "
               f"{record['evaluations']} runs)")
     return design, records
+
+
+def _stages(text: str) -> tuple[int, ...]:
+    """``--stages``: some of 1, 2, 3, comma-separated."""
+    try:
+        stages = tuple(sorted({int(t) for t in text.split(",") if t.strip()}))
+    except ValueError:
+        stages = ()
+    if not stages or any(k not in (1, 2, 3) for k in stages):
+        raise argparse.ArgumentTypeError(f"expected some of 1,2,3 comma-separated, got {text!r}")
+    return stages
 
 
 @script("python -m evaluation.studies.trial_fit")
@@ -85,6 +106,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--heading-change", type=positive_float, default=10.0,
                    help="the simulated heading-change σ of fit 3, degrees")
     p.add_argument("--max-evaluations", type=positive_int, default=40, help="filter runs per fit at most")
+    p.add_argument("--stages", type=_stages, default=(1, 2, 3),
+                   help="which fits to run, comma-separated (default 1,2,3); the others keep the chosen design's")
     p.add_argument("--cache-dir", type=cache_dir, default=None, help="dense maps' cache (default: the trial's)")
     p.add_argument("--out", type=output_file, required=True, help="the fitted design file (JSON)")
     p.add_argument("--quiet", action="store_true")
@@ -93,7 +116,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         plan.declare_args(args)
         cache = args.cache_dir or default_cache_dir()
         design, records = fit_stages(args.dataset, args.osm, tuple(args.calibrate_on), args.routes, args.compass,
-                                     args.heading_change, cache, args.max_evaluations, not args.quiet)
+                                     args.heading_change, cache, args.max_evaluations, not args.quiet,
+                                     only=args.stages)
         changed = design.differences(CHOSEN)
         write_json(args.out, {"format": "mapfilter-trial-design/1",
                               "chosen_on": (f"fitted through the trial's filter on {records[0]['area']} "
