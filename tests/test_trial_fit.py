@@ -82,6 +82,9 @@ def test_the_turn_code_beside_a_heading_change_sensor_has_its_own_error_rate():
     assert transition_models(TrialSetup(heading_change_deg=10.0), unset)[1].eps == 0.05
     block = {k: v for k, v in design.as_dict().items() if k != "heading_change_turn_eps"}
     assert TrialDesign.from_dict(block, "old file").heading_change_turn_eps is None
+    from evaluation.dense.design import BEFORE  # the trial before the study: nothing fitted, this either
+
+    assert BEFORE.heading_change_turn_eps is None and CHOSEN.heading_change_turn_eps is not None
 
 
 def test_the_turn_error_beside_a_heading_change_is_fitted_only_with_one():

@@ -215,7 +215,8 @@ def _load_chosen() -> tuple[TrialDesign, str]:
 #: wallstreet5k) by evaluation.studies.trial_design; see docs/trials.md
 CHOSEN, CHOSEN_ON = _load_chosen()
 #: the trial as it ran before the design study (q = 0.75, turns only at road nodes, eps 0.05, nothing fitted)
-BEFORE = dataclasses.replace(CHOSEN, bits="q", junction_area_m=0.0, turn_eps=0.05, heading_change_outlier=0.0,
+BEFORE = dataclasses.replace(CHOSEN, bits="q", junction_area_m=0.0, turn_eps=0.05, heading_change_turn_eps=None,
+                             heading_change_outlier=0.0,
                              temperature=1.0, odometry_sigma_rel=0.15, compass_map_deg=0.0, heading_change_map_deg=0.0)
 
 
