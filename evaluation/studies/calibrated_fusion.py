@@ -59,7 +59,13 @@ MES_REFERENCE = ("mes:dgcnn2to3", "none")  # the published 2D+2.5D curve (Zhou e
 
 def run_one(dataset: str, source: str, calibration: str, n_routes: int | None) -> dict[str, Any]:
     """One ``evaluate --method bayes --turns binary`` run with a calibration file; its scores (no per-step rows)."""
-    task, _ = dataset_task(dataset, source, "binary", n_routes, None, {"calibration_file": calibration})
+    return evaluated(dataset, source, {"calibration_file": calibration}, n_routes)
+
+
+def evaluated(dataset: str, source: str, options: dict[str, Any], n_routes: int | None) -> dict[str, Any]:
+    """One ``evaluate --method bayes --turns binary`` run with the task ``options`` (how its calibration is
+    picked); its scores (no per-step rows)."""
+    task, _ = dataset_task(dataset, source, "binary", n_routes, None, options)
     with contextlib.redirect_stdout(io.StringIO()):  # the calibration lines: recorded in the payload
         p = evaluate_task(task, "bayes", StreetLearnArea(dataset).name, source).payload
     cal = p["posterior_calibration"]
@@ -110,6 +116,18 @@ def checks(area: StreetLearnArea, runs: dict[str, dict[str, Any]], n_routes: int
     return out
 
 
+def curve(r: dict[str, Any] | None) -> str:
+    """A run's top-1 (%) at :data:`LENGTHS`, "—" for none."""
+    return "—" if r is None else " / ".join(f"{100 * r['top1'][n - 1]:.1f}" for n in LENGTHS)
+
+
+def high(r: dict[str, Any] | None) -> str:
+    """A run's accuracy (count) among the estimates reported at p ≥ 0.99, "—" for none."""
+    if r is None or r["at_0.99"]["accuracy"] is None:
+        return "—"
+    return f"{100 * r['at_0.99']['accuracy']:.2f} % ({r['at_0.99']['count']})"
+
+
 def markdown(result: dict[str, Any]) -> str:
     """The before / after tables and the checks, as markdown."""
     lines = []
@@ -119,15 +137,6 @@ def markdown(result: dict[str, Any]) -> str:
                   "right at p ≥ 0.99 before → after (count) |", "| --- | --- | --- | --- |"]
         for source in per["after"]:
             b, a = per["before"].get(source), per["after"][source]
-
-            def curve(r: dict[str, Any] | None) -> str:
-                return "—" if r is None else " / ".join(f"{100 * r['top1'][n - 1]:.1f}" for n in LENGTHS)
-
-            def high(r: dict[str, Any] | None) -> str:
-                if r is None or r["at_0.99"]["accuracy"] is None:
-                    return "—"
-                return f"{100 * r['at_0.99']['accuracy']:.2f} % ({r['at_0.99']['count']})"
-
             ece_b = "—" if b is None else f"{b['ece']:.3f}"
             lines.append(f"| {source} | {curve(b)} → **{curve(a)}** | {ece_b} → **{a['ece']:.3f}** | "
                          f"{high(b)} → **{high(a)}** |")

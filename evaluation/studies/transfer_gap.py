@@ -28,8 +28,6 @@ Run::
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 from collections.abc import Sequence
 from typing import Any
 
@@ -37,9 +35,8 @@ from evaluation.arguments import existing_dir, output_file, positive_int
 from evaluation.calibration.shipped import Calibration, shipped_calibrations
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
-from evaluation.routes.evaluate import dataset_task, evaluate_task
 from evaluation.routes.sources import resolve_sources
-from evaluation.studies.calibrated_fusion import FUSED, LENGTHS, SINGLES, checks
+from evaluation.studies.calibrated_fusion import FUSED, SINGLES, checks, curve, evaluated, high
 from maps.atomic import atomic_open, write_json
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
@@ -62,13 +59,7 @@ def in_area_fit(area: StreetLearnArea, fits: Sequence[Calibration]) -> Calibrati
 def run(dataset: str, source: str, fit: Calibration | None, n_routes: int | None) -> dict[str, Any]:
     """``evaluate --method bayes --turns binary`` of one source: with ``fit`` (the in-area bound), else the fit
     the leakage rule picks; its scores."""
-    options = {} if fit is None else {"calibration_fit": fit}
-    task, _ = dataset_task(dataset, source, "binary", n_routes, None, options)
-    with contextlib.redirect_stdout(io.StringIO()):  # the calibration lines: recorded in the payload
-        p = evaluate_task(task, "bayes", StreetLearnArea(dataset).name, source).payload
-    cal = p["posterior_calibration"]
-    return {"top1": p["top1"], "ece": cal["ece"], "brier": cal["brier"], "at_0.99": cal["at_0.99"],
-            "calibration": p["calibration"]}
+    return evaluated(dataset, source, {} if fit is None else {"calibration_fit": fit}, n_routes)
 
 
 def goals(r: dict[str, Any]) -> dict[str, Any]:
@@ -85,14 +76,6 @@ def markdown(result: dict[str, Any]) -> str:
                                       "ECE | Brier | right at p ≥ 0.99 (count) |"), "| --- | --- | --- | --- | --- |"]
         for source, pair in per["runs"].items():
             t, o = pair["transferred"], pair["in_area"]
-
-            def curve(r: dict[str, Any]) -> str:
-                return " / ".join(f"{100 * r['top1'][n - 1]:.1f}" for n in LENGTHS)
-
-            def high(r: dict[str, Any]) -> str:
-                h = r["at_0.99"]
-                return "—" if h["accuracy"] is None else f"{100 * h['accuracy']:.2f} % ({h['count']})"
-
             lines.append(f"| {source} | {curve(t)} → {curve(o)} | {t['ece']:.3f} → {o['ece']:.3f} | "
                          f"{t['brier']:.4f} → {o['brier']:.4f} | {high(t)} → {high(o)} |")
         for when in ("transferred", "in_area"):
@@ -104,11 +87,6 @@ def markdown(result: dict[str, Any]) -> str:
                             f"; fused MES + BSD below the published 2D+2.5D curve at L = {mes['below_at_L'] or 'none'}"))
         lines.append("")
     return "\n".join(lines) + "\n"
-
-
-def _share(r: dict[str, Any]) -> str:
-    h = r["at_0.99"]["accuracy"]
-    return "—" if h is None else f"{100 * h:.2f} %"
 
 
 @script("python -m evaluation.studies.transfer_gap")
@@ -142,7 +120,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 per["runs"][source] = pair
                 t, o = pair["transferred"], pair["in_area"]
                 print(f"{area.name:14s} {source:36s} ECE {t['ece']:.3f} -> {o['ece']:.3f} in-area; right at "
-                      f"p >= 0.99 {_share(t)} -> {_share(o)} in-area", flush=True)
+                      f"p >= 0.99 {high(t)} -> {high(o)} in-area", flush=True)
             per["checks"] = {when: checks(area, {s: v[when] for s, v in per["runs"].items()}, args.routes)
                              for when in ("transferred", "in_area")}
             result["areas"][area.name] = per
