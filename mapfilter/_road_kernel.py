@@ -318,7 +318,7 @@ def first_mismatch(run, off, ev, cond, kern_ptr, rep_ev, rep_cond, ksize):
 
 
 @njit(cache=True)
-def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False):
+def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False, exc_capacity=0):
     """The :class:`Crossings` arrays of crossings listed by owner (CSR ``own_ptr`` over the states; per crossing
     its other end, float32 length, evidence and conditional code), in the order of the class's fields.
 
@@ -334,23 +334,20 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
     entered through the run's start, the states before it on the way — so that
     the first row reaches furthest within any cut-off (:func:`_moved`
     reads the tree only as far as it); an owner whose row is not is an exception.
+
+    Memory: a first pass finds each run's owners and reference owner, so the
+    trees and rows are allocated at their sizes, and the exceptions (few) grow
+    as they come, from ``exc_capacity`` (0: 1/64 of the crossings, at least
+    1,024). Allocated for the worst case (every crossing a tree entry and an
+    exception), the scratch was 16 B a crossing, the build's peak.
     """
     n_runs = run_start.shape[0] - 1
-    n = run_start[n_runs]
     n_cross = other.shape[0]
-    tree_ptr = np.zeros(n_runs + 1, dtype=np.int64)
-    t_other = np.empty(n_cross, dtype=np.int32)
-    t_ev = np.empty(n_cross, dtype=np.int32)
+    # ---- pass 1: each run's owners (first .. last), its reference owner (most crossings out) and their count
     own_lo = np.empty(n_runs, dtype=np.int64)
     own_hi = np.empty(n_runs, dtype=np.int64)
-    row_base = np.empty(n_runs, dtype=np.int64)
-    row_ptr = np.zeros(n + 1, dtype=np.int64)
-    codes = np.empty(n_cross, dtype=np.uint16)
-    exc_owner = np.empty(n, dtype=np.int64)
-    exc_ptr = np.zeros(n + 1, dtype=np.int64)
-    exc = np.empty(n_cross, dtype=np.int64)
-    pos = np.full(n, -1, dtype=np.int64)  # a far state's place in the current tree
-    n_tree, n_rows, n_codes, n_exc, n_excx = 0, 0, 0, 0, 0
+    refs = np.full(n_runs, -1, dtype=np.int64)
+    tree_ptr = np.zeros(n_runs + 1, dtype=np.int64)
     for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
         first, last, ref, most = -1, -1, -1, 0
@@ -364,15 +361,33 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
                     c += not (lo <= other[k] < hi)
                 if c > most:
                     most, ref = c, s
-        tree_ptr[r] = n_tree
-        row_base[r] = n_rows
         if first < 0:
             own_lo[r], own_hi[r] = lo, lo
-            continue
-        own_lo[r], own_hi[r] = first, last + 1
-        f_at, f_len = -1, 0  # the run's first row with codes (bounded)
+        else:
+            own_lo[r], own_hi[r] = first, last + 1
+            refs[r] = ref if ref >= 0 else first  # every crossing loops back into the run: an empty tree
+        tree_ptr[r + 1] = tree_ptr[r] + most  # the tree: the reference owner's crossings out of the run
+    n_owners = 0
+    for r in range(n_runs):
+        n_owners += own_hi[r] - own_lo[r]
+    t_other = np.empty(tree_ptr[n_runs], dtype=np.int32)
+    t_ev = np.empty(tree_ptr[n_runs], dtype=np.int32)
+    row_base = np.empty(n_runs, dtype=np.int64)
+    row_ptr = np.zeros(n_owners + 1, dtype=np.int64)
+    codes = np.empty(n_cross, dtype=np.uint16)
+    exc_owner = np.empty(n_owners, dtype=np.int64)
+    exc_ptr = np.zeros(n_owners + 1, dtype=np.int64)
+    exc = np.empty(exc_capacity if exc_capacity > 0 else max(1024, n_cross >> 6), dtype=np.int64)  # grows
+    pos = np.full(run_start[n_runs], -1, dtype=np.int32)  # a far state's place in the current tree
+    # ---- pass 2: the trees, the rows and the exceptions
+    n_tree, n_rows, n_codes, n_exc, n_excx = 0, 0, 0, 0, 0
+    for r in range(n_runs):
+        lo, hi = run_start[r], run_start[r + 1]
+        first, last, ref = own_lo[r], own_hi[r] - 1, refs[r]
+        row_base[r] = n_rows
         if ref < 0:
-            ref = first  # every crossing loops back into the run: an empty tree
+            continue
+        f_at, f_len = -1, 0  # the run's first row with codes (bounded)
         # the tree: the reference owner's crossings out of the run (a loop back into the run is no tree move: a
         # source before the loop's end reaches those states along the run), by length then far end
         a, n_ref = own_ptr[ref], own_ptr[ref + 1] - own_ptr[ref]
@@ -431,6 +446,10 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
                         key[n_key] = (np.int64(cond[k]) << 32) | np.int64(k - a2)
                         n_key += 1
                 key = np.sort(key[:n_key])
+                if n_excx + n_key > exc.shape[0]:
+                    grown = np.empty(max(2 * exc.shape[0], n_excx + n_key), dtype=np.int64)
+                    grown[:n_excx] = exc[:n_excx]
+                    exc = grown
                 for i in range(n_key):
                     k = a2 + (key[i] & np.int64(0xFFFFFFFF))
                     exc[n_excx] = _pack(other[k], ev[k], cond[k])
@@ -442,11 +461,9 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
         for i in range(m):
             pos[t_other[n_tree + i]] = -1
         n_tree += m
-    tree_ptr[n_runs] = n_tree
     # every crossing in a row (no exception: the usual case) leaves the codes whole, not copied (2 B a crossing)
     codes = codes if n_codes == n_cross else codes[:n_codes].copy()
-    return (tree_ptr, t_other[:n_tree].copy(), t_ev[:n_tree].copy(), own_lo, own_hi, row_base,
-            row_ptr[:n_rows + 1].copy(), codes, exc_owner[:n_exc].copy(),
+    return (tree_ptr, t_other, t_ev, own_lo, own_hi, row_base, row_ptr, codes, exc_owner[:n_exc].copy(),
             exc_ptr[:n_exc + 1].copy(), exc[:n_excx].copy())
 
 

@@ -138,6 +138,29 @@ def test_trees_and_rows_hold_every_crossing_once(city, reach):
     assert road.nbytes < 16 * road.n_crossing  # what the crossings packed in an int64 by source and by target took
 
 
+def test_the_exceptions_grow_as_they_come(city, monkeypatch):
+    """The views' exceptions start small and grow (the build's memory): from a capacity of one crossing the views
+    are the same arrays as from the default, and each run's tree holds exactly its reference owner's crossings."""
+    built = RK.compact_crossings
+    seen = []
+
+    def grown_from_one(*args):
+        parts = built(*args, exc_capacity=1)
+        default = built(*args)
+        assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(parts, default))
+        view = RK.Crossings(*parts)
+        assert view.tree_ptr[-1] == view.other.shape[0] == view.ev.shape[0]
+        assert view.row_ptr.shape[0] == int((view.own_hi - view.own_lo).sum()) + 1
+        seen.append(view.exc.shape[0])
+        return parts
+
+    monkeypatch.setattr(RK, "compact_crossings", grown_from_one)
+    bits, trans = _models()
+    # a reach no other test uses: a live filter of the same motion would lend its tables (nothing built)
+    HistogramFilter(city, bits, trans, OdometryMotion(131.0, junction_area_m=3.0), active_threshold=0.0)
+    assert len(seen) == 2 and min(seen) > 1  # the exits and the entries, each with exceptions to grow for
+
+
 @pytest.mark.parametrize("reach", [30.0, 140.0])
 def test_entry_rows_lie_within_their_runs_first_row(city, reach):
     """What the step's pull relies on (it reads a run's entry tree only as far as the first row reaches within the
