@@ -170,3 +170,25 @@ def test_the_filter_never_writes_into_a_models_table(city):
     np.testing.assert_array_equal(cached.log_table, before)
     direct = HistogramFilter(city, BSDModel(0.75)).run_batch(users.observations[0])
     np.testing.assert_array_equal(HistogramFilter(city, model).run_batch(cached.ids).estimates, direct.estimates)
+
+
+def test_a_step_whose_truth_is_unknown_is_filtered_and_not_scored(city):
+    episodes = _users(city, [BSDModel(0.75)], [TurnModel("binary", 0.0, 30.0)], n_routes=20, length=8, seed=7)
+    filt = HistogramFilter(city, BSDModel(0.75), TurnModel("binary", 0.0, 30.0), UniformSuccessors())
+    full = log_score(filt, episodes)
+    unknown = episodes.truth.copy()
+    unknown[:, 2:5] = -1  # e.g. a real route's panoramas off every road of the map
+    partial = Episodes(episodes.observations, episodes.between, unknown)
+    # the same run: the known steps score what they scored with every truth known ...
+    from mapfilter.collect import StateProbability
+    asked = StateProbability(episodes.truth)
+    p = filt.run_batch(episodes.observations[0], episodes.between[0], collect=[asked])[asked.name]
+    keep = unknown >= 0
+    assert log_score(filt, partial) == pytest.approx(float(np.mean(np.log(np.maximum(p[keep], 1e-30)))), rel=1e-12)
+    assert log_score(filt, partial) != pytest.approx(full, rel=1e-6)
+    # ... and the unknown steps' observations still moved the filter: with them dropped it scores otherwise
+    cut = Episodes([episodes.observations[0][:, 5:]], [episodes.between[0][:, 5:]], episodes.truth[:, 5:])
+    assert log_score(filt, cut) != pytest.approx(float(np.mean(np.log(np.maximum(p[:, 5:], 1e-30)))), rel=1e-6)
+    for bad in (np.full_like(unknown, -1), np.where(keep, unknown, -2)):
+        with pytest.raises(DataError, match="true states >= 0"):
+            Episodes(episodes.observations, episodes.between, bad)

@@ -61,7 +61,10 @@ def test_fit_on_the_development_area_moves_only_the_fields_asked(tmp_path):
                                 progress=False)
     assert set(fitted.differences(CHOSEN)) <= {"temperature", "compass_map_deg"}
     assert record["log_score"] >= record["log_score_at_start"]
-    assert record["area"] == "unionsquare5k" and record["routes"] >= 10
+    assert record["area"] == "unionsquare5k" and record["routes"] == len(inputs.routes.sequences) >= 10
+    # every route the trial runs is fitted; only the steps with a matched panorama are scored
+    assert record["steps"] == 40 * record["routes"] and 0 < record["steps_scored"] < record["steps"]
+    assert record["routes_with_unmatched_steps"] >= 1
     assert set(record["design_fields"]) == {"temperature", "compass_map_deg"}
     with pytest.raises(DataError, match="simulates no such sensor"):
         fit_design(inputs, CHOSEN, ["heading_change_map_deg"], max_evaluations=2, progress=False)

@@ -4,7 +4,7 @@ The score of a setting θ of the free parameters is the **log score of the
 filter's posterior at the truth**, averaged over every step of every route
 of the calibration data::
 
-    S(θ) = mean over routes r, steps t of  log max(p_θ(x_t = true state | z_1..t), FLOOR)
+    S(θ) = mean over routes r, steps t (whose truth is known) of  log max(p_θ(x_t = true state | z_1..t), FLOOR)
 
 where ``p_θ`` is what the filter reports: the same filter, motion, transition
 models and prior as the evaluation uses (whatever ``make_filter`` builds).
@@ -98,7 +98,9 @@ class Episodes:
     between
         One batch (R, L-1, ...) per transition model.
     truth
-        (R, L) the true graph state at each step.
+        (R, L) the true graph state at each step; -1 where it is not known (a
+        real route's position off every road of the map): the filter runs that
+        step, and the score leaves it out.
     """
 
     observations: list[Any]
@@ -109,6 +111,14 @@ class Episodes:
         self.truth = np.asarray(self.truth, dtype=np.int64)
         if self.truth.ndim != 2 or self.truth.size == 0:
             raise DataError(f"calibration episodes: expected (routes, steps) true states, got {self.truth.shape}")
+        if self.truth.min() < -1 or not (self.truth >= 0).any():
+            raise DataError("calibration episodes: expected true states >= 0 (-1: not known, not scored) and at "
+                            f"least one known; got {self.truth.min()} .. {self.truth.max()}")
+
+    @property
+    def scored(self) -> np.ndarray:
+        """(R, L) whether each step's truth is known (the steps the log score reads)."""
+        return self.truth >= 0
 
 
 @dataclass(frozen=True)
@@ -185,7 +195,8 @@ def log_score(filt: Any, episodes: Episodes) -> float:
     between: Any = None
     if episodes.between:
         between = episodes.between[0] if len(episodes.between) == 1 else episodes.between
-    asked = StateProbability(episodes.truth)
+    scored = episodes.scored
+    asked = StateProbability(np.where(scored, episodes.truth, 0))  # an unknown truth asks state 0, not scored
     result = filt.run_batch(obs, between, collect=[asked])
     if asked.name in result:
         p = np.asarray(result[asked.name])
@@ -197,7 +208,7 @@ def log_score(filt: Any, episodes: Episodes) -> float:
     if p.shape != episodes.truth.shape:
         raise DataError(f"{type(filt).__name__}: posterior of the truth has shape {p.shape}, expected "
                         f"{episodes.truth.shape}")
-    return float(np.mean(np.log(np.maximum(p, FLOOR))))
+    return float(np.mean(np.log(np.maximum(p[scored], FLOOR))))
 
 
 def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[Any],
@@ -266,7 +277,8 @@ class Problem:
 
     @property
     def n_steps(self) -> int:
-        return int(self.episodes.truth.size)
+        """The steps the score reads (those with a known truth)."""
+        return int(self.episodes.scored.sum())
 
 
 class _Trials:

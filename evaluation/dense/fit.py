@@ -6,8 +6,10 @@ through the filter the trial runs (the design's histogram filter on the dense
 map, its odometry motion, its models), on the routes of a development area —
 never the evaluated one. The true state of a step is the dense state matched
 to its panorama (:func:`evaluation.dense.inputs.matched_states`: nearest,
-heading the panorama's way); routes with an unmatched panorama are left out
-and counted.
+heading the panorama's way). The fit runs every route the trial runs; a
+panorama with no matched state (off every road of the map, or heading
+another way) has no known true state, so its step is filtered but not scored
+(and counted).
 
 What may be fitted, by design field (:data:`FITTABLE`): the bits' temperature,
 the compass σ and the heading-change σ (the filter's; the design keeps the
@@ -69,8 +71,7 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     Raises
     ------
     DataError
-        A field that cannot be fitted here (unknown, or its sensor not simulated), or no route with every
-        panorama matched.
+        A field that cannot be fitted here (unknown, or its sensor not simulated), or no panorama matched.
     """
     unknown = [f for f in fields if f not in FITTABLE]
     if unknown:
@@ -91,14 +92,13 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     sequences = with_error_runs(inputs.routes.sequences, models)
     match = matched_states(inputs.area, inputs.dense)
     route_ids = inputs.routes.route_ids
-    truth_rows = [match[inputs.area.test_routes[r]] for r in route_ids]
-    keep = [k for k, t in enumerate(truth_rows) if (t >= 0).all()]
-    if not keep:
-        raise DataError(f"{inputs.area.name}: no route has every panorama matched to the dense map; nothing to fit")
-    kept = [sequences[k] for k in keep]
-    episodes = Episodes(observations=[np.stack([s.observations[j] for s in kept]) for j in range(len(obs_models))],
-                        between=[np.stack([s.between[j] for s in kept]) for j in range(len(trans_models))],
-                        truth=np.stack([truth_rows[k] for k in keep]))
+    truth = np.stack([match[inputs.area.test_routes[r]] for r in route_ids])  # -1: unmatched, not scored
+    if not (truth >= 0).any():
+        raise DataError(f"{inputs.area.name}: no panorama of the routes is matched to the dense map; nothing to fit")
+    episodes = Episodes(observations=[np.stack([s.observations[j] for s in sequences])
+                                      for j in range(len(obs_models))],
+                        between=[np.stack([s.between[j] for s in sequences]) for j in range(len(trans_models))],
+                        truth=truth)
     graph, motion = inputs.dense.graph, filt.setup.motion
 
     def factory(obs: list[Any], trans: list[Any]) -> HistogramFilter:
@@ -120,7 +120,8 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
         values[f] = float(np.sqrt(max(total ** 2 - own ** 2, 0.0)))
     fitted = dataclasses.replace(design, **values).check()
     record = {**fit.record(), "design_fields": {f: round(v, 6) for f, v in values.items()}, "notes": notes,
-              "area": inputs.area.name, "osm": str(inputs.osm), "routes": len(keep),
-              "routes_left_out_unmatched": len(sequences) - len(keep), "steps": int(episodes.truth.size),
+              "area": inputs.area.name, "osm": str(inputs.osm), "routes": len(sequences),
+              "routes_with_unmatched_steps": int((truth < 0).any(axis=1).sum()),
+              "steps": int(truth.size), "steps_scored": int((truth >= 0).sum()),
               "filter": "the trial's histogram filter (its odometry motion along the roads, the design's models)"}
     return fitted, record
