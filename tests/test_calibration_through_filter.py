@@ -77,6 +77,19 @@ def test_transition_parameters_are_fitted_too(city):
     assert fit.transition_models[1].sigma_deg == pytest.approx(fit.values["heading.sigma_deg"])
 
 
+def test_a_turn_code_that_says_nothing_is_fitted_as_such(city):
+    """The error rate is searched up to the uninformative one, (C - 1) / C: an lr code (three codes) read at
+    random fits near 2/3, beyond the binary code's 1/2 where the search used to stop."""
+    from observation_models.parameters import free_parameters
+
+    assert free_parameters(TurnModel("binary"))[0].search_range[1] == 0.5
+    assert free_parameters(TurnModel("lr"))[0].search_range[1] == pytest.approx(2 / 3)
+    episodes = _users(city, [BSDModel(0.8)], [TurnModel("lr", 2 / 3, 30.0)], n_routes=200)
+    fit = fit_through_filter(_factory(city), city, [BSDModel(0.8)], [TurnModel("lr", 0.1, 30.0)], episodes,
+                             only=["transitions[0].eps"], progress=False)
+    assert fit.values["transitions[0].eps"] > 0.6
+
+
 class UserBits(ObservationModel):
     """A user's sensor that says nothing of calibration: only a ``temperature`` constructor argument."""
 
