@@ -54,6 +54,29 @@ def test_compass_alone_finds_the_direction(city):
     assert np.abs(err).max() < 10
 
 
+def test_a_compass_with_outliers_is_a_density_and_draws_them(city):
+    """The outlier component keeps the likelihood a density over headings (∫ dθ = 1, per radian as the von
+    Mises part), is the von Mises density at weight 0, bounds how far one wild reading moves the belief, and
+    is what ``simulate`` draws; σ only rescales the log-likelihood without it, and not beside it."""
+    from observation_models.parameters import free_parameters
+
+    grid = np.arange(0.0, 360.0, 0.05)
+    plain, robust = Compass(20.0), Compass(20.0, outlier_weight=0.1)
+    for model in (plain, robust):
+        dens = np.exp([model.log_likelihood(z, city)[0] for z in grid])
+        assert np.sum(dens) * np.radians(0.05) == pytest.approx(1.0, abs=1e-6)
+    opposite = (city.heading[0] + 180.0) % 360.0
+    assert robust.log_likelihood(opposite, city)[0] >= np.log(0.1 / (2 * np.pi))
+    assert plain.log_likelihood(opposite, city)[0] < np.log(0.1 / (2 * np.pi)) - 10
+    rng = np.random.default_rng(0)
+    draws = np.array([robust.simulate(0, city, rng) for _ in range(20000)])
+    off = np.abs((draws - city.heading[0] + 180.0) % 360.0 - 180.0)
+    assert 0.045 < (off > 90.0).mean() < 0.055  # half of the 10 % uniform draws lie beyond 90°
+    assert [p.rescale_power for p in free_parameters(plain)] == [-2.0, None]
+    assert [p.rescale_power for p in free_parameters(robust)] == [None, None]
+    assert repr(robust) == "Compass(sigma_deg=20, outlier_weight=0.1)" and repr(plain) == "Compass(sigma_deg=20)"
+
+
 def test_heading_change_and_odometry_on_a_dense_map():
     dense = synthetic_city(seed=1, spacing=2.0)
     hf = HistogramFilter(dense, BSDModel(0.8), [OdometryModel(0.1, 1.0), HeadingChangeModel(5.0)],
@@ -195,6 +218,7 @@ SHIPPED_BAD = [
     ('bsd:{"q": "high"}', 'q: expected a number, got "high"'), ('bsd:{"q": NaN}', "q: expected a classifier accuracy"),
     ('bsd:{"q": true}', "q: expected a number, got true"), ('bsd:{"q": 0.2}', "q: expected a classifier accuracy"),
     ('compass:{"sigma_deg": 0}', "sigma_deg: expected degrees > 0"), ('compass:{"sigma_deg": "10"}', "sigma_deg"),
+    ('compass:{"outlier_weight": 1}', "compass outlier_weight: expected a weight in [0, 1)"),
     ('junction-detector:{"hit_rate": 2}', "hit_rate: expected a probability in [0, 1], got 2"),
     ('junction-detector:{"hit_rate": NaN}', "hit_rate: expected a probability in [0, 1], got nan"),
     ('junction-detector:{"false_alarm": -0.1}', "false_alarm: expected a probability in [0, 1]"),

@@ -111,3 +111,23 @@ def test_the_stages_to_refit_are_checked():
     for bad in ("", "4", "1,x", "0"):
         with pytest.raises(argparse.ArgumentTypeError, match="expected some of 1,2,3"):
             _stages(bad)
+
+
+def test_the_compass_outlier_weight_reaches_the_filter_and_a_fit_may_start_from_a_file(tmp_path, capsys):
+    from evaluation.dense.design import BEFORE
+    from evaluation.dense.filters import sensor_models
+    from evaluation.studies import trial_fit
+
+    design = dataclasses.replace(CHOSEN, compass_outlier=0.07)
+    (compass,) = sensor_models(TrialSetup(compass_deg=15.0), design)
+    assert compass.outlier_weight == 0.07 and compass.sigma_deg == pytest.approx(design.compass_sigma(15.0))
+    block = {k: v for k, v in design.as_dict().items() if k != "compass_outlier"}
+    assert TrialDesign.from_dict(block, "old file").compass_outlier == 0.0  # a design from before: no outliers
+    assert BEFORE.compass_outlier == 0.0
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps({"design": {"compass_outlier": 1.5}}))
+    out = tmp_path / "out.json"
+    args = ["--dataset", str(tmp_path), "--osm", str(path), "--calibrate-on", str(tmp_path), str(path),
+            "--start", str(path), "--out", str(out)]
+    assert trial_fit.main(args) == 2 and not out.exists()
+    assert f"--start {path}: --compass-outlier 1.5: expected a weight in [0, 1)" in capsys.readouterr().err

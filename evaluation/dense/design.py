@@ -82,6 +82,9 @@ class TrialDesign:
         what they share twice (:mod:`evaluation.dense.fit`).
     heading_change_outlier
         Weight of the uniform component of the filter's heading-change model (a change the map does not explain).
+    compass_outlier
+        Weight of the uniform component of the filter's compass model (a heading no road explains: off the map,
+        across a square, a magnetic disturbance).
     compass_map_deg, heading_change_map_deg
         The map's own heading error against a compass / a heading-change sensor (a state's heading is its
         road's, not the walker's): the filter's σ is the sensor's and this added in quadrature. A fit on the
@@ -121,6 +124,9 @@ class TrialDesign:
     heading_change_outlier: float = setting(0.05, "--heading-change-outlier",
                                             "weight of the uniform component of the filter's heading-change model",
                                             check=_unit, expected="a weight in [0, 1)", metavar="W")
+    compass_outlier: float = setting(0.0, "--compass-outlier",
+                                     "weight of the uniform component of the filter's compass model",
+                                     check=_unit, expected="a weight in [0, 1)", metavar="W")
     compass_map_deg: float = setting(0.0, "--compass-map-error",
                                      "the map's heading error against a compass, degrees: added in quadrature to "
                                      "the sensor's --compass in the filter", check=lambda v: v >= 0,
@@ -178,8 +184,8 @@ class TrialDesign:
         return settings_from_dict(cls, block, origin)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> TrialDesign:
-        """The design of a JSON file: a trial's output (its ``"design"`` block) or the block alone.
+    def from_file(cls, path: str | Path, option: str = "--design") -> TrialDesign:
+        """The design of a JSON file: a trial's output (its ``"design"`` block) or the block alone (given as ``option``).
 
         Raises
         ------
@@ -189,17 +195,17 @@ class TrialDesign:
         try:
             content = json.loads(Path(path).read_text())
         except (OSError, UnicodeDecodeError) as exc:
-            raise DataError(f"--design {path}: cannot be read ({exc})") from exc
+            raise DataError(f"{option} {path}: cannot be read ({exc})") from exc
         except json.JSONDecodeError as exc:
-            raise DataError(f"--design {path}: not JSON ({exc.msg} at line {exc.lineno})") from exc
+            raise DataError(f"{option} {path}: not JSON ({exc.msg} at line {exc.lineno})") from exc
         except (RecursionError, ValueError) as exc:  # nested too deeply, an integer of more than 4300 digits
-            raise DataError(f"--design {path}: not JSON this parser can read ({type(exc).__name__})") from None
+            raise DataError(f"{option} {path}: not JSON this parser can read ({type(exc).__name__})") from None
         if not isinstance(content, dict):
-            raise DataError(f"--design {path}: expected a JSON object (a trial's JSON or its design block)")
+            raise DataError(f"{option} {path}: expected a JSON object (a trial's JSON or its design block)")
         block = content.get("design", content)
         if not isinstance(block, dict):
-            raise DataError(f"--design {path}: \"design\" is not an object")
-        return cls.from_dict(block, f"--design {path}")
+            raise DataError(f"{option} {path}: \"design\" is not an object")
+        return cls.from_dict(block, f"{option} {path}")
 
 
 def _load_chosen() -> tuple[TrialDesign, str]:
@@ -216,7 +222,7 @@ def _load_chosen() -> tuple[TrialDesign, str]:
 CHOSEN, CHOSEN_ON = _load_chosen()
 #: the trial as it ran before the design study (q = 0.75, turns only at road nodes, eps 0.05, nothing fitted)
 BEFORE = dataclasses.replace(CHOSEN, bits="q", junction_area_m=0.0, turn_eps=0.05, heading_change_turn_eps=None,
-                             heading_change_outlier=0.0,
+                             heading_change_outlier=0.0, compass_outlier=0.0,
                              temperature=1.0, odometry_sigma_rel=0.15, compass_map_deg=0.0, heading_change_map_deg=0.0)
 
 

@@ -91,7 +91,7 @@ def bits_model(design: TrialDesign, calibration: LabelledBits | None) -> tuple[O
 def sensor_models(setup: TrialSetup, design: TrialDesign, users: bool = True) -> list[Any]:
     """The filter's observation models after the bits: the compass (the sensor's σ and the map's error), then
     (with ``users``) the user's models as given."""
-    compass = [Compass(design.compass_sigma(setup.compass_deg))] if setup.compass_deg else []
+    compass = [Compass(design.compass_sigma(setup.compass_deg), design.compass_outlier)] if setup.compass_deg else []
     return [*compass, *(setup.user_observation_models if users else ())]
 
 

@@ -14,7 +14,7 @@ another way) has no known true state, so its step is filtered but not scored
 What may be fitted, by design field (:data:`FITTABLE`): the bits' temperature,
 the compass σ and the heading-change σ (the filter's; the design keeps the
 map's part, the fitted σ less the simulated sensor's in quadrature), the
-heading-change outlier weight, the turn error rate (alone, or beside a
+compass and heading-change outlier weights, the turn error rate (alone, or beside a
 heading-change sensor: the two read the same headings, so they are fitted
 together) and the odometry σ (relative and floor). Which ones a fit moves is the
 caller's choice (``only``): a sensor the setup does not simulate has nothing
@@ -43,6 +43,7 @@ from observation_models.parameters import free_parameters
 
 #: design field -> the fit's key (``<model label>.<parameter>``)
 FITTABLE = {"temperature": "bits.temperature", "compass_map_deg": "compass.sigma_deg",
+            "compass_outlier": "compass.outlier_weight",
             "heading_change_map_deg": "heading-change.sigma_deg",
             "heading_change_outlier": "heading-change.outlier_weight", "turn_eps": "turns.eps",
             "heading_change_turn_eps": "turns.eps",

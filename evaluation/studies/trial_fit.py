@@ -5,15 +5,16 @@ the true state (:mod:`evaluation.dense.fit`), on the development area only:
 
 1. the bits' temperature, the turn error rate and the odometry's relative σ,
    with the sensors every trial has (bits, odometry, turns);
-2. the map's heading error against a compass (``--compass``, default 15°),
-   the first fit's values kept;
+2. the map's heading error against a compass (``--compass``, default 15°)
+   and the compass model's outlier weight (a heading no road explains), the
+   first fit's values kept;
 3. the map's heading-change error, the heading-change outlier weight and the
    turn code's error beside it (``--heading-change``, default 10°; the turn
    code and the heading change read the same headings, so they are weighed
    together), the first fit's values kept.
 
 ``--stages 3`` refits only the third, from the chosen design (the others'
-values as they are).
+values as they are), or from the design of ``--start FILE``.
 
 The design file it writes (``--out``) is what ``mapfilter trial --design
 FILE`` reads; its ``fits`` say what was fitted, where, and how well.
@@ -63,7 +64,7 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
     design = start
     stages: list[tuple[TrialSetup, Sequence[str]]] = [
         (TrialSetup(n_routes=routes), BASE_FIELDS),
-        (TrialSetup(n_routes=routes, compass_deg=compass_deg), ("compass_map_deg",)),
+        (TrialSetup(n_routes=routes, compass_deg=compass_deg), ("compass_map_deg", "compass_outlier")),
         (TrialSetup(n_routes=routes, heading_change_deg=heading_change_deg),
          ("heading_change_map_deg", "heading_change_outlier", "heading_change_turn_eps"))]
     for k, (setup, fields) in enumerate(stages, start=1):
@@ -106,6 +107,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--heading-change", type=positive_float, default=10.0,
                    help="the simulated heading-change σ of fit 3, degrees")
     p.add_argument("--max-evaluations", type=positive_int, default=40, help="filter runs per fit at most")
+    p.add_argument("--start", type=existing_file, default=None, metavar="FILE",
+                   help="the design the fits start from (a design file or a trial's JSON; default: the chosen one)")
     p.add_argument("--stages", type=_stages, default=(1, 2, 3),
                    help="which fits to run, comma-separated (default 1,2,3); the others keep the chosen design's")
     p.add_argument("--cache-dir", type=cache_dir, default=None, help="dense maps' cache (default: the trial's)")
@@ -115,9 +118,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     with OutputPlan() as plan:
         plan.declare_args(args)
         cache = args.cache_dir or default_cache_dir()
+        start = CHOSEN if args.start is None else TrialDesign.from_file(args.start, "--start")
         design, records = fit_stages(args.dataset, args.osm, tuple(args.calibrate_on), args.routes, args.compass,
                                      args.heading_change, cache, args.max_evaluations, not args.quiet,
-                                     only=args.stages)
+                                     start=start, only=args.stages)
         changed = design.differences(CHOSEN)
         write_json(args.out, {"format": "mapfilter-trial-design/1",
                               "chosen_on": (f"fitted through the trial's filter on {records[0]['area']} "
