@@ -110,7 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--start", type=existing_file, default=None, metavar="FILE",
                    help="the design the fits start from (a design file or a trial's JSON; default: the chosen one)")
     p.add_argument("--stages", type=_stages, default=(1, 2, 3),
-                   help="which fits to run, comma-separated (default 1,2,3); the others keep the chosen design's")
+                   help="which fits to run, comma-separated (default 1,2,3); the others keep the start design's")
     p.add_argument("--cache-dir", type=cache_dir, default=None, help="dense maps' cache (default: the trial's)")
     p.add_argument("--out", type=output_file, required=True, help="the fitted design file (JSON)")
     p.add_argument("--quiet", action="store_true")
