@@ -205,3 +205,21 @@ def test_a_step_whose_truth_is_unknown_is_filtered_and_not_scored(city):
     for bad in (np.full_like(unknown, -1), np.where(keep, unknown, -2)):
         with pytest.raises(DataError, match="true states >= 0"):
             Episodes(episodes.observations, episodes.between, bad)
+
+
+def test_the_steps_whose_truth_the_filter_dropped_are_counted(city):
+    """A hard turn constraint (eps = 0) against turn codes that are wrong a fifth of the time excludes the true
+    state at some steps: those score the floor, and the fit's record counts them; exact models drop none."""
+    from evaluation.calibration.through_filter import FLOOR, floored_steps, truth_probabilities
+
+    episodes = _users(city, [BSDModel(0.75)], [TurnModel("binary", 0.2, 30.0)], n_routes=30, length=10, seed=3)
+    hard = HistogramFilter(city, BSDModel(0.75), TurnModel("binary", 0.0, 30.0), UniformSuccessors())
+    p = truth_probabilities(hard, episodes)
+    dropped = floored_steps(hard, episodes)
+    assert dropped == int((p <= FLOOR).sum()) > 0
+    assert log_score(hard, episodes) == pytest.approx(float(np.mean(np.log(np.maximum(p, FLOOR)))), rel=1e-12)
+    exact = HistogramFilter(city, BSDModel(0.75), TurnModel("binary", 0.2, 30.0), UniformSuccessors())
+    assert floored_steps(exact, episodes) == 0
+    fit = fit_through_filter(_factory(city), city, [BSDModel(0.75)], [TurnModel("binary", 0.0, 30.0)], episodes,
+                             only=["observations[0].q"], progress=False)
+    assert fit.record()["floored_steps"] == fit.floored_steps > 0  # the turn error was not fitted: still dropped

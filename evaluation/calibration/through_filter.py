@@ -163,6 +163,9 @@ class FitResult:
         The fitted models (each joint exponent applied as :class:`Tempered`).
     exponents
         The joint exponent of each observation model (None without ``joint_exponents``).
+    floored_steps
+        Scored steps at the fitted values whose truth the filter gives at most :data:`FLOOR` (each adds log
+        FLOOR to the sum: a few such steps can weigh more than every other step's spread).
     """
 
     targets: list[Target]
@@ -178,6 +181,7 @@ class FitResult:
     transition_models: list[TransitionModel]
     exponents: list[float] | None = None
     labels: dict[str, list[str]] = field(default_factory=dict)
+    floored_steps: int = 0
 
     def record(self) -> dict[str, Any]:
         """The fit as JSON: what was fitted, by which score, the values, and whether it converged."""
@@ -186,11 +190,22 @@ class FitResult:
                 "start": {k: round(v, 8) for k, v in self.start.items()},
                 "log_score": round(self.score, 6), "log_score_at_start": round(self.start_score, 6),
                 "converged": self.converged, "message": self.message, "evaluations": self.evaluations,
-                "at_bounds": list(self.at_bounds)}
+                "at_bounds": list(self.at_bounds), "floored_steps": self.floored_steps}
 
 
 def log_score(filt: Any, episodes: Episodes) -> float:
     """:data:`SCORE` of ``filt`` on ``episodes``: one batch run asking the posterior of the true states."""
+    p = truth_probabilities(filt, episodes)[episodes.scored]
+    return float(np.mean(np.log(np.maximum(p, FLOOR))))
+
+
+def floored_steps(filt: Any, episodes: Episodes) -> int:
+    """How many scored steps give the truth at most :data:`FLOOR` (the truth dropped: each scores log FLOOR)."""
+    return int((truth_probabilities(filt, episodes)[episodes.scored] <= FLOOR).sum())
+
+
+def truth_probabilities(filt: Any, episodes: Episodes) -> np.ndarray:
+    """(R, L) the posterior probability ``filt`` gives the true state at each step (0 where it is unknown)."""
     obs = episodes.observations[0] if len(episodes.observations) == 1 else episodes.observations
     between: Any = None
     if episodes.between:
@@ -208,7 +223,7 @@ def log_score(filt: Any, episodes: Episodes) -> float:
     if p.shape != episodes.truth.shape:
         raise DataError(f"{type(filt).__name__}: posterior of the truth has shape {p.shape}, expected "
                         f"{episodes.truth.shape}")
-    return float(np.mean(np.log(np.maximum(p[scored], FLOOR))))
+    return np.where(scored, p, 0.0)
 
 
 def fit_targets(observation_models: Sequence[Any], transition_models: Sequence[Any],
@@ -471,9 +486,11 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
         exponents = None
         if joint_exponents and len(obs) > 1:
             exponents = [tr.exponent(k, values) for k in range(len(obs))]
+        floored = floored_steps(tr.problem.make_filter(*tr.models(values, cached=True)), tr.cached_episodes)
         out.append(FitResult(targets=ts, values=dict(values), start=dict(start), score=best, start_score=start_score,
                              converged=converged, message=message, evaluations=runs, at_bounds=at_bounds,
-                             observation_models=obs, transition_models=trans, exponents=exponents, labels=names))
+                             observation_models=obs, transition_models=trans, exponents=exponents, labels=names,
+                             floored_steps=floored))
     return out
 
 

@@ -79,7 +79,8 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
         print(f"fitted {', '.join(f'{k} = {v:g}' for k, v in record['design_fields'].items())}: log score "
               f"{record['log_score_at_start']:.4f} -> {record['log_score']:.4f} "
               f"({'converged' if record['converged'] else 'did NOT converge: ' + record['message']}; "
-              f"{record['evaluations']} runs)")
+              f"{record['evaluations']} runs; {record['floored_steps']} of {record['steps_scored']} scored steps "
+              f"give the truth at most the floor)")
     return design, records
 
 
