@@ -348,6 +348,7 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
     own_hi = np.empty(n_runs, dtype=np.int64)
     refs = np.full(n_runs, -1, dtype=np.int64)
     tree_ptr = np.zeros(n_runs + 1, dtype=np.int64)
+    n_owners = 0
     for r in range(n_runs):
         lo, hi = run_start[r], run_start[r + 1]
         first, last, ref, most = -1, -1, -1, 0
@@ -366,10 +367,8 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
         else:
             own_lo[r], own_hi[r] = first, last + 1
             refs[r] = ref if ref >= 0 else first  # every crossing loops back into the run: an empty tree
+            n_owners += last + 1 - first
         tree_ptr[r + 1] = tree_ptr[r] + most  # the tree: the reference owner's crossings out of the run
-    n_owners = 0
-    for r in range(n_runs):
-        n_owners += own_hi[r] - own_lo[r]
     t_other = np.empty(tree_ptr[n_runs], dtype=np.int32)
     t_ev = np.empty(tree_ptr[n_runs], dtype=np.int32)
     row_base = np.empty(n_runs, dtype=np.int64)

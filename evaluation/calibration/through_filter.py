@@ -195,13 +195,18 @@ class FitResult:
 
 def log_score(filt: Any, episodes: Episodes) -> float:
     """:data:`SCORE` of ``filt`` on ``episodes``: one batch run asking the posterior of the true states."""
-    p = truth_probabilities(filt, episodes)[episodes.scored]
-    return float(np.mean(np.log(np.maximum(p, FLOOR))))
+    return scored_run(filt, episodes)[0]
 
 
 def floored_steps(filt: Any, episodes: Episodes) -> int:
     """How many scored steps give the truth at most :data:`FLOOR` (the truth dropped: each scores log FLOOR)."""
-    return int((truth_probabilities(filt, episodes)[episodes.scored] <= FLOOR).sum())
+    return scored_run(filt, episodes)[1]
+
+
+def scored_run(filt: Any, episodes: Episodes) -> tuple[float, int]:
+    """One batch run of ``filt`` on ``episodes``: (:data:`SCORE`, the floored steps among those it reads)."""
+    p = truth_probabilities(filt, episodes)[episodes.scored]
+    return float(np.mean(np.log(np.maximum(p, FLOOR)))), int((p <= FLOOR).sum())
 
 
 def truth_probabilities(filt: Any, episodes: Episodes) -> np.ndarray:
@@ -368,9 +373,10 @@ class _Trials:
                  for k, m in enumerate(self.problem.transition_models)]
         return obs, trans
 
-    def score(self, values: dict[str, float]) -> float:
+    def score(self, values: dict[str, float]) -> tuple[float, int]:
+        """:data:`SCORE` at ``values`` and the floored steps among those it reads (:func:`scored_run`)."""
         obs, trans = self.models(values, cached=True)
-        return log_score(self.problem.make_filter(obs, trans), self.cached_episodes)
+        return scored_run(self.problem.make_filter(obs, trans), self.cached_episodes)
 
 
 def fit_through_filter(make_filter: FilterFactory, graph: LocationGraph, observation_models: Sequence[Any],
@@ -443,10 +449,12 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
     weights /= weights.sum()
     start = {t.key: min(max(t.start, t.parameter.search_range[0]), t.parameter.search_range[1]) for t in targets}
     seen: dict[tuple[float, ...], float] = {}
+    floored: dict[tuple[float, ...], list[int]] = {}  # the floored steps of each problem at each trial
     bar = _progress(max_evaluations, desc, progress)
 
-    def pooled(values: dict[str, float]) -> float:
-        return float(sum(w * tr.score(values) for w, tr in zip(weights, trials)))
+    def pooled(values: dict[str, float]) -> tuple[float, list[int]]:
+        parts = [tr.score(values) for tr in trials]
+        return float(sum(w * score for w, (score, _) in zip(weights, parts))), [n for _, n in parts]
 
     def values_of(u: Sequence[float]) -> dict[str, float]:
         out = {}
@@ -458,7 +466,7 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
     def loss(u: Sequence[float]) -> float:
         key = tuple(round(float(x), 12) for x in u)
         if key not in seen:
-            seen[key] = pooled(values_of(u))
+            seen[key], floored[key] = pooled(values_of(u))
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix(score=f"{max(seen.values()):.4f}")
@@ -468,29 +476,28 @@ def fit_problems(problems: Sequence[Problem], *, only: Sequence[str] | None = No
     start_score = -loss(u0)
     converged, message = _optimise(loss, targets, u0, max_evaluations)
     best_key = max(seen, key=seen.get)  # type: ignore[arg-type]
-    values, best = values_of(best_key), seen[best_key]
+    values, best, best_floored = values_of(best_key), seen[best_key], floored[best_key]
     runs = len(seen)
     for t in targets:  # a rate whose hard limit 0 lies below its log search: try the limit itself
         if t.parameter.log and t.parameter.low == 0.0:
             trial = dict(values, **{t.key: 0.0})
-            s = pooled(trial)
+            s, n_floored = pooled(trial)
             runs += 1
             if s >= best:
-                values, best = trial, s
+                values, best, best_floored = trial, s, n_floored
     if bar is not None:
         bar.close()
     at_bounds = [t.key for t in targets if values[t.key] != 0.0 and _at_edge(t, values[t.key])]
     out = []
-    for tr, ts in zip(trials, per_problem):
+    for tr, ts, n_floored in zip(trials, per_problem, best_floored):
         obs, trans = tr.models(values, cached=False)
         exponents = None
         if joint_exponents and len(obs) > 1:
             exponents = [tr.exponent(k, values) for k in range(len(obs))]
-        floored = floored_steps(tr.problem.make_filter(*tr.models(values, cached=True)), tr.cached_episodes)
         out.append(FitResult(targets=ts, values=dict(values), start=dict(start), score=best, start_score=start_score,
                              converged=converged, message=message, evaluations=runs, at_bounds=at_bounds,
                              observation_models=obs, transition_models=trans, exponents=exponents, labels=names,
-                             floored_steps=floored))
+                             floored_steps=n_floored))
     return out
 
 

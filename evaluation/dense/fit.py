@@ -122,7 +122,7 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     fitted = dataclasses.replace(design, **values).check()
     record = {**fit.record(), "design_fields": {f: round(v, 6) for f, v in values.items()}, "notes": notes,
               "area": inputs.area.name, "osm": str(inputs.osm), "routes": len(sequences),
-              "routes_with_unmatched_steps": int((truth < 0).any(axis=1).sum()),
-              "steps": int(truth.size), "steps_scored": int((truth >= 0).sum()),
+              "routes_with_unmatched_steps": int((~episodes.scored).any(axis=1).sum()),
+              "steps": int(truth.size), "steps_scored": int(episodes.scored.sum()),
               "filter": "the trial's histogram filter (its odometry motion along the roads, the design's models)"}
     return fitted, record
