@@ -131,3 +131,34 @@ def test_the_compass_outlier_weight_reaches_the_filter_and_a_fit_may_start_from_
             "--start", str(path), "--out", str(out)]
     assert trial_fit.main(args) == 2 and not out.exists()
     assert f"--start {path}: --compass-outlier 1.5: expected a weight in [0, 1)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["trial_fit", "trial_report"])
+def test_a_cold_default_cache_is_declared(command, tmp_path, monkeypatch, capsys):
+    """Without --cache-dir the dense maps go to the default cache: a cold one is written there, which the
+    command's output plan must allow (it refused it once: every first run on a fresh machine failed)."""
+    import importlib
+
+    from maps.atomic import write_json
+
+    module = importlib.import_module(f"evaluation.studies.{command}")
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("MAPFILTER_CACHE", str(cache))
+    osm = tmp_path / "x.osm.pbf"
+    osm.write_bytes(b"")
+
+    def builds_a_map(*args, **kwargs):
+        given = next(a for a in (*args, *kwargs.values()) if str(a) == str(cache))
+        write_json(given / "dense-map.json", {"built": True})  # as the dense map's cache is written
+        raise DataError("the map is built; stop here")
+
+    if command == "trial_fit":
+        monkeypatch.setattr(module, "fit_stages", builds_a_map)
+        args = ["--dataset", str(tmp_path), "--osm", str(osm), "--calibrate-on", str(tmp_path), str(osm),
+                "--out", str(tmp_path / "out.json")]
+    else:
+        monkeypatch.setattr(module, "run_area", builds_a_map)
+        args = ["--dev", str(tmp_path), str(osm), "--test", str(tmp_path), str(osm), "--json", str(tmp_path / "r.json")]
+    assert module.main(args) == 2
+    assert "stop here" in capsys.readouterr().err  # not an undeclared write
+    assert json.loads((cache / "dense-map.json").read_text()) == {"built": True}

@@ -118,7 +118,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)
-        cache = args.cache_dir or default_cache_dir()
+        cache = args.cache_dir or plan.cache(default_cache_dir(), "--cache-dir")  # a cold cache is built here
         start = CHOSEN if args.start is None else TrialDesign.from_file(args.start, "--start")
         design, records = fit_stages(args.dataset, args.osm, tuple(args.calibrate_on), args.routes, args.compass,
                                      args.heading_change, cache, args.max_evaluations, not args.quiet,

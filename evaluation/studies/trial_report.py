@@ -107,7 +107,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)  # the outputs checked before hours of trials
-        cache = args.cache_dir or default_cache_dir()
+        cache = args.cache_dir or plan.cache(default_cache_dir(), "--cache-dir")  # a cold cache is built here
         dev, test = tuple(args.dev), tuple(args.test)
         rows = []
         if args.only != "test":
