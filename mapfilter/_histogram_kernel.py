@@ -815,11 +815,25 @@ def _state_mass(nb, q, identity, loc_ptr, loc_members):
     return acc
 
 
+@njit(cache=True)
+def _query_posterior(nb, q, kept, background, identity, loc_ptr, loc_members, start_graph):
+    """The whole posterior of graph state ``q``: its share of the ``kept`` mass in ``nb``, scaled to the mass held
+    (``1 - background``), plus the ``background`` share spread like the prior ``start_graph``.
+
+    A proper score reads this, not the share of the kept mass: a state the
+    active set dropped (the truth, after a run of misleading evidence) still
+    holds its share of the background, as in the exact filter it holds its
+    own mass, instead of a probability of 0 (:meth:`mapfilter.belief.Belief.posterior_of`).
+    """
+    return _state_mass(nb, q, identity, loc_ptr, loc_members) / kept * (1.0 - background) + \
+        background * start_graph[q]
+
+
 @njit(cache=True, parallel=True)
 def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, cond_fwd, pred_indptr, pred_src,
                w_pull_rows, ev_pull, cond_pull, row_of, has_ev, ev_tabs, has_cond, cond_tabs, cond_sorted, prune,
                jump, lik_t, lik_at, lik_direct, lik_means, codes, n_graph, threshold, push_limit, fallback_share,
-               ev_mass, road, road_on, query, loc_ptr, loc_members):
+               ev_mass, road, road_on, query, loc_ptr, loc_members, start_graph):
     """Whole routes of tabulated observations in parallel (``prange`` over routes), every step in the kernel.
 
     ``lik_t`` (K, C) likelihood of each outcome (each row's maximum 1), read by
@@ -835,8 +849,11 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
     ``query`` (R, L) graph states whose posterior
     probability is wanted at each step (size 0: none; e.g. the true states, for
     the log score), summed over their filter states through ``loc_ptr`` /
-    ``loc_members``. Returns estimates (R, L), their probability (R, L),
-    reinitialised (R, L), the query states' probability (R, L; size 0 without a query).
+    ``loc_members``, in the whole posterior: the background's share counted
+    spread like ``start_graph`` (N,), the prior over graph states (see
+    :func:`_query_posterior`). Returns estimates (R, L), their probability
+    (R, L), reinitialised (R, L), the query states' probability (R, L; size 0
+    without a query). The estimate's probability is the whole posterior's too.
     """
     n_routes, n_steps = codes.shape
     s_count = loc.shape[0]
@@ -873,9 +890,10 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
             bg = bg_mass / z
             materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share * best_v / z)
             reinit[r, m] = flag
-            est[r, m], pmax[r, m] = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
+            est[r, m], p_held = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
+            pmax[r, m] = p_held * (1.0 - bg) + bg * start_graph[est[r, m]]  # the whole posterior's, as the query's
             if asked:
-                pq[r, m] = _state_mass(b, query[r, m], identity, loc_ptr, loc_members) / kept
+                pq[r, m] = _query_posterior(b, query[r, m], kept, bg, identity, loc_ptr, loc_members, start_graph)
     return est, pmax, reinit, pq
 
 
@@ -923,7 +941,8 @@ def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat,
         mat[r] = threshold <= 0.0 or (jump > 0.0 and bgs[r] > fallback_share * best_v / z)
         reinit[r] = flag
         node = np.zeros(0 if identity else n_graph)
-        est[r], pmax[r] = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)
+        est[r], p_held = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)
+        pmax[r] = p_held * (1.0 - bgs[r]) + bgs[r] * start_graph[est[r]]  # the whole posterior's, as the query's
         if asked:
-            pq[r] = _state_mass(nb, query[r], identity, loc_ptr, loc_members) / kept
+            pq[r] = _query_posterior(nb, query[r], kept, bgs[r], identity, loc_ptr, loc_members, start_graph)
     return est, pmax, reinit, pq

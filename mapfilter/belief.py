@@ -52,9 +52,15 @@ class Belief:
     n_states
         N, with ``support`` (default: the graph's).
     outside_mass
-        Share of the filter's mass that the reported probabilities leave out
+        Share of the filter's mass outside the states the belief holds
         (dropped below an active-set threshold, or the jump's mass spread over
-        the prior); 0 for the exact filter.
+        the prior); 0 for the exact filter. ``probabilities`` and
+        :meth:`probability_of` are the held states' shares among themselves;
+        :meth:`posterior_of` and :attr:`max_probability` count it.
+    background
+        (N,) the distribution that ``outside_mass`` is assumed spread over (the
+        filter's prior over graph states), read by :meth:`posterior_of`; None
+        when nothing is left out.
     scale
         With ``probabilities``: they are ``probabilities · scale`` (unnormalised
         weights, normalised when first read: a filter hands over its buffer, no copy per step).
@@ -73,11 +79,12 @@ class Belief:
     def __init__(self, probabilities: np.ndarray | None = None, step: int = 0, reinitialised: bool = False,
                  log_evidence: float = 0.0, graph: LocationGraph | None = None, best: int | None = None,
                  support: tuple[np.ndarray, np.ndarray] | None = None, n_states: int | None = None,
-                 outside_mass: float = 0.0, scale: float = 1.0) -> None:
+                 outside_mass: float = 0.0, scale: float = 1.0, background: np.ndarray | None = None) -> None:
         if (probabilities is None) == (support is None):
             raise ValueError("Belief: give either probabilities or support")
         self.step, self.reinitialised, self.log_evidence = step, reinitialised, log_evidence
         self.graph, self.best, self.outside_mass = graph, best, float(outside_mass)
+        self.background = background
         self._dense = probabilities
         self._scale = float(scale)
         self._support = support
@@ -136,11 +143,12 @@ class Belief:
 
     @property
     def max_probability(self) -> float:
-        if self._dense is not None:
-            return float(self._dense[self.argmax] * self._scale)
-        idx, p = self._support  # type: ignore[misc]
-        k = np.searchsorted(idx, self.argmax)
-        return float(p[k]) if k < idx.size and idx[k] == self.argmax else 0.0
+        """The probability of :attr:`argmax` in the filter's whole posterior (:meth:`posterior_of`).
+
+        What a robot would act on: the states the belief holds are reported
+        at their share of the filter's mass, not as if they held all of it.
+        """
+        return self.posterior_of(self.argmax)
 
     def probability_of(self, state: int) -> float:
         """The posterior probability of one graph state (costs the support, not the map, when sparse)."""
@@ -151,6 +159,21 @@ class Belief:
         idx, p = self._support  # type: ignore[misc]
         k = np.searchsorted(idx, state)
         return float(p[k]) if k < idx.size and idx[k] == state else 0.0
+
+    def posterior_of(self, state: int) -> float:
+        """The probability of one graph state in the filter's whole posterior, the left-out mass counted.
+
+        :meth:`probability_of` is the state's share among the states the
+        belief holds; they hold ``1 - outside_mass`` of the filter's mass, and
+        the rest is spread like :attr:`background`. This is the probability a
+        proper score reads (:class:`~mapfilter.collect.StateProbability`): a
+        state dropped from an active set keeps its share of the background
+        instead of a probability of 0.
+        """
+        p = self.probability_of(state)
+        if self.outside_mass <= 0.0 or self.background is None:
+            return p
+        return p * (1.0 - self.outside_mass) + self.outside_mass * float(self.background[state])
 
     def top_k(self, k: int = 5) -> tuple[np.ndarray, np.ndarray]:
         """The ``k`` most probable states (descending; lowest index first on ties) and their probabilities."""
@@ -202,13 +225,22 @@ class Belief:
         return hit
 
     def mode(self, radius_m: float = 10.0) -> tuple[np.ndarray, float]:
-        """States of the best mode (within ``radius_m`` of the most probable one, holding mass) and its mass."""
+        """States of the best mode (within ``radius_m`` of the most probable one, holding mass) and its mass.
+
+        The mass is the whole posterior's, as :attr:`max_probability`: the held
+        states' at ``1 - outside_mass``, plus the background's share over
+        every state within the radius.
+        """
         g = self._graph()
         head = self.argmax
         if radius_m <= 0 or not g.positions_known:
             return np.array([head]), self.max_probability
         idx, w = self._near_head(radius_m)
-        return idx, float(w.sum())
+        if self.outside_mass <= 0.0 or self.background is None:
+            return idx, float(w.sum())
+        near = np.asarray(_tree(g).query_ball_point(g.xy[head], radius_m * (1 + 1e-9) + 1e-9), dtype=np.int64)
+        near = near[np.sum((g.xy[near] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m]  # _near_head's test
+        return idx, float(w.sum() * (1.0 - self.outside_mass) + self.outside_mass * self.background[near].sum())
 
     def mode_xy(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) posterior mean position (metres) of the best mode.

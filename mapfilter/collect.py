@@ -88,8 +88,11 @@ class StateProbability(Collector):
 
     With the true states this is what a proper scoring rule scores: the mean
     of its log over every step is the log score of the filter's posterior
-    (:mod:`evaluation.calibration.through_filter` fits models by it). The
-    histogram and particle filters compute it inside their batch kernels.
+    (:mod:`evaluation.calibration.through_filter` fits models by it). It is
+    the whole posterior's (:meth:`~mapfilter.belief.Belief.posterior_of`): a
+    state an active set dropped keeps its share of the background, the mass
+    the filter holds spread like its prior, rather than 0. The histogram and
+    particle filters compute it inside their batch kernels.
 
     Examples
     --------
@@ -111,7 +114,7 @@ class StateProbability(Collector):
         raise TypeError("StateProbability needs the route and step: value_at(belief, route, step)")
 
     def value_at(self, belief: Belief, route: int, step: int) -> float:
-        return belief.probability_of(int(self.states[route, step]))
+        return belief.posterior_of(int(self.states[route, step]))
 
     def rows(self, rows: slice, n_routes: int, n_steps: int) -> np.ndarray:
         """The states of the routes ``rows`` (checked against the batch's shape)."""

@@ -176,7 +176,7 @@ class HistogramFilter(FilterBase):
         inv = 1.0 / kept
         log_ev = -np.inf if flag else float(np.log(z) + log_hi + ev_hi)
         common = {"step": self.t, "reinitialised": bool(flag), "log_evidence": log_ev, "graph": self.graph,
-                  "outside_mass": self._bg}
+                  "outside_mass": self._bg, "background": s.start_graph if self._bg > 0.0 else None}
         self.t += 1
         if n_new >= 0:
             idx, p, g_best, _ = K.normalised_support(self._b, self._act, n_new, inv, s.chain.loc, s.identity,
@@ -317,7 +317,7 @@ class HistogramFilter(FilterBase):
                                 w_pull_rows, s.trans.pull["evidence"], s.trans.pull["conditional"], row_of, has_ev, ev,
                                 s.trans.has_conditional, cond, s.trans.cond_sorted, s.prune, s.jump, lik_t, at, direct,
                                 means, codes, n, thr, push_limit, FALLBACK_SHARE, s.ev_mass, s.road_tables,
-                                s.road is not None, query, loc_ptr, loc_members)
+                                s.road is not None, query, loc_ptr, loc_members, s.start_graph)
         bs, nbs = np.zeros((n_rows, n_s)), np.zeros((n_rows, n_s))
         acts, nacts = np.empty((n_rows, n_s), dtype=np.int32), np.empty((n_rows, n_s), dtype=np.int32)
         n_acts = np.full(n_rows, -1, dtype=np.int64)

@@ -66,3 +66,33 @@ def test_state_probability_is_checked(city):
         hf.run_batch(obs, turns, collect=[StateProbability(routes[:, :3])])
     with pytest.raises(DataError, match="StateProbability"):
         StateProbability(np.array([1.5, 2.0]))
+
+
+def test_a_state_the_active_set_dropped_keeps_its_share_of_the_background(city):
+    """The log score reads the whole posterior: a true state a coarse active set dropped scores its share of the
+    background (the left-out mass, spread like the prior) instead of 0, which is nearer the exact filter's."""
+    routes, obs, turns = _users(city, 12, 25, seed=11)
+    motion, tm = NoUTurn(jump_probability=0.01), TurnModel("binary", 0.05, 30.0)
+    coarse = HistogramFilter(city, BSDModel(0.8), tm, motion, active_threshold=1e-2)
+    exact = HistogramFilter(city, BSDModel(0.8), tm, motion, active_threshold=0.0)
+    asked = StateProbability(routes)
+    p_coarse = coarse.run_batch(obs, turns, collect=[asked]).state_probability
+    p_exact = exact.run_batch(obs, turns, collect=[asked]).state_probability
+    held, outside = np.zeros_like(p_coarse), np.zeros_like(p_coarse)
+    prior = 1.0 / city.n_states  # the default prior: uniform
+    for r in range(len(routes)):
+        coarse.reset()
+        for m, b in enumerate(coarse.run(obs[r], turns[r])):
+            held[r, m], outside[r, m] = b.probability_of(int(routes[r, m])), b.outside_mass
+            assert b.max_probability == pytest.approx(b.probabilities.max() * (1 - b.outside_mass)
+                                                      + b.outside_mass * prior, rel=1e-12)
+            states, mass = b.mode(40.0)  # the mode's mass too: every state within the radius holds background
+            near = np.sum((city.xy - city.xy[b.argmax]) ** 2, axis=1) <= 40.0**2
+            assert mass == pytest.approx(b.probabilities[states].sum() * (1 - b.outside_mass)
+                                         + b.outside_mass * near.sum() * prior, rel=1e-12)
+    dropped = held == 0.0
+    assert dropped.sum() >= 3 and (outside[:, 1:] > 0).all()  # the case asked about happens; the jump puts mass out
+    np.testing.assert_allclose(p_coarse, held * (1 - outside) + outside * prior, rtol=1e-9)
+    assert (p_coarse[dropped] > 0).all()
+    floored = np.log(np.maximum(held, 1e-30))
+    assert np.abs(np.log(p_coarse) - np.log(p_exact)).sum() < 0.2 * np.abs(floored - np.log(p_exact)).sum()

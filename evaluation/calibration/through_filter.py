@@ -74,7 +74,8 @@ from observation_models.parameters import FreeParameter, free_parameters, rebuil
 
 #: the probability a step's log score is floored at (the histogram filter's active-set threshold)
 FLOOR = 1e-30
-SCORE = "mean log posterior probability of the true state at every step (floored at 1e-30)"
+SCORE = ("mean log posterior probability of the true state at every step (an active set's left-out mass counted, "
+         "spread like the prior; floored at 1e-30)")
 #: the joint tempering exponent of each model of a fused set
 EXPONENT = FreeParameter("exponent", 1e-3, 1.0, search=(0.02, 1.0), rescale_power=1.0)
 #: tolerances: of the parameters in search units (log: relative), of the score
