@@ -319,8 +319,17 @@ def interrupt_when_busy(argv: list[str], tmp_path: Path, marker: str = "%|", aft
                         timeout: float = 240.0) -> tuple[int, str]:
     """Run ``python -m mapfilter ARGV``, send SIGINT once ``marker`` shows on stderr; (exit code, stderr)."""
     env = {**os.environ, "MAPFILTER_CACHE": str(tmp_path / "default-cache")}
-    proc = subprocess.Popen([sys.executable, "-m", "mapfilter", *argv], cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, env=env)
+    # Ctrl-C as at a terminal: a suite started in the background (``nohup … &``) has SIGINT ignored, which its
+    # children inherit and the CLI rightly keeps (exit 0, not 130); a handled signal is reset to the default by exec
+    ignored = signal.getsignal(signal.SIGINT) == signal.SIG_IGN
+    if ignored:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        proc = subprocess.Popen([sys.executable, "-m", "mapfilter", *argv], cwd=REPO, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True, env=env)
+    finally:
+        if ignored:
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
     chunks: list[str] = []
     seen = threading.Event()
 
