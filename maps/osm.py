@@ -440,9 +440,20 @@ def _ways_from_graph(g: Any, sel: _Selection, bbox: BBox | None, stats: dict[str
         for chain in _chains(pairs):
             ids = np.asarray(chain, dtype=np.int64)
             ll = np.array([(g.nodes[n]["x"], g.nodes[n]["y"]) for n in chain], dtype=np.float64)
-            _add_way(ways, ids, ll, np.ones(len(ids), dtype=bool), 1 if one else 0, bbox, stats,
+            _add_way(ways, ids, ll, _valid_lonlat(ll), 1 if one else 0, bbox, stats,
                      str(tags.get("name", "") or ""), str(tags.get("highway", "") or ""))
     return ways
+
+
+def _valid_lonlat(lonlat: np.ndarray) -> np.ndarray:
+    """(K,) whether each (lon, lat) is a location: finite, within [-180, 180] × [-90, 90].
+
+    osmium marks a node outside that range invalid, as if it were missing;
+    osmnx passes whatever the file says (``lat="inf"``, ``lat="91"``), so its
+    nodes are checked here the same way.
+    """
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(lonlat).all(axis=1) & (np.abs(lonlat[:, 0]) <= 180.0) & (np.abs(lonlat[:, 1]) <= 90.0)
 
 
 def _chains(pairs: list[tuple[int, int]]) -> list[list[int]]:
@@ -496,8 +507,12 @@ def _buildings_from_features(fetch: Any, where: str, stats: dict[str, int]) -> l
         kept = False
         for part in getattr(geom, "geoms", [geom]):
             if isinstance(part, shapely.Polygon) and not part.is_empty:
-                rings.append(np.asarray(part.exterior.coords, dtype=np.float64)[:, :2])
                 kept = True
+                ring = np.asarray(part.exterior.coords, dtype=np.float64)[:, :2]
+                if _valid_lonlat(ring).all():
+                    rings.append(ring)
+                else:  # a node off the globe: osmium would not assemble the area either
+                    stats["buildings_unassembled_dropped"] += 1
         if not kept:
             stats["building_ways_open_dropped"] += 1
     return rings

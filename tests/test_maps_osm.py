@@ -194,3 +194,19 @@ def test_real_smallest_extract_builds_a_map(tmp_path: Path) -> None:
     g.save(tmp_path / "leeds.npz")
     h = LocationGraph.load(tmp_path / "leeds.npz")
     assert np.array_equal(h.bsd, g.bsd) and np.allclose(h.xy, g.xy)
+
+
+@pytest.mark.parametrize("bad", ["inf", "91", "-91"])
+def test_osmnx_engine_drops_a_node_off_the_globe(tmp_path: Path, bad: str) -> None:
+    """A road node at lat="inf" / "91" is no location: osmnx passes it on, so the reader drops it as osmium drops
+    an invalid location (it made the projection's centre infinite once: a pyproj traceback instead of a map)."""
+    import re
+
+    text = re.sub(r'(<node id="2"[^>]*lat=")[^"]*"', rf'\g<1>{bad}"', _extract(broken=False), count=1)
+    assert f'lat="{bad}"' in text
+    path = tmp_path / "bad.osm"
+    path.write_text(text)
+    m = read_osm(path, engine="osmnx")
+    assert m.stats["road_ways_missing_nodes"] == 1 and m.roads.n_edges == 3
+    assert np.isfinite([m.projection.lat0, m.projection.lon0]).all()
+    assert np.isfinite(m.roads.node_xy).all()
