@@ -89,6 +89,7 @@ class Belief:
         self._scale = float(scale)
         self._support = support
         self._modes: dict[float, tuple[np.ndarray, np.ndarray]] = {}
+        self._around: dict[float, np.ndarray] = {}
         if support is not None:
             n = n_states if n_states is not None else (graph.n_states if graph is not None else None)
             if n is None:
@@ -201,27 +202,38 @@ class Belief:
         return float(-x.sum())
 
     # ------------------------------------------------------------------ positions
+    def _around_head(self, radius_m: float) -> np.ndarray:
+        """Every graph state within ``radius_m`` of the most probable one, held or not (ascending): the graph's
+        k-d tree asked near the head, then the exact test (squared distance ≤ r²) that the support gets too."""
+        hit = self._around.get(radius_m)
+        if hit is None:
+            g = self._graph()
+            head = self.argmax
+            cand = np.sort(np.asarray(_tree(g).query_ball_point(g.xy[head], radius_m * (1 + 1e-9) + 1e-9),
+                                      dtype=np.int64))
+            self._around[radius_m] = hit = cand[np.sum((g.xy[cand] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m]
+        return hit
+
     def _near_head(self, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
         """The states with mass within ``radius_m`` of the most probable one (ascending) and their probabilities.
 
-        A dense belief asks the graph's k-d tree for the states near the head
-        instead of reading the whole map; the exact test (squared distance ≤
-        r²) is then the same as on the support, so both give the same states.
+        A dense belief reads the states around the head (:meth:`_around_head`)
+        instead of the whole map; a support gets the same exact test, so both
+        give the same states.
         """
         hit = self._modes.get(radius_m)
         if hit is not None:
             return hit
-        g = self._graph()
-        head = self.argmax
         if self._dense is not None and self._support is None:
-            cand = np.sort(np.asarray(_tree(g).query_ball_point(g.xy[head], radius_m * (1 + 1e-9) + 1e-9),
-                                      dtype=np.int64))
+            cand = self._around_head(radius_m)
             p = self._dense[cand] * self._scale if self._scale != 1.0 else self._dense[cand]
-            cand, p = cand[p != 0], p[p != 0]
+            hit = (cand[p != 0], p[p != 0])
         else:
+            g = self._graph()
             cand, p = self.support
-        near = np.sum((g.xy[cand] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m
-        self._modes[radius_m] = hit = (cand[near], p[near])
+            near = np.sum((g.xy[cand] - g.xy[self.argmax]) ** 2, axis=1) <= radius_m * radius_m
+            hit = (cand[near], p[near])
+        self._modes[radius_m] = hit
         return hit
 
     def mode(self, radius_m: float = 10.0) -> tuple[np.ndarray, float]:
@@ -238,9 +250,8 @@ class Belief:
         idx, w = self._near_head(radius_m)
         if self.outside_mass <= 0.0 or self.background is None:
             return idx, float(w.sum())
-        near = np.asarray(_tree(g).query_ball_point(g.xy[head], radius_m * (1 + 1e-9) + 1e-9), dtype=np.int64)
-        near = near[np.sum((g.xy[near] - g.xy[head]) ** 2, axis=1) <= radius_m * radius_m]  # _near_head's test
-        return idx, float(w.sum() * (1.0 - self.outside_mass) + self.outside_mass * self.background[near].sum())
+        around = self.background[self._around_head(radius_m)].sum()
+        return idx, float(w.sum() * (1.0 - self.outside_mass) + self.outside_mass * around)
 
     def mode_xy(self, radius_m: float = 10.0) -> np.ndarray:
         """(2,) posterior mean position (metres) of the best mode.
