@@ -815,18 +815,23 @@ def _state_mass(nb, q, identity, loc_ptr, loc_members):
     return acc
 
 
-@njit(cache=True)
-def _query_posterior(nb, q, kept, background, identity, loc_ptr, loc_members, start_graph):
-    """The whole posterior of graph state ``q``: its share of the ``kept`` mass in ``nb``, scaled to the mass held
-    (``1 - background``), plus the ``background`` share spread like the prior ``start_graph``.
+@njit(cache=True, inline="always")
+def _whole(p_held, background, prior_q):
+    """A state's probability in the whole posterior from ``p_held``, its share of the kept mass: scaled to the
+    mass held (``1 - background``), plus its share ``prior_q`` of the background, spread like the prior.
 
     A proper score reads this, not the share of the kept mass: a state the
     active set dropped (the truth, after a run of misleading evidence) still
     holds its share of the background, as in the exact filter it holds its
     own mass, instead of a probability of 0 (:meth:`mapfilter.belief.Belief.posterior_of`).
     """
-    return _state_mass(nb, q, identity, loc_ptr, loc_members) / kept * (1.0 - background) + \
-        background * start_graph[q]
+    return p_held * (1.0 - background) + background * prior_q
+
+
+@njit(cache=True)
+def _query_posterior(nb, q, kept, background, identity, loc_ptr, loc_members, start_graph):
+    """The whole posterior of graph state ``q`` (:func:`_whole`), its kept mass summed over its filter states."""
+    return _whole(_state_mass(nb, q, identity, loc_ptr, loc_members) / kept, background, start_graph[q])
 
 
 @njit(cache=True, parallel=True)
@@ -891,7 +896,7 @@ def run_routes(loc, start, start_idx, fwd_indptr, fwd_dst, w_fwd_rows, ev_fwd, c
             materialise = threshold <= 0.0 or (jump > 0.0 and bg > fallback_share * best_v / z)
             reinit[r, m] = flag
             est[r, m], p_held = _graph_best(b, act, n_act, 1.0 / kept, loc, identity, best, best_v, node)
-            pmax[r, m] = p_held * (1.0 - bg) + bg * start_graph[est[r, m]]  # the whole posterior's, as the query's
+            pmax[r, m] = _whole(p_held, bg, start_graph[est[r, m]])  # the whole posterior's, as the query's
             if asked:
                 pq[r, m] = _query_posterior(b, query[r, m], kept, bg, identity, loc_ptr, loc_members, start_graph)
     return est, pmax, reinit, pq
@@ -942,7 +947,7 @@ def step_routes(bs, nbs, acts, nacts, n_acts, b_scales, b_maxs, bgs, dirty, mat,
         reinit[r] = flag
         node = np.zeros(0 if identity else n_graph)
         est[r], p_held = _graph_best(nb, nact, n_new, 1.0 / kept, loc, identity, best, best_v, node)
-        pmax[r] = p_held * (1.0 - bgs[r]) + bgs[r] * start_graph[est[r]]  # the whole posterior's, as the query's
+        pmax[r] = _whole(p_held, bgs[r], start_graph[est[r]])  # the whole posterior's, as the query's
         if asked:
             pq[r] = _query_posterior(nb, query[r], kept, bgs[r], identity, loc_ptr, loc_members, start_graph)
     return est, pmax, reinit, pq
