@@ -88,14 +88,20 @@ def offset_latlon(latlon: np.ndarray, dxy: np.ndarray) -> np.ndarray:
     return latlon_from_xy(np.asarray(dxy, dtype=np.float64), np.asarray(latlon, dtype=np.float64)[:2])
 
 
+def on_globe(latlon: np.ndarray) -> np.ndarray:
+    """(n,) whether each (latitude, longitude) row is a location: finite, in [-90, 90] × [-180, 180]."""
+    a = np.asarray(latlon, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(a).all(axis=1) & (np.abs(a[:, 0]) <= 90.0) & (np.abs(a[:, 1]) <= 180.0)
+
+
 def check_latlon(latlon: Any, what: str, n: int | None = None) -> np.ndarray:
     """(n, 2) float64 latitude/longitude (NaN rows allowed: unknown); DataError naming ``what`` otherwise."""
     a = np.asarray(latlon, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != 2 or (n is not None and a.shape[0] != n):
         want = f"({n}, 2)" if n is not None else "(n, 2)"
         raise DataError(f"{what}: expected a {want} latitude/longitude array, got shape {a.shape}")
-    ok = np.isfinite(a).all(axis=1)
-    if np.any(np.abs(a[ok, 0]) > 90) or np.any(np.abs(a[ok, 1]) > 180):
+    if np.any(np.isfinite(a).all(axis=1) & ~on_globe(a)):
         raise DataError(f"{what}: latitude must lie in [-90, 90] and longitude in [-180, 180]")
     return a
 

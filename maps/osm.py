@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from maps.errors import DataError
-from maps.geodesy import LocalProjection, margin_degrees  # noqa: F401 - LocalProjection: re-exported for users
+from maps.geodesy import LocalProjection, margin_degrees, on_globe  # noqa: F401 - LocalProjection: re-exported for users
 from maps.roads import Buildings, RoadNetwork
 
 log = logging.getLogger(__name__)
@@ -446,14 +446,13 @@ def _ways_from_graph(g: Any, sel: _Selection, bbox: BBox | None, stats: dict[str
 
 
 def _valid_lonlat(lonlat: np.ndarray) -> np.ndarray:
-    """(K,) whether each (lon, lat) is a location: finite, within [-180, 180] × [-90, 90].
+    """(K,) whether each (lon, lat) is a location (:func:`maps.geodesy.on_globe`).
 
     osmium marks a node outside that range invalid, as if it were missing;
     osmnx passes whatever the file says (``lat="inf"``, ``lat="91"``), so its
     nodes are checked here the same way.
     """
-    with np.errstate(invalid="ignore"):
-        return np.isfinite(lonlat).all(axis=1) & (np.abs(lonlat[:, 0]) <= 180.0) & (np.abs(lonlat[:, 1]) <= 90.0)
+    return on_globe(lonlat[:, ::-1])
 
 
 def _chains(pairs: list[tuple[int, int]]) -> list[list[int]]:

@@ -44,6 +44,7 @@ class TurnModel(TransitionModel):
     """
 
     consumes = "turn code (int): binary 0 none / 1 turn, or lr 0 none / 1 left / 2 right"
+
     def free_parameters(self) -> tuple[FreeParameter, ...]:
         """The error rate, searched up to where the code says nothing: ``(C - 1) / C`` for C codes (binary 1/2,
         lr 2/3; a larger rate makes the code point away from the move made)."""
