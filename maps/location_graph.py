@@ -28,6 +28,7 @@ import numpy as np
 from maps.atomic import atomic_path
 from maps.descriptors import N_BSD_BITS, check_bsd
 from maps.errors import DataError
+from maps.geodesy import on_globe
 
 if TYPE_CHECKING:
     pass
@@ -241,8 +242,7 @@ class LocationGraph:
         latlon = numeric("latlon") if "latlon" in files else None
         if latlon is not None:
             ll = np.asarray(latlon, dtype=np.float64)
-            if ll.ndim != 2 or ll.shape[1:] != (2,) or not np.all(np.isfinite(ll)) \
-                    or np.any(np.abs(ll[:, 0]) > 90) or np.any(np.abs(ll[:, 1]) > 180):
+            if ll.ndim != 2 or ll.shape[1:] != (2,) or not on_globe(ll).all():
                 raise DataError("field 'latlon': expected (N, 2) finite latitude/longitude degrees")
         raw = {k[len("raw__"):]: numeric(k) for k in files if k.startswith("raw__")}
         return cls(xy=numeric("xy"), heading=numeric("heading"), succ_indptr=numeric("succ_indptr"),

@@ -60,6 +60,7 @@ import numpy as np
 
 from evaluation.dense.sequence_files import RecordedSequence
 from maps.errors import DataError
+from maps.geodesy import on_globe
 
 VIEWS: tuple[str, ...] = ("front", "right", "back", "left")  # the project's bit and view order
 BITS_TYPES: tuple[str, ...] = ("std_msgs/msg/UInt8MultiArray", "std_msgs/msg/Int8MultiArray",
@@ -366,7 +367,7 @@ def _value(role: str, msg: Any, topic: str, index: int) -> Any:
         return index
     if kind == "fix":
         ll = np.array([msg.latitude, msg.longitude], dtype=np.float64)
-        ok = int(msg.status.status) != NO_FIX and np.isfinite(ll).all() and abs(ll[0]) <= 90 and abs(ll[1]) <= 180
+        ok = int(msg.status.status) != NO_FIX and bool(on_globe(ll[None])[0])
         return ll if ok else None
     if kind == "imu":
         o = msg.orientation
