@@ -99,6 +99,12 @@ def write_json(target: str | os.PathLike[str], payload: Any) -> None:
         fh.write("\n")
 
 
+def write_text(target: str | os.PathLike[str], text: str) -> None:
+    """Write ``text`` (a report, a table), atomically."""
+    with atomic_open(target) as fh:
+        fh.write(text)
+
+
 def save_figure(fig: Any, target: str | os.PathLike[str], **kwargs: Any) -> None:
     """Save a matplotlib figure atomically (format from the target's suffix)."""
     fmt = Path(target).suffix.lstrip(".") or "png"

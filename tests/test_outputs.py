@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from evaluation.outputs import STAGING_PREFIX, OutputPlan, UndeclaredOutput, check_output
-from maps.atomic import atomic_path, destination, save_figure, write_json
+from maps.atomic import atomic_path, destination, save_figure, write_json, write_text
 from maps.errors import DataError
 
 ROOT = os.geteuid() == 0 if hasattr(os, "geteuid") else False
@@ -28,6 +28,7 @@ def test_atomic_writes_honour_the_umask(tmp_path: Path, umask: int, mode: int) -
     old = os.umask(umask)
     try:
         write_json(tmp_path / "a.json", {"x": 1})
+        write_text(tmp_path / "a.md", "| a |\n")
         fig = plt.figure()
         save_figure(fig, tmp_path / "a.png")
         plt.close(fig)
@@ -35,7 +36,8 @@ def test_atomic_writes_honour_the_umask(tmp_path: Path, umask: int, mode: int) -
             tmp.write_bytes(b"x")
     finally:
         os.umask(old)
-    for name in ("a.json", "a.png", "sub/a.npz"):
+    assert (tmp_path / "a.md").read_text() == "| a |\n"
+    for name in ("a.json", "a.md", "a.png", "sub/a.npz"):
         assert stat.S_IMODE((tmp_path / name).stat().st_mode) == mode, name
     assert stat.S_IMODE((tmp_path / "sub").stat().st_mode) == 0o777 & ~umask
 

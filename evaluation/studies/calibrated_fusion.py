@@ -41,7 +41,7 @@ from evaluation.arguments import existing_dir, existing_file, output_figure, out
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes.evaluate import dataset_task, evaluate_task
-from maps.atomic import atomic_open, write_json
+from maps.atomic import write_json, write_text
 from maps.streetlearn import StreetLearnArea
 
 SINGLES = ("bsd:alexnet", "bsd:densenet161", "bsd:googlenet", "bsd:resnet18", "bsd:resnet50", "bsd:vgg", "es:s1",
@@ -229,8 +229,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             result["areas"][area.name] = per
         write_json(args.json, result)
         if args.markdown:
-            with atomic_open(args.markdown) as fh:
-                fh.write(markdown(result))
+            write_text(args.markdown, markdown(result))
         if args.plot:
             plot(result, args.plot)
     return 0

@@ -37,7 +37,7 @@ from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes.sources import resolve_sources
 from evaluation.studies.calibrated_fusion import FUSED, SINGLES, checks, curve, evaluated, high
-from maps.atomic import atomic_open, write_json
+from maps.atomic import write_json, write_text
 from maps.errors import DataError
 from maps.streetlearn import StreetLearnArea
 
@@ -126,8 +126,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             result["areas"][area.name] = per
         write_json(args.json, result)
         if args.markdown:
-            with atomic_open(args.markdown) as fh:
-                fh.write(markdown(result))
+            write_text(args.markdown, markdown(result))
     return 0
 
 
