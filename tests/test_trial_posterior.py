@@ -76,6 +76,32 @@ def test_the_record_checks_the_mode_probability_against_the_truth():
     assert flag["recall_within_5m"] == pytest.approx(3 / 7)
 
 
+def test_the_on_map_block_checks_the_truths_map_state_and_leaves_out_a_truth_off_the_map():
+    """A truth 9 m beside the road and 6 m along from the estimate is 10.8 m away in the world (wrong within
+    10 m) but its map state is 6 m away (right); a truth 30 m off the road has no map state and is left out."""
+    g = _line_graph()
+    m_per_deg_lat = 111_195.0
+    reported = np.array([10, 10, 10, 10])
+    truth = g.latlon[[10, 13, 13, 10]].copy()
+    truth[1, 0] += 9.0 / m_per_deg_lat  # 9 m north of state 13 (6 m along from state 10)
+    truth[2, 0] += 30.0 / m_per_deg_lat  # 30 m off the road: no state within 15 m
+    mass = np.full(4, 0.95)
+    run = SimpleNamespace(estimate_state=reported, mode_mass=mass, estimate_latlon=g.latlon[reported])
+    seq = TrialSequence(truth_latlon=truth, observations=[np.zeros((4, 4))], between=[], travelled_m=np.zeros(4),
+                        truth_heading_deg=np.full(4, 90.0))
+    rec = posterior_record([run], [seq], g, mode_radius_m=10.0)
+    assert rec["posterior_calibration"]["n"] == 4
+    assert rec["posterior_calibration"]["accuracy"] == pytest.approx(2 / 4)  # the 10.8 m and the 30 m truths
+    on_map = rec["posterior_calibration_on_map"]
+    assert on_map["n"] == 3 and on_map["left_out"] == 1
+    assert on_map["accuracy"] == pytest.approx(1.0)
+    # a truth heading against every state has no map state either
+    seq_back = TrialSequence(truth_latlon=g.latlon[[10, 13, 13, 10]], observations=[np.zeros((4, 4))], between=[],
+                             travelled_m=np.zeros(4), truth_heading_deg=np.full(4, 270.0))
+    back = posterior_record([run], [seq_back], g, mode_radius_m=10.0)["posterior_calibration_on_map"]
+    assert back["n"] == 0 and back["left_out"] == 4
+
+
 def test_a_trial_json_carries_the_posterior_and_its_reliability_diagram(city, tmp_path):  # noqa: F811
     out, plot = tmp_path / "t.json", tmp_path / "t.png"
     assert main(trial(city, "--sequence", str(walk(tmp_path / "a.csv")), str(walk(tmp_path / "b.csv", y=200.0)),
@@ -88,4 +114,6 @@ def test_a_trial_json_carries_the_posterior_and_its_reliability_diagram(city, tm
     cal = p["posterior_calibration"]
     assert cal["n"] == 58 and 0.0 <= cal["ece"] <= 1.0 and "within 10 m" in cal["what"]
     assert p["localised_flag"]["observations"] == 58
+    on_map = p["posterior_calibration_on_map"]
+    assert on_map["n"] + on_map["left_out"] == 58 and "map state" in on_map["what"]
     assert Path(str(plot).replace(".png", "_reliability.png")).stat().st_size > 0

@@ -207,7 +207,10 @@ def run(args: argparse.Namespace) -> int:
         plot_trial(errors, travelled, payload, args.plot, smoothed_errors=smoothed)
         if payload.get("posterior_calibration"):
             label = f"{args.method}: mode within {design.mode_radius_m:g} m"
-            plot_reliability({label: payload["posterior_calibration"]},
+            curves = {f"{label} of the truth": payload["posterior_calibration"]}
+            if payload.get("posterior_calibration_on_map", {}).get("n"):
+                curves[f"{label} of the truth's map state"] = payload["posterior_calibration_on_map"]
+            plot_reliability(curves,
                              f"reliability · {payload['dataset']} · {payload['n_routes']} routes",
                              reliability_path(args.plot))
     size = None
@@ -286,6 +289,12 @@ def _print(p: dict) -> None:
               + (f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)")
               + f"; localised flag: {flag['flagged']} of {flag['observations']} observations, within 5 m "
               + (f"{100 * flag['precision_within_5m']:.1f} %" if flag["flagged"] else "-"))
+        on_map = p.get("posterior_calibration_on_map")
+        if on_map and on_map["n"]:
+            at = on_map["at_0.9"]
+            print(f"  against the truth's map state ({on_map['n']} observations; {on_map['left_out']} off the map "
+                  f"left out): ECE {on_map['ece']:.3f}; at p >= 0.9 right "
+                  + (f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)"))
     else:
         print(f"  not scored: {p['scored']}")
     far = p.get("panoramas_far_from_road")

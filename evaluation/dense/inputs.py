@@ -40,6 +40,8 @@ from observation_models.turns import TurnModel
 
 _CACHE_VERSION = 2  # 2: raw junction distances searched to 100 m; map-definition options in the key
 OFF_ROAD_M = 15.0
+#: a panorama's matched state heads its way within this many degrees
+MATCH_HEADING_DEG = 60.0
 
 
 def default_cache_dir() -> Path:
@@ -195,7 +197,7 @@ def streetlearn_sequences(area: StreetLearnArea, source: str, dense: DenseMap, s
 
 
 def matched_states(area: StreetLearnArea, dense: DenseMap, max_distance_m: float = OFF_ROAD_M,
-                   max_heading_deg: float = 60.0, k: int = 32) -> np.ndarray:
+                   max_heading_deg: float = MATCH_HEADING_DEG, k: int = 32) -> np.ndarray:
     """(N,) the nearest dense state heading the panorama's way (within the limits) for each panorama; -1 if none."""
     from maps.matching import match_states  # the one matcher (mapfilter label-bsd uses it too)
 

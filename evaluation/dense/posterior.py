@@ -8,6 +8,16 @@ state with this probability". :func:`posterior_record` checks that on routes
 with ground truth, and the precision of the *localised* flag (the rule
 :func:`localised_flags`, the one ``localise`` raises): among the observations
 it flags, how many estimates are within 5 m / within the mode radius.
+
+The truth is a position in the world, the posterior a distribution over the
+map's states. Where the world and the map disagree (a panorama off every road
+of the extract, or several metres beside its centreline), no filter can be
+right, however calibrated. So the same probability is also checked against
+the truth's *map state* (``posterior_calibration_on_map``): the state the
+trial's fit scores as the true one (:func:`matched_truth`: the nearest state
+within 15 m heading the truth's way), steps without one left out and counted.
+The difference between the two blocks is what the map costs; what remains in
+the second is the filter's and its models'.
 """
 
 from __future__ import annotations
@@ -18,15 +28,20 @@ from typing import Any
 import numpy as np
 
 from evaluation.calibration.reliability import posterior_calibration
+from evaluation.dense.inputs import MATCH_HEADING_DEG, OFF_ROAD_M
 from evaluation.dense.scores import SUCCESS_M
 from evaluation.dense.sequence import TrialSequence
 from maps.geodesy import haversine_m
 from maps.location_graph import LocationGraph
+from maps.matching import match_states
 
 #: the localised flag: the best mode held at least this much of the posterior ...
 LOCALISED_MASS = 0.5
 #: ... for this many observations in a row
 LOCALISED_HOLD = 5
+#: a truth's map state: the nearest state within this distance (m) heading its way within ON_MAP_HEADING_DEG,
+#: as the trial fit's true state is matched (:func:`evaluation.dense.inputs.matched_states`)
+ON_MAP_M, ON_MAP_HEADING_DEG = OFF_ROAD_M, MATCH_HEADING_DEG
 
 
 def localised_run(run: int, mode_mass: float, mass: float = LOCALISED_MASS) -> int:
@@ -50,9 +65,38 @@ def _rounded(rows: Sequence[np.ndarray], digits: int = 6) -> list[list[float]]:
     return [[float(f"{v:.{digits}g}") for v in row] for row in rows]
 
 
+def matched_truth(sequences: Sequence[TrialSequence], graph: LocationGraph) -> list[np.ndarray]:
+    """(L,) per sequence: the map state of the truth at each step, the nearest within :data:`ON_MAP_M` heading
+    the truth's way (within :data:`ON_MAP_HEADING_DEG`); -1 where no state does (off the map)."""
+    if not sequences:
+        return []
+    latlon = np.concatenate([np.asarray(s.truth_latlon, dtype=np.float64) for s in sequences])
+    heading = np.concatenate([s.heading() for s in sequences])
+    states = match_states(graph, latlon, heading, ON_MAP_M, ON_MAP_HEADING_DEG).state  # one tree for all
+    return np.split(states, np.cumsum([s.length for s in sequences])[:-1])
+
+
+def _on_map_calibration(mass: np.ndarray, states: np.ndarray, truth: np.ndarray, graph: LocationGraph,
+                        mode_radius_m: float) -> dict[str, Any]:
+    """The mode probability against "the truth's map state lies within the radius of the estimate"."""
+    assert graph.latlon is not None
+    on = truth >= 0
+    what = (f"probability: as posterior_calibration; correct: the truth's map state (the nearest state within "
+            f"{ON_MAP_M:g} m heading the truth's way within {ON_MAP_HEADING_DEG:g} degrees, the state the trial's "
+            f"fit scores) lies within {mode_radius_m:g} m of the most probable state; steps whose truth has no "
+            "map state are left out")
+    if not on.any():
+        return {"n": 0, "left_out": int(on.size), "what": what}
+    hit = haversine_m(graph.latlon[states[on]], graph.latlon[truth[on]]) <= mode_radius_m
+    out = posterior_calibration(mass[on], hit)
+    out["left_out"] = int((~on).sum())
+    out["what"] = what
+    return out
+
+
 def posterior_record(runs: Sequence[Any], sequences: Sequence[TrialSequence], graph: LocationGraph,
                      mode_radius_m: float, estimates_latlon: Sequence[np.ndarray] | None = None) -> dict[str, Any]:
-    """``per_step``, ``posterior_calibration`` and ``localised_flag`` of a trial's runs (JSON-ready).
+    """``per_step``, ``posterior_calibration`` (and ``_on_map``) and ``localised_flag`` of a trial's runs (JSON-ready).
 
     Parameters
     ----------
@@ -88,11 +132,14 @@ def posterior_record(runs: Sequence[Any], sequences: Sequence[TrialSequence], gr
                            f"(localise's mode_probability); correct: the truth lies within {mode_radius_m:g} m of "
                            "that state")
     within_5 = err_all <= SUCCESS_M
+    on_map = _on_map_calibration(np.concatenate(mass), np.concatenate(states),
+                                 np.concatenate(matched_truth(sequences, graph)), graph, mode_radius_m)
     return {
         "per_step": {"estimate": [s.tolist() for s in states], "probability": _rounded(mass),
                      "what": f"estimate: the most probable state; probability: its mode's mass "
                              f"(within {mode_radius_m:g} m)"},
         "posterior_calibration": calibration,
+        "posterior_calibration_on_map": on_map,
         "localised_flag": {
             "rule": f"the best mode held >= {LOCALISED_MASS:g} of the posterior for {LOCALISED_HOLD} observations "
                     "in a row (as mapfilter localise flags it)",
