@@ -13,6 +13,12 @@ move ``s_{t-1} → s_t``, the correction
 which depends on the two states' map bits and the two observed patterns: the
 measurement between observations is the pair of observed patterns, the move's
 code the pair of map patterns (16 × 16 each).
+
+The chain is counted on a calibration area; beside a tempered bits' model its
+log-likelihood takes an ``exponent`` of its own, fitted through the filter
+like any tempering (a counted chain carried to another area over-states or
+under-states the runs there, and the independent model it corrects is itself
+tempered).
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ import numpy as np
 from maps.descriptors import PATTERN_BITS, bsd_codes
 from maps.errors import DataError
 from observation_models.base import Moves, TransitionModel
+from observation_models.parameters import FreeParameter
+from observation_models.values import real
 
 _BITS = PATTERN_BITS.astype(np.int64)  # (16, 4) bits of each code
 
@@ -44,6 +52,8 @@ class BitErrorRunModel(TransitionModel):
         (4,) probability that bit k is wrong given that it was wrong / right at the previous observation.
     p_error
         (4,) marginal error rate of bit k (the independent model's), the denominator of the correction.
+    exponent
+        Power of the correction's likelihood, in (0, 1] (1: the chain as counted).
 
     Examples
     --------
@@ -53,13 +63,15 @@ class BitErrorRunModel(TransitionModel):
     """
 
     consumes = "pair code 16·code(previous observed bits) + code(observed bits), 0..255"
+    FREE_PARAMETERS = (FreeParameter("exponent", 1e-3, 1.0, search=(0.01, 1.0), rescale_power=1.0),)
 
-    def __init__(self, p_after_error: Any, p_after_correct: Any, p_error: Any) -> None:
+    def __init__(self, p_after_error: Any, p_after_correct: Any, p_error: Any, exponent: float = 1.0) -> None:
         arrs = [np.asarray(v, dtype=np.float64).reshape(-1) for v in (p_after_error, p_after_correct, p_error)]
         for name, a in zip(("p_after_error", "p_after_correct", "p_error"), arrs):
             if a.shape != (4,) or not np.all((a > 0) & (a < 1)):
                 raise DataError(f"BitErrorRunModel: {name} must be 4 probabilities in (0, 1), got {a.tolist()}")
         self.p_after_error, self.p_after_correct, self.p_error = arrs
+        self.exponent = real(exponent, "BitErrorRunModel exponent", "a power in (0, 1]", lambda v: 0.0 < v <= 1.0)
         # ratio[k, e_prev, e_now] = P(e_now | e_prev) / P(e_now)
         cond = np.stack([np.stack([1 - self.p_after_correct, self.p_after_correct], axis=1),
                          np.stack([1 - self.p_after_error, self.p_after_error], axis=1)], axis=1)  # (4, 2, 2)
@@ -70,12 +82,14 @@ class BitErrorRunModel(TransitionModel):
         e_prev = obs_prev[:, None, :] ^ obs_prev[None, :, :]  # observed pair × map pair, per bit (same split)
         e_now = obs_now[:, None, :] ^ obs_now[None, :, :]
         k = np.arange(4)
-        self._log_table = np.log(self.ratio[k, e_prev, e_now]).sum(axis=2)
+        self._log_table = self.exponent * np.log(self.ratio[k, e_prev, e_now]).sum(axis=2)
         self._log_table.flags.writeable = False
 
     @classmethod
-    def fit(cls, map_pairs: np.ndarray, observed_pairs: np.ndarray, smoothing: float = 1.0) -> BitErrorRunModel:
-        """Fit on (P, 2, 4) map bits and observed bits of consecutive observations (a calibration area)."""
+    def fit(cls, map_pairs: np.ndarray, observed_pairs: np.ndarray, smoothing: float = 1.0,
+            exponent: float = 1.0) -> BitErrorRunModel:
+        """Count the chain on (P, 2, 4) map bits and observed bits of consecutive observations (a calibration
+        area); ``exponent`` as the constructor's."""
         m, o = np.asarray(map_pairs, dtype=np.int64), np.asarray(observed_pairs, dtype=np.int64)
         if m.shape != o.shape or m.ndim != 3 or m.shape[1:] != (2, 4):
             raise DataError(f"BitErrorRunModel.fit: expected two (P, 2, 4) arrays, got {m.shape} and {o.shape}")
@@ -84,7 +98,7 @@ class BitErrorRunModel(TransitionModel):
         after_err = (np.sum(now * prev, axis=0) + smoothing) / (np.sum(prev, axis=0) + 2 * smoothing)
         after_ok = (np.sum(now * (1 - prev), axis=0) + smoothing) / (np.sum(1 - prev, axis=0) + 2 * smoothing)
         marginal = (np.sum(now, axis=0) + smoothing) / (now.shape[0] + 2 * smoothing)
-        return cls(after_err, after_ok, marginal)
+        return cls(after_err, after_ok, marginal, exponent)
 
     def check(self, measurement: Any) -> np.ndarray:
         arr = np.asarray(measurement)
@@ -116,7 +130,8 @@ class BitErrorRunModel(TransitionModel):
         return self._log_table[int(self.check(measurement))][self.move_codes(moves)]
 
     def simulate(self, moves: Moves, rng: np.random.Generator) -> np.ndarray:
-        """Pair codes along the true moves: the first reading wrong at the marginal rate, the second by the chain."""
+        """Pair codes along the true moves: the first reading wrong at the marginal rate, the second by the chain
+        (the chain as counted: the exponent tempers the filter's likelihood, not the sensor)."""
         bsd = moves.graph.bsd.astype(np.int64)
         src, dst = bsd[moves.src], bsd[moves.dst]
         e_prev = (rng.random(src.shape) < self.p_error).astype(np.int64)
@@ -129,4 +144,5 @@ class BitErrorRunModel(TransitionModel):
     def __repr__(self) -> str:
         r = np.round
         return (f"BitErrorRunModel(p_after_error={r(self.p_after_error, 3).tolist()}, "
-                f"p_after_correct={r(self.p_after_correct, 3).tolist()}, p_error={r(self.p_error, 3).tolist()})")
+                f"p_after_correct={r(self.p_after_correct, 3).tolist()}, p_error={r(self.p_error, 3).tolist()}"
+                + (f", exponent={self.exponent:.6g})" if self.exponent != 1.0 else ")"))

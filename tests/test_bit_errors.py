@@ -55,3 +55,19 @@ def test_pair_codes_and_bad_input():
         m.check(256)
     with pytest.raises(DataError, match="p_after_error"):
         BitErrorRunModel([1.0] * 4, [0.1] * 4, [0.12] * 4)
+
+
+def test_the_exponent_tempers_the_correction_and_is_a_free_parameter():
+    m = BitErrorRunModel([0.3] * 4, [0.1] * 4, [0.12] * 4)
+    half = m.with_parameters(exponent=0.5)
+    assert np.allclose(half._log_table, 0.5 * m._log_table) and half.exponent == 0.5
+    assert np.array_equal(half.p_after_error, m.p_after_error)  # the chain as counted
+    assert [p.name for p in m.free_parameters()] == ["exponent"]
+    assert "exponent=0.5" in repr(half) and "exponent" not in repr(m)
+    g = synthetic_city(seed=1)
+    moves = _moves(g, 200)
+    pairs = np.stack([g.bsd[moves.src], g.bsd[moves.dst]], axis=1)
+    assert BitErrorRunModel.fit(pairs, pairs, exponent=0.25).exponent == 0.25
+    for bad in (0.0, 1.5, float("nan"), True, "half"):
+        with pytest.raises(DataError, match=r"exponent.*a power in \(0, 1\]"):
+            BitErrorRunModel([0.3] * 4, [0.1] * 4, [0.12] * 4, exponent=bad)

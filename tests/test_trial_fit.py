@@ -108,9 +108,24 @@ def test_the_stages_to_refit_are_checked():
     from evaluation.studies.trial_fit import _stages
 
     assert _stages("3") == (3,) and _stages("3,1") == (1, 3) and _stages("1,2,3") == (1, 2, 3)
-    for bad in ("", "4", "1,x", "0"):
-        with pytest.raises(argparse.ArgumentTypeError, match="expected some of 1,2,3"):
+    assert _stages("4") == (4,)  # the error runs' exponent, only when asked
+    for bad in ("", "5", "1,x", "0"):
+        with pytest.raises(argparse.ArgumentTypeError, match="expected some of 1,2,3,4"):
             _stages(bad)
+
+
+def test_the_error_runs_exponent_is_fitted_only_with_the_runs_modelled_and_is_named_last():
+    from types import SimpleNamespace
+
+    from evaluation.dense.fit import _labels, fit_design
+
+    with pytest.raises(DataError, match="with the design's error_runs on"):
+        fit_design(SimpleNamespace(setup=TrialSetup()), CHOSEN, ["error_runs_exponent"], progress=False)
+    inputs = SimpleNamespace(setup=TrialSetup(heading_change_deg=10.0))
+    # the filter's transitions: odometry, turns, heading change, one user model, then the error runs
+    labels = _labels(inputs, 1, 5, error_runs=True)["transitions"]
+    assert labels == ["odometry", "turns", "heading-change", "between[0]", "error-runs"]
+    assert _labels(inputs, 1, 4, error_runs=False)["transitions"][-1] == "between[0]"
 
 
 def test_the_compass_outlier_weight_reaches_the_filter_and_a_fit_may_start_from_a_file(tmp_path, capsys):
@@ -162,3 +177,28 @@ def test_a_cold_default_cache_is_declared(command, tmp_path, monkeypatch, capsys
     assert module.main(args) == 2
     assert "stop here" in capsys.readouterr().err  # not an undeclared write
     assert json.loads((cache / "dense-map.json").read_text()) == {"built": True}
+
+
+def test_the_error_runs_exponent_reaches_the_filter_and_its_record():
+    import numpy as np
+
+    from evaluation.dense.filters import build_filter
+    from evaluation.dense.inputs import LabelledBits
+    from maps.synthetic import synthetic_city
+
+    g = synthetic_city(seed=2)
+    rng = np.random.default_rng(0)
+    states = np.arange(0, g.n_states, 3)
+    observed = g.bsd[states] ^ (rng.random((states.size, 4)) < 0.15)
+    src = np.repeat(np.arange(g.n_states), np.diff(g.succ_indptr))
+    pairs = np.stack([src, g.succ_indices.astype(np.int64)], axis=1)
+    pair_observed = g.bsd[pairs] ^ (rng.random(pairs.shape + (4,)) < 0.15)
+    calibration = LabelledBits(area="other", osm="x.osm", graph=g, states=states, observed=observed.astype(np.uint8),
+                               pair_states=pairs, pair_observed=pair_observed.astype(np.uint8))
+    design = dataclasses.replace(CHOSEN, error_runs=True, error_runs_exponent=0.4)
+    filt, record = build_filter(g, [], TrialSetup(max_distance_m=30.0), design, calibration, [])
+    runs = filt.transition_models[-1]
+    assert type(runs).__name__ == "BitErrorRunModel" and runs.exponent == 0.4
+    assert record["bits"]["error_runs"]["fitted_on"] == "other" and "exponent=0.4" in record["bits"]["error_runs"]["model"]
+    with pytest.raises(DataError, match="--error-runs-exponent"):
+        dataclasses.replace(CHOSEN, error_runs_exponent=0.0).check()

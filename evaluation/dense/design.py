@@ -94,6 +94,8 @@ class TrialDesign:
     error_runs
         Add :class:`observation_models.bit_errors.BitErrorRunModel` (fitted on the calibration area): the
         bits' errors as a per-bit Markov chain, a correction per move to the independent bits' model.
+    error_runs_exponent
+        Power of that correction's likelihood (fitted through the filter beside the bits' temperature).
     map
         The dense map's definition (spacing, radius, roads, junctions, bits).
     """
@@ -139,6 +141,9 @@ class TrialDesign:
                                    check=lambda v: v >= 0, expected="a radius >= 0 m", metavar="M")
     error_runs: bool = setting(False, "--error-runs",
                                "model the bits' errors as a per-bit Markov chain fitted on --calibrate-on")
+    error_runs_exponent: float = setting(1.0, "--error-runs-exponent",
+                                         "power of the --error-runs correction's likelihood",
+                                         check=lambda v: 0.0 < v <= 1.0, expected="a power in (0, 1]")
     map: MapDefinition = setting(MapDefinition(spacing_m=2.0), "--map", "the dense map's definition")
 
     def compass_sigma(self, sensor_deg: float) -> float:

@@ -132,7 +132,8 @@ def build_filter(graph: LocationGraph, sequences: Sequence[TrialSequence], setup
         if calibration is None or calibration.pair_states is None:
             record["error_runs"] = "FALLBACK: no calibration area to fit the error runs on; not modelled"
         else:
-            runs = BitErrorRunModel.fit(calibration.graph.bsd[calibration.pair_states], calibration.pair_observed)
+            runs = BitErrorRunModel.fit(calibration.graph.bsd[calibration.pair_states], calibration.pair_observed,
+                                        exponent=design.error_runs_exponent)
             between.append(runs)
             record["error_runs"] = {"model": repr(runs), "fitted_on": calibration.area,
                                     "pairs": int(len(calibration.pair_states))}

@@ -16,7 +16,8 @@ the compass σ and the heading-change σ (the filter's; the design keeps the
 map's part, the fitted σ less the simulated sensor's in quadrature), the
 compass and heading-change outlier weights, the turn error rate (alone, or beside a
 heading-change sensor: the two read the same headings, so they are fitted
-together) and the odometry σ (relative and floor). Which ones a fit moves is the
+together), the odometry σ (relative and floor) and, with ``error_runs``, the
+exponent of the bits' error-run correction. Which ones a fit moves is the
 caller's choice (``only``): a sensor the setup does not simulate has nothing
 to fit. :func:`fit_design` returns the design with the fitted values and the
 record of the fit (what, where, the scores, convergence), which
@@ -47,17 +48,20 @@ FITTABLE = {"temperature": "bits.temperature", "compass_map_deg": "compass.sigma
             "heading_change_map_deg": "heading-change.sigma_deg",
             "heading_change_outlier": "heading-change.outlier_weight", "turn_eps": "turns.eps",
             "heading_change_turn_eps": "turns.eps",
-            "odometry_sigma_rel": "odometry.sigma_rel", "odometry_sigma_min_m": "odometry.sigma_min_m"}
+            "odometry_sigma_rel": "odometry.sigma_rel", "odometry_sigma_min_m": "odometry.sigma_min_m",
+            "error_runs_exponent": "error-runs.exponent"}
 
 
-def _labels(inputs: TrialInputs, n_obs: int, n_trans: int) -> dict[str, list[str]]:
+def _labels(inputs: TrialInputs, n_obs: int, n_trans: int, error_runs: bool) -> dict[str, list[str]]:
+    """The fit's name of each model, in the filter's order (the error runs' correction, when modelled, last:
+    :func:`~evaluation.dense.filters.build_filter` appends it after the user's models)."""
     setup = inputs.setup
     obs = ["bits"] + (["compass"] if setup.compass_deg else [])
     obs += [f"sensor[{k}]" for k in range(n_obs - len(obs))]
     trans = ["odometry"] + (["turns"] if setup.turns != "none" else [])
     trans += ["heading-change"] if setup.heading_change_deg else []
-    trans += [f"between[{k}]" for k in range(n_trans - len(trans))]
-    return {"observations": obs, "transitions": trans}
+    trans += [f"between[{k}]" for k in range(n_trans - len(trans) - int(error_runs))]
+    return {"observations": obs, "transitions": trans + (["error-runs"] if error_runs else [])}
 
 
 def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], *, max_evaluations: int = 60,
@@ -80,11 +84,17 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     if "heading_change_turn_eps" in fields and ("turn_eps" in fields or not inputs.setup.heading_change_deg):
         raise DataError("fit: heading_change_turn_eps is the turn model's error beside a heading-change sensor: "
                         "fit it with --heading-change given and without turn_eps (the same model's parameter)")
+    if "error_runs_exponent" in fields and not design.error_runs:
+        raise DataError("fit: error_runs_exponent is the exponent of the bits' error runs: fit it with the design's "
+                        "error_runs on")
     filt, models = make_filter(inputs, design)
     obs_models, trans_models = list(filt.observation_models), list(filt.transition_models)
     if "temperature" not in {p.name for p in free_parameters(obs_models[0])}:  # a bits' model without one
         obs_models[0] = Tempered(obs_models[0], 1.0)  # is tempered at 1 (the same likelihood) to fit it
-    labels = _labels(inputs, len(obs_models), len(trans_models))
+    error_runs = isinstance(models["bits"].get("error_runs"), dict)
+    if "error_runs_exponent" in fields and not error_runs:  # on, but nothing to count them on (the fallback)
+        raise DataError(f"fit: error_runs_exponent: the error runs are not modelled ({models['bits']['error_runs']})")
+    labels = _labels(inputs, len(obs_models), len(trans_models), error_runs)
     only = [FITTABLE[f] for f in fields]
     available = set(labels["observations"]) | set(labels["transitions"])
     missing = [f for f, key in zip(fields, only) if key.split(".")[0] not in available]

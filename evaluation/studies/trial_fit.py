@@ -13,6 +13,13 @@ the true state (:mod:`evaluation.dense.fit`), on the development area only:
    code and the heading change read the same headings, so they are weighed
    together), the first fit's values kept.
 
+A fourth, run only when asked (``--stages 4``), turns the bits' error runs on
+(:class:`observation_models.bit_errors.BitErrorRunModel`, counted on the
+calibration area) and fits the exponent of their correction with the bits'
+temperature beside it (the two read the same readings, so they are weighed
+together), the other values kept; its log score against the first fit's says
+whether the runs are worth modelling.
+
 ``--stages 3`` refits only the third, from the chosen design (the others'
 values as they are), or from the design of ``--start FILE``.
 
@@ -31,6 +38,7 @@ Run::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Sequence
 from typing import Any
@@ -58,7 +66,7 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
                heading_change_deg: float, cache_dir: Any, max_evaluations: int, progress: bool,
                start: TrialDesign = CHOSEN, only: Sequence[int] = (1, 2, 3)
                ) -> tuple[TrialDesign, list[dict[str, Any]]]:
-    """The fits in turn (``only``: which of the three); the design with every fitted value, and the fits'
+    """The fits in turn (``only``: which of the four); the design with every fitted value, and the fits'
     records (each with its ``stage``)."""
     records = []
     design = start
@@ -66,10 +74,13 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
         (TrialSetup(n_routes=routes), BASE_FIELDS),
         (TrialSetup(n_routes=routes, compass_deg=compass_deg), ("compass_map_deg", "compass_outlier")),
         (TrialSetup(n_routes=routes, heading_change_deg=heading_change_deg),
-         ("heading_change_map_deg", "heading_change_outlier", "heading_change_turn_eps"))]
+         ("heading_change_map_deg", "heading_change_outlier", "heading_change_turn_eps")),
+        (TrialSetup(n_routes=routes), ("temperature", "error_runs_exponent"))]
     for k, (setup, fields) in enumerate(stages, start=1):
         if k not in only:
             continue
+        if "error_runs_exponent" in fields:
+            design = dataclasses.replace(design, error_runs=True)
         inputs = prepare(setup, dataset, osm, calibrate_on, cache_dir, progress=progress, map_definition=design.map)
         fitted, record = fit_design(inputs, design, fields, max_evaluations=max_evaluations, progress=progress)
         record["stage"] = k
@@ -85,13 +96,13 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
 
 
 def _stages(text: str) -> tuple[int, ...]:
-    """``--stages``: some of 1, 2, 3, comma-separated."""
+    """``--stages``: some of 1, 2, 3, 4, comma-separated."""
     try:
         stages = tuple(sorted({int(t) for t in text.split(",") if t.strip()}))
     except ValueError:
         stages = ()
-    if not stages or any(k not in (1, 2, 3) for k in stages):
-        raise argparse.ArgumentTypeError(f"expected some of 1,2,3 comma-separated, got {text!r}")
+    if not stages or any(k not in (1, 2, 3, 4) for k in stages):
+        raise argparse.ArgumentTypeError(f"expected some of 1,2,3,4 comma-separated, got {text!r}")
     return stages
 
 
@@ -111,7 +122,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--start", type=existing_file, default=None, metavar="FILE",
                    help="the design the fits start from (a design file or a trial's JSON; default: the chosen one)")
     p.add_argument("--stages", type=_stages, default=(1, 2, 3),
-                   help="which fits to run, comma-separated (default 1,2,3); the others keep the start design's")
+                   help="which fits to run, comma-separated (default 1,2,3; 4: the bits' error runs, turned on); "
+                        "the others keep the start design's")
     p.add_argument("--cache-dir", type=cache_dir, default=None, help="dense maps' cache (default: the trial's)")
     p.add_argument("--out", type=output_file, required=True, help="the fitted design file (JSON)")
     p.add_argument("--quiet", action="store_true")
