@@ -5,7 +5,7 @@ maximise the mean log posterior probability of the true state at every step,
 through the filter the trial runs (the design's histogram filter on the dense
 map, its odometry motion, its models), on the routes of a development area —
 never the evaluated one. The true state of a step is the dense state matched
-to its panorama (:func:`evaluation.dense.inputs.matched_states`: nearest,
+to its panorama (:func:`evaluation.dense.posterior.matched_truth`: nearest,
 heading the panorama's way). The fit runs every route the trial runs; a
 panorama with no matched state (off every road of the map, or heading
 another way) has no known true state, so its step is filtered but not scored
@@ -36,7 +36,8 @@ import numpy as np
 from evaluation.calibration.through_filter import Episodes, FitResult, fit_through_filter
 from evaluation.dense.design import TrialDesign
 from evaluation.dense.filters import make_filter, with_error_runs
-from evaluation.dense.inputs import TrialInputs, matched_states
+from evaluation.dense.inputs import TrialInputs
+from evaluation.dense.posterior import matched_truth
 from mapfilter import HistogramFilter
 from maps.errors import DataError
 from observation_models.base import Tempered
@@ -101,9 +102,8 @@ def fit_design(inputs: TrialInputs, design: TrialDesign, fields: Sequence[str], 
     if missing:
         raise DataError(f"fit: {missing}: the setup simulates no such sensor (give --compass / --heading-change)")
     sequences = with_error_runs(inputs.routes.sequences, models)
-    match = matched_states(inputs.area, inputs.dense)
-    route_ids = inputs.routes.route_ids
-    truth = np.stack([match[inputs.area.test_routes[r]] for r in route_ids])  # -1: unmatched, not scored
+    # the truth's map state, as the trial's posterior_calibration_on_map reads it; -1: unmatched, not scored
+    truth = np.stack(matched_truth(inputs.routes.sequences, inputs.dense.graph))
     if not (truth >= 0).any():
         raise DataError(f"{inputs.area.name}: no panorama of the routes is matched to the dense map; nothing to fit")
     episodes = Episodes(observations=[np.stack([s.observations[j] for s in sequences])

@@ -40,7 +40,7 @@ LOCALISED_MASS = 0.5
 #: ... for this many observations in a row
 LOCALISED_HOLD = 5
 #: a truth's map state: the nearest state within this distance (m) heading its way within ON_MAP_HEADING_DEG,
-#: as the trial fit's true state is matched (:func:`evaluation.dense.inputs.matched_states`)
+#: the limits a panorama is matched by (:func:`evaluation.dense.inputs.matched_states`)
 ON_MAP_M, ON_MAP_HEADING_DEG = OFF_ROAD_M, MATCH_HEADING_DEG
 
 
@@ -67,7 +67,8 @@ def _rounded(rows: Sequence[np.ndarray], digits: int = 6) -> list[list[float]]:
 
 def matched_truth(sequences: Sequence[TrialSequence], graph: LocationGraph) -> list[np.ndarray]:
     """(L,) per sequence: the map state of the truth at each step, the nearest within :data:`ON_MAP_M` heading
-    the truth's way (within :data:`ON_MAP_HEADING_DEG`); -1 where no state does (off the map)."""
+    the truth's way (within :data:`ON_MAP_HEADING_DEG`); -1 where no state does (off the map). The trial's fit
+    scores these as the true states (:mod:`evaluation.dense.fit`)."""
     if not sequences:
         return []
     latlon = np.concatenate([np.asarray(s.truth_latlon, dtype=np.float64) for s in sequences])
