@@ -260,6 +260,11 @@ def _check_source_flags(args: argparse.Namespace, setup: TrialSetup) -> None:
         raise DataError("--routes: only with --dataset (give the --sequence files to run)")
 
 
+def _right_at(at: dict) -> str:
+    """A calibration block's accuracy at a threshold, with its count."""
+    return f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)"
+
+
 def _print(p: dict) -> None:
     if p["oracle_bits"]["on"]:
         print("ORACLE BITS: our map's bits at the matched states replace the CNN bits (an upper bound, not a result)")
@@ -284,17 +289,14 @@ def _print(p: dict) -> None:
         rec = p["recovery"]
         print(f"  routes that lost a held track: {rec['lost']}, of which found it again: {rec['recovered']}")
         cal, flag = p["posterior_calibration"], p["localised_flag"]
-        at = cal["at_0.9"]
         print(f"  mode probability: ECE {cal['ece']:.3f}, Brier {cal['brier']:.3f}; at p >= 0.9 right "
-              + (f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)")
+              + _right_at(cal["at_0.9"])
               + f"; localised flag: {flag['flagged']} of {flag['observations']} observations, within 5 m "
               + (f"{100 * flag['precision_within_5m']:.1f} %" if flag["flagged"] else "-"))
         on_map = p.get("posterior_calibration_on_map")
         if on_map and on_map["n"]:
-            at = on_map["at_0.9"]
             print(f"  against the truth's map state ({on_map['n']} observations; {on_map['left_out']} off the map "
-                  f"left out): ECE {on_map['ece']:.3f}; at p >= 0.9 right "
-                  + (f"{100 * at['accuracy']:.1f} % of {at['count']}" if at["count"] else "(none)"))
+                  f"left out): ECE {on_map['ece']:.3f}; at p >= 0.9 right " + _right_at(on_map["at_0.9"]))
     else:
         print(f"  not scored: {p['scored']}")
     far = p.get("panoramas_far_from_road")
