@@ -40,7 +40,7 @@ from typing import Any
 from evaluation.arguments import cache_dir, existing_path, output_file, positive_float, positive_int
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.design import CHOSEN, TrialSetup
-from evaluation.dense.inputs import calibration_area, default_cache_dir, prepare
+from evaluation.dense.inputs import LabelledBits, calibration_area, default_cache_dir, prepare
 from evaluation.dense.run import run_trial
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
@@ -85,13 +85,13 @@ def summary(payload: dict[str, Any]) -> dict[str, Any]:
             "bits_model": payload["calibration"]}
 
 
-def run_pair(test: tuple[str, str], other: tuple[str, str], setup: TrialSetup, cache: Any,
+def run_pair(test: tuple[str, str], other: tuple[str, str], setup: TrialSetup, own: LabelledBits, cache: Any,
              progress: bool) -> dict[str, Any]:
-    """One cell, transferred and in-area: the same routes, simulated sensors and design."""
+    """One cell, transferred and in-area (``own``: the bits labelled on the test area itself): the same routes,
+    simulated sensors and design."""
     inputs = prepare(setup, test[0], test[1], other, cache, progress=progress, map_definition=CHOSEN.map)
     transferred = run_trial(inputs, CHOSEN, smooth=False, progress=progress).payload
-    # the leak this study measures: the bits counted on the test area itself (no leakage check: test=None)
-    inputs.calibration = calibration_area(test[0], test[1], setup, CHOSEN.map, cache, progress)
+    inputs.calibration = own
     in_area = run_trial(inputs, CHOSEN, smooth=False, progress=progress).payload
     return {"transferred": summary(transferred), "in_area": summary(in_area)}
 
@@ -101,6 +101,14 @@ def _at(block: dict[str, Any]) -> str:
     if not at or not at["count"]:
         return "–"
     return f"{100 * at['accuracy']:.1f} % ({at['count']})"
+
+
+def _within(r: dict[str, Any]) -> str:
+    return " / ".join(f"{v:.1f}" for v in r["within_5m"].values())
+
+
+def _ece(r: dict[str, Any], key: str) -> str:
+    return f"{r[key]['ece']:.3f}" if r[key].get("n") else "–"
 
 
 def markdown(result: dict[str, Any]) -> str:
@@ -113,16 +121,9 @@ def markdown(result: dict[str, Any]) -> str:
              header, "| --- | --- | --- | --- | --- | --- |"]
     for cell, pair in result["cells"].items():
         t, o = pair["transferred"], pair["in_area"]
-
-        def within(r: dict[str, Any]) -> str:
-            return " / ".join(f"{v:.1f}" for v in r["within_5m"].values())
-
-        def ece(r: dict[str, Any], key: str) -> str:
-            return f"{r[key]['ece']:.3f}" if r[key].get("n") else "–"
-
-        lines.append(f"| {cell} | {within(t)} → {within(o)} | {ece(t, 'posterior_calibration')} → "
-                     f"{ece(o, 'posterior_calibration')} | {ece(t, 'posterior_calibration_on_map')} → "
-                     f"{ece(o, 'posterior_calibration_on_map')} | {_at(t['posterior_calibration'])} → "
+        lines.append(f"| {cell} | {_within(t)} → {_within(o)} | {_ece(t, 'posterior_calibration')} → "
+                     f"{_ece(o, 'posterior_calibration')} | {_ece(t, 'posterior_calibration_on_map')} → "
+                     f"{_ece(o, 'posterior_calibration_on_map')} | {_at(t['posterior_calibration'])} → "
                      f"{_at(o['posterior_calibration'])} | {_at(t['posterior_calibration_on_map'])} → "
                      f"{_at(o['posterior_calibration_on_map'])} |")
     return "\n".join(lines) + "\n"
@@ -157,9 +158,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                                   "design": "chosen", "smoother": False, "in_area": IN_AREA,
                                   "test": test_area.name, "other": StreetLearnArea(other[0]).name,
                                   "routes": args.routes, "cells": {}}
-        for cell in args.cells:
-            setup = setup_of(cell, args.routes, args.compass, args.heading_change)
-            pair = run_pair(test, other, setup, cache, not args.quiet)
+        setups = [setup_of(cell, args.routes, args.compass, args.heading_change) for cell in args.cells]
+        # the leak this study measures: the bits counted on the test area itself (test=None: no leakage check);
+        # one count for every cell, which all read the same CNN's bits
+        own = calibration_area(test[0], test[1], setups[0], CHOSEN.map, cache, not args.quiet)
+        for cell, setup in zip(args.cells, setups):
+            pair = run_pair(test, other, setup, own, cache, not args.quiet)
             result["cells"][cell] = pair
             t, o = pair["transferred"], pair["in_area"]
             print(f"{cell:15s} within 5 m at L = {LENGTHS[-1]}: {list(t['within_5m'].values())[-1]:.1f} -> "
