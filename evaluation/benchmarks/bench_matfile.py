@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import io
 import time
+from collections.abc import Sequence
 from pathlib import Path
 
 from evaluation.exits import script
@@ -45,12 +46,12 @@ def bench(folder: Path, repeat: int) -> dict[str, dict[str, float]]:
 
 
 @script("python -m evaluation.benchmarks.bench_matfile")
-def main() -> None:
+def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="StreetLearn area folder")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--json", help="write the timings here")
-    args = p.parse_args()
+    args = p.parse_args(argv)
     res = bench(args.dataset.resolve(), args.repeat)
     print(f"{'file':40s} {'MiB':>6s} {'check s':>8s} {'loadmat s':>9s}")
     for name, r in res.items():
@@ -62,7 +63,8 @@ def main() -> None:
         from maps.atomic import write_json
 
         write_json(args.json, {"dataset": str(args.dataset), "files": res, "check_s": total_c, "loadmat_s": total_l})
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(main())
