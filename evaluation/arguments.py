@@ -26,7 +26,16 @@ import os
 from collections.abc import Callable
 from typing import Any
 
+from evaluation.exits import EXIT_BAD_INPUT
 from evaluation.outputs import CacheFolder, InputPath, OutputFigure, OutputFile, OutputFolder, OutputStream
+
+
+class CommandParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, ``<prog>: error: <message>``, with exit code 2: the
+    ``mapfilter`` commands' and every ``python -m`` script's (no usage block before the line)."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 class ArgType:

@@ -28,6 +28,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import (  # noqa: F401 - failure_line and _raising: tested through this module
     EXIT_BAD_INPUT,
     EXIT_OK,
@@ -56,13 +57,6 @@ COMMAND_MODULES: tuple[str, ...] = (
 def command_name(module: str) -> str:
     """``evaluation.commands.build_map`` → ``build-map`` (every command module's ``NAME`` follows this rule)."""
     return module.rsplit(".", 1)[1].replace("_", "-")
-
-
-class CommandParser(argparse.ArgumentParser):
-    """An argument parser whose errors are one line, ``<prog>: error: <message>``, with exit code 2."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        self.exit(EXIT_BAD_INPUT, f"{self.prog}: error: {message}\n")
 
 
 def _finish(parser: argparse.ArgumentParser) -> None:

@@ -438,3 +438,28 @@ def test_messages_suggest_no_unsafe_fix(fx: dict[str, Path], tmp_path: Path, cap
                  "--out", str(tmp_path / "b.csv")]) == 2
     line = one_line(capsys.readouterr().err)
     assert "not a model written by mapfilter train-bsd" in line and "weights_only" not in line and len(line) < 300
+
+
+def _script_modules() -> list[str]:
+    """Every ``python -m`` script module of the project that builds an argument parser."""
+    root = Path(__file__).resolve().parents[1]
+    return sorted(str(p.relative_to(root).with_suffix("")).replace(os.sep, ".")
+                  for p in (root / "evaluation").rglob("*.py")
+                  if "CommandParser(" in p.read_text() and p.name not in ("cli.py", "arguments.py"))
+
+
+@pytest.mark.parametrize("module", _script_modules())
+def test_a_scripts_bad_option_is_one_line_and_exit_2(module: str, capsys: pytest.CaptureFixture[str]) -> None:
+    """A study's, benchmark's or converter's bad command line (an unknown option, its required ones missing): one
+    ``error:`` line, exit 2, no usage block before it."""
+    import importlib
+
+    mod = importlib.import_module(module)
+    try:
+        code = mod.main(["--no-such-option"])
+    except SystemExit as exc:  # a main not wrapped by evaluation.exits.script
+        code = exc.code
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and ": error: " in err[0], err
+    assert "--no-such-option" in err[0] or "the following arguments are required" in err[0], err

@@ -22,13 +22,13 @@ Run from the repository root::
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 DEFAULT_THRESHOLDS = (1e-30, 1e-20, 1e-15, 1e-12, 1e-9, 1e-6)
@@ -107,7 +107,7 @@ HEADER = ("| area | threshold | top-1 % L = 5/10/20/30/40 | max top-1 change (po
 def main(argv: list[str] | None = None) -> int:
     from maps.errors import DataError
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", nargs="+", required=True, help="StreetLearn area folders")
     p.add_argument("--thresholds", nargs="+", type=float, default=list(DEFAULT_THRESHOLDS))
     p.add_argument("--routes", type=int, default=None, help="first N test routes (default all)")

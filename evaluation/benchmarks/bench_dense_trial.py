@@ -18,12 +18,12 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Sequence
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 
@@ -35,7 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from mapfilter import HistogramFilter
     from maps.atomic import write_json
 
-    p = argparse.ArgumentParser(prog="python -m evaluation.benchmarks.bench_dense_trial",
+    p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_trial",
                                 description=__doc__.splitlines()[0])
     p.add_argument("--dataset", required=True)
     p.add_argument("--osm", required=True)

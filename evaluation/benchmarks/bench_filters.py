@@ -12,13 +12,13 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from mapfilter import HistogramFilter, NoUTurn, NumpyHistogramFilter, ParticleFilter, ViterbiMatcher
 from maps.atomic import write_json
@@ -95,7 +95,7 @@ def run(dataset: str | None, n_routes: int = 500, numpy_routes: int = 10, partic
 
 @script("python -m evaluation.benchmarks.bench_filters")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", help="StreetLearn area folder (default: the synthetic city)")
     p.add_argument("--routes", type=int, default=500)
     p.add_argument("--particles", type=int, default=2000)

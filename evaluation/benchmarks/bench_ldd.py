@@ -14,12 +14,12 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import time
 
 import numpy as np
 import torch
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from evaluation.ldd.place_recognition import load_pair_dataset
 from maps.atomic import write_json
@@ -42,7 +42,7 @@ def _best_of(fn, repeats: int) -> float:
 
 @script("python -m evaluation.benchmarks.bench_ldd")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", help="query/ref dataset folder (e.g. ../shared/data/vpr/vprbench_corridor)")
     p.add_argument("--images", type=int, default=20, help="images timed per descriptor variant (default 20)")
     p.add_argument("--repeats", type=int, default=3, help="best of this many runs (default 3)")

@@ -15,13 +15,13 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
 import time
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from maps.definition import MapDefinition
 
@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     from observation_models import ConfusionBSDModel, TurnModel
     from observation_models.odometry import OdometryModel
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", required=True)
     p.add_argument("--osm", required=True)
     p.add_argument("--routes", type=int, default=10)

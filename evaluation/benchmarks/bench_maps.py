@@ -12,7 +12,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import resource
@@ -22,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 DEFAULT_OSM = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "osm" / \
@@ -60,7 +60,7 @@ def _subprocess(osm: str, spacing: float, radius: float, cache_dir: str | None =
 @script("python -m evaluation.benchmarks.bench_maps")
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--osm", default=str(DEFAULT_OSM))
     p.add_argument("--spacing", type=float, nargs="+", default=[10.0, 1.0])
     p.add_argument("--radius", type=float, default=30.0)

@@ -11,12 +11,12 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import io
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "streetlearn" / "unionsquare5k"
@@ -47,7 +47,7 @@ def bench(folder: Path, repeat: int) -> dict[str, dict[str, float]]:
 
 @script("python -m evaluation.benchmarks.bench_matfile")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="StreetLearn area folder")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--json", help="write the timings here")

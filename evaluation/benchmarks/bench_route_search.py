@@ -18,6 +18,7 @@ import time
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from mapfilter.route_search import HammingRouteMatcher
 from maps.location_graph import LocationGraph
@@ -58,7 +59,7 @@ def naive_search(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray | None
 @script("python -m evaluation.benchmarks.bench_route_search")
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print seconds per route and the speed-up ratios."""
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = CommandParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset")
     ap.add_argument("--observations", default="bsd:resnet18")
     ap.add_argument("--naive-routes", type=int, default=2, help="routes timed with the naive port (it is slow)")

@@ -66,6 +66,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 REPO = Path(__file__).resolve().parents[2]
@@ -715,7 +716,7 @@ def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
     from maps.errors import DataError
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--sizes", nargs="*", help="synthetic cities at 10 m, target numbers of states "
                    f"(default {' '.join(f'{s:g}' for s in DEFAULT_SIZES)})")
     p.add_argument("--dense-sizes", nargs="*", help=f"synthetic cities at {DENSE_SPACING_M:g} m (odometry rows; default "

@@ -14,7 +14,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
@@ -23,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 CUTS = {
@@ -68,7 +68,7 @@ def _compare(pbf: Path, bbox: tuple[float, float, float, float], spacing: float,
 @script("python -m evaluation.benchmarks.osmnx_parity")
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print/write the results."""
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--osm-dir", default=str(DEFAULT_DIR), help="folder of the shared .osm.pbf extracts")
     p.add_argument("--spacing", type=float, default=10.0)
     p.add_argument("--json", help="write the results here")

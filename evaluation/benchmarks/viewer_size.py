@@ -12,7 +12,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import json
 import tempfile
 import time
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -36,7 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     from maps.osm import read_osm
     from maps.streetlearn import StreetLearnArea
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--dataset", default=str(SHARED / "streetlearn" / "wallstreet5k"))
     p.add_argument("--osm", default=str(SHARED / "osm" / "manhattan_lower_financial_district.osm.pbf"))
     p.add_argument("--route", type=int, default=5)

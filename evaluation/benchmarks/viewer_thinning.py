@@ -12,7 +12,6 @@ Usage::
 
 from __future__ import annotations
 
-import argparse
 import tempfile
 import time
 from collections.abc import Sequence
@@ -20,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 
 
@@ -30,7 +30,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from maps.basemap import Basemap
     from maps.synthetic import synthetic_city
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--steps", type=int, default=10_000, help="observations in the run (default 10000)")
     p.add_argument("--max-steps", type=int, nargs="+", default=[2000, 500], help="thinned page sizes")
     args = p.parse_args(argv)

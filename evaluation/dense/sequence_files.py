@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from maps.atomic import atomic_open
 from maps.errors import DataError
@@ -464,11 +465,10 @@ def streetlearn_to_sequences(area: Any, source: str, out_dir: str | os.PathLike[
 @script("python -m evaluation.dense.sequence_files")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.dense.sequence_files AREA --out DIR``: the published test routes as sequence files."""
-    import argparse
 
     from maps.streetlearn import StreetLearnArea
 
-    p = argparse.ArgumentParser(description="Write a StreetLearn area's published test routes as sequence files.")
+    p = CommandParser(description="Write a StreetLearn area's published test routes as sequence files.")
     p.add_argument("area", help="StreetLearn area folder")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net> (default bsd:resnet18)")

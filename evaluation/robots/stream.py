@@ -17,13 +17,12 @@ A file of views is refused: the bits come from images through ``trial
 
 from __future__ import annotations
 
-import argparse
 import json
 from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from evaluation.arguments import turn_threshold
+from evaluation.arguments import CommandParser, turn_threshold
 from evaluation.dense.recorded import RecordedSensors, recorded_to_trial
 from evaluation.dense.sequence_files import RecordedSequence, read_sequence
 from evaluation.exits import script
@@ -59,7 +58,7 @@ def stream_lines(seq: RecordedSequence, sensors: RecordedSensors) -> Iterator[st
 @script("python -m evaluation.robots.stream")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.robots.stream FILE [--turns lr|binary|none] [--compass] [--heading-change]``."""
-    p = argparse.ArgumentParser(prog="python -m evaluation.robots.stream",
+    p = CommandParser(prog="python -m evaluation.robots.stream",
                                 description="Write a sequence file as mapfilter localise's JSON Lines input.")
     p.add_argument("sequence", help="a sequence file (docs/sequences.md) with bits")
     p.add_argument("--turns", default="lr", choices=TURN_MODES, help="turn codes between rows")

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from evaluation.arguments import deprecated_alias
+from evaluation.arguments import CommandParser, deprecated_alias
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.inputs import DenseMap, default_cache_dir, dense_map, matched_states
 from evaluation.exits import script
@@ -379,7 +379,7 @@ def _r(values: Any, digits: int = 4) -> list[float]:
 # ------------------------------------------------------------------------- command
 def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``python -m evaluation.studies.bit_agreement``."""
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.bit_agreement",
+    p = CommandParser(prog="python -m evaluation.studies.bit_agreement",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--calibrate-on", dest="calibrate", nargs=2, metavar=("DATASET", "OSM"),
                    help="calibration area and its extract: every choice is made here (required)")

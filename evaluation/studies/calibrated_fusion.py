@@ -29,7 +29,6 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 from collections.abc import Sequence
@@ -37,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import existing_dir, existing_file, output_figure, output_file, positive_int
+from evaluation.arguments import CommandParser, existing_dir, existing_file, output_figure, output_file, positive_int
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes.evaluate import dataset_task, evaluate_task
@@ -196,7 +195,7 @@ def plot(result: dict[str, Any], target: str) -> None:
 
 @script("python -m evaluation.studies.calibrated_fusion")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = CommandParser(description=__doc__.split("\n")[0])
     p.add_argument("areas", nargs="+", type=existing_dir, help="StreetLearn area folders")
     p.add_argument("--before", type=existing_file, required=True, help="calibration file before (the landed fits)")
     p.add_argument("--after", type=existing_file, default=None,

@@ -24,7 +24,6 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import io
 from collections.abc import Sequence
@@ -32,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import existing_dir, output_figure, output_file
+from evaluation.arguments import CommandParser, existing_dir, output_figure, output_file
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes import filter_methods
@@ -99,7 +98,7 @@ def plot(result: dict[str, Any], target: str) -> None:
 
 @script("python -m evaluation.studies.first_step_fusion")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = CommandParser(description=__doc__.split("\n")[0])
     p.add_argument("areas", nargs="+", type=existing_dir, help="StreetLearn area folders")
     p.add_argument("--json", type=output_file, required=True)
     p.add_argument("--plot", type=output_figure, default=None)

@@ -27,7 +27,6 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import logging
 from collections.abc import Sequence
 from typing import Any
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.arguments import add_setting_arguments, settings_from_args
+from evaluation.arguments import CommandParser, add_setting_arguments, settings_from_args
 from evaluation.exits import script
 from maps.atomic import write_json
 from maps.bsd import compute_bsd, junction_distances
@@ -168,7 +167,7 @@ def _summary(which: np.ndarray, cls: np.ndarray, cnn_bit: np.ndarray, inside: np
 @script("python -m evaluation.studies.junction_gaps")
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.studies.junction_gaps``: print and write the classification."""
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.junction_gaps", description=__doc__.split("\n\n")[0])
+    p = CommandParser(prog="python -m evaluation.studies.junction_gaps", description=__doc__.split("\n\n")[0])
     p.add_argument("--dataset", required=True, help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
     p.add_argument("--osm", required=True, help="OpenStreetMap extract covering the area")
     p.add_argument("--observations", default="bsd:resnet18", help="CNN bits whose rate of 1s is shown per class")

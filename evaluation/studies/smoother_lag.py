@@ -24,13 +24,13 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.exits import script
 from mapfilter.smoothing import FixedLagSmoother, StepInput
 from maps.atomic import write_json
@@ -193,7 +193,7 @@ def plot(result: dict[str, Any], target: str) -> None:
 
 @script("python -m evaluation.studies.smoother_lag")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--walks", type=int, default=50)
     p.add_argument("--steps", type=int, default=40)
     p.add_argument("--seed", type=int, default=0)

@@ -25,12 +25,12 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import time
 from typing import Any
 
 import numpy as np
 
+from evaluation.arguments import CommandParser
 from evaluation.dense.scores import score_estimates
 from evaluation.dense.sequence import TrialSequence
 from evaluation.exits import script
@@ -121,7 +121,7 @@ def _digest(summary: dict[str, Any]) -> dict[str, Any]:
 
 @script("python -m evaluation.studies.smoother_on_filter")
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = CommandParser(description=__doc__.splitlines()[0])
     p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75],
                    help="simulated bit accuracy (synthetic) or the model's q (--dataset)")
     p.add_argument("--routes", type=int, default=40)

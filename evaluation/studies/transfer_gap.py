@@ -31,7 +31,7 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.arguments import existing_dir, output_file, positive_int
+from evaluation.arguments import CommandParser, existing_dir, output_file, positive_int
 from evaluation.calibration.shipped import Calibration, shipped_calibrations
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
@@ -91,7 +91,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 @script("python -m evaluation.studies.transfer_gap")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.transfer_gap", description=__doc__,
+    p = CommandParser(prog="python -m evaluation.studies.transfer_gap", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("areas", nargs="+", type=existing_dir, help="StreetLearn area folders")
     p.add_argument("--sources", default=None, help="comma-separated sources (default: every single and fused one "

@@ -47,6 +47,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from evaluation.arguments import CommandParser
 from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
 from evaluation.dense.inputs import TrialInputs, default_cache_dir, prepare
 from evaluation.dense.run import run_trial
@@ -178,7 +179,7 @@ def markdown_table(study: dict[str, Any]) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_design", description=__doc__.split("\n")[0])
+    p = CommandParser(prog="python -m evaluation.studies.trial_design", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", required=True, help="the DEVELOPMENT area (never the test area)")
     p.add_argument("--osm", required=True)
     p.add_argument("--calibrate-on", nargs=2, required=True, metavar=("DATASET", "OSM"))

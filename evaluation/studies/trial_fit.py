@@ -44,6 +44,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from evaluation.arguments import (
+    CommandParser,
     cache_dir,
     existing_dir,
     existing_file,
@@ -108,7 +109,7 @@ def _stages(text: str) -> tuple[int, ...]:
 
 @script("python -m evaluation.studies.trial_fit")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_fit", description=__doc__,
+    p = CommandParser(prog="python -m evaluation.studies.trial_fit", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=existing_dir, required=True, help="the development StreetLearn area")
     p.add_argument("--osm", type=existing_file, required=True, help="its OSM extract")

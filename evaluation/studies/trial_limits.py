@@ -28,7 +28,6 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from collections.abc import Sequence
 from typing import Any
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from evaluation.arguments import CommandParser
 from evaluation.dense.design import CHOSEN, TrialSetup
 from evaluation.dense.inputs import TrialInputs, default_cache_dir, matched_states, prepare
 from evaluation.dense.run import run_trial
@@ -147,7 +147,7 @@ def independent_flip_control(inputs: TrialInputs, rates: Sequence[float], seed: 
 
 @script("python -m evaluation.studies.trial_limits")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_limits", description=__doc__.split("\n")[0])
+    p = CommandParser(prog="python -m evaluation.studies.trial_limits", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", required=True)
     p.add_argument("--osm", required=True)
     p.add_argument("--calibrate-on", nargs=2, required=True, metavar=("DATASET", "OSM"))

@@ -26,13 +26,12 @@ Run::
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import time
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.arguments import cache_dir, existing_path, output_file, positive_int
+from evaluation.arguments import CommandParser, cache_dir, existing_path, output_file, positive_int
 from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
 from evaluation.dense.inputs import default_cache_dir, prepare
 from evaluation.dense.run import run_trial
@@ -92,7 +91,7 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
 
 @script("python -m evaluation.studies.trial_report")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_report", description=__doc__.split("\n")[0])
+    p = CommandParser(prog="python -m evaluation.studies.trial_report", description=__doc__.split("\n")[0])
     p.add_argument("--dev", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"),
                    help="the development area")
     p.add_argument("--test", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"),

@@ -37,7 +37,7 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.arguments import cache_dir, existing_path, output_file, positive_float, positive_int
+from evaluation.arguments import CommandParser, cache_dir, existing_path, output_file, positive_float, positive_int
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.design import CHOSEN, TrialSetup
 from evaluation.dense.inputs import LabelledBits, calibration_area, default_cache_dir, prepare
@@ -131,7 +131,7 @@ def markdown(result: dict[str, Any]) -> str:
 
 @script("python -m evaluation.studies.trial_transfer_gap")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.trial_transfer_gap", description=__doc__,
+    p = CommandParser(prog="python -m evaluation.studies.trial_transfer_gap", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--test", nargs=2, type=existing_path, metavar=("DIR", "OSM"), required=True,
                    help="the evaluated StreetLearn area and its OSM extract")

@@ -24,14 +24,21 @@ trial's cache).
 
 from __future__ import annotations
 
-import argparse
 import hashlib
 import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from evaluation.arguments import cache_dir, existing_dir, existing_file, existing_path, output_file, positive_int
+from evaluation.arguments import (
+    CommandParser,
+    cache_dir,
+    existing_dir,
+    existing_file,
+    existing_path,
+    output_file,
+    positive_int,
+)
 from evaluation.exits import script
 from maps.errors import DataError
 
@@ -95,7 +102,7 @@ def markdown(rows: Sequence[dict[str, Any]]) -> str:
 
 @script("python -m evaluation.studies.whole_city")
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m evaluation.studies.whole_city", description=__doc__.split("\n")[0])
+    p = CommandParser(prog="python -m evaluation.studies.whole_city", description=__doc__.split("\n")[0])
     p.add_argument("--dataset", type=existing_dir, required=True, help="the StreetLearn test area")
     p.add_argument("--osm", nargs="+", type=existing_file, required=True,
                    help="the extracts of the city; the first holds the area")
