@@ -137,9 +137,12 @@ class RoadTables(NamedTuple):
     max_run: int
 
 
-#: an exception's crossing packed in one int64: the far end's state above bit 32, the evidence code in bits
-#: 16-31, the conditional code in bits 0-15 (codes must be below :data:`CODE_LIMIT`: rows hold them in uint16)
+#: an exception's crossing packed in one int64: the far end's state above bit 33, the evidence code in bits
+#: 16-32, the conditional code in bits 0-15 (conditional codes must be below :data:`CODE_LIMIT`: rows hold them
+#: in uint16; evidence codes below :data:`EV_LIMIT`, the trees hold them in int32; states below :data:`STATE_LIMIT`)
 CODE_LIMIT = 1 << 16
+EV_LIMIT = 1 << 17
+STATE_LIMIT = 1 << 30
 #: array indices cast to unsigned in the hot loops (``a[_U(i)]``): numba wraps a signed index that might be
 #: negative, a compare and an add at every load that also keep the loads from being scheduled together; the
 #: convolution at 10⁶ states took 4.1 ms with signed indices and 2.3 ms without (measured). Offsets added to an
@@ -147,6 +150,7 @@ CODE_LIMIT = 1 << 16
 _U = np.uint64
 _ONE, _TWO, _THREE = np.uint64(1), np.uint64(2), np.uint64(3)
 _LOW = np.int64(0xFFFF)
+_EV_MASK = np.int64(EV_LIMIT - 1)
 #: the first tier of a row holds conditional codes below this (32 m of odometry), each next one twice as far
 FIRST_TIER = 2048
 
@@ -187,7 +191,7 @@ def entries(t: RoadTables) -> Crossings:
 
 @njit(cache=True, inline="always")
 def _pack(far, ev, cond):
-    return (np.int64(far) << 32) | (np.int64(ev) << 16) | np.int64(cond)
+    return (np.int64(far) << 33) | (np.int64(ev) << 16) | np.int64(cond)
 
 
 @njit(cache=True, inline="always")
@@ -197,12 +201,12 @@ def _cond(x):
 
 @njit(cache=True, inline="always")
 def _ev(x):
-    return (x >> 16) & _LOW
+    return (x >> 16) & _EV_MASK
 
 
 @njit(cache=True, inline="always")
 def _far(x):
-    return x >> 32
+    return x >> 33
 
 
 # ============================================================================ building

@@ -30,6 +30,7 @@ from mapfilter.along_road import (
     codes_available,
     road_setup,
 )
+from mapfilter.joint_codes import JointCodes
 from mapfilter.motion import Chain, MotionModel, UniformSuccessors
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
@@ -386,14 +387,17 @@ class TransitionSetup:
         self.fwd: dict[str, np.ndarray] = {}
         self.pull: dict[str, np.ndarray] = {}
         self.coded: dict[str, bool] = {}
+        #: each coded group's joint codes (:class:`~mapfilter.joint_codes.JointCodes`)
+        self.layout: dict[str, JointCodes] = {}
         for g, ks in self.groups.items():
-            size = int(np.prod([self.n_codes[k] for k in ks])) if ks else 1
-            self.coded[g] = all(codes[k] is not None for k in ks) and size <= _MAX_JOINT_CODES
-            if self.coded[g]:
-                joint = np.zeros(n_t, dtype=np.int64)
-                for k in ks:
-                    joint = joint * self.n_codes[k] + codes[k]  # type: ignore[operator]
-                self.fwd[g] = joint.astype(np.int32)
+            layout = None
+            if all(codes[k] is not None for k in ks):
+                group_codes = [codes[k] for k in ks]
+                layout = JointCodes.of_moves([self.n_codes[k] for k in ks], [group_codes], _MAX_JOINT_CODES)
+            self.coded[g] = layout is not None
+            if layout is not None:
+                self.layout[g] = layout
+                self.fwd[g] = layout.encode(group_codes, n_t).astype(np.int32)
             else:
                 self.fwd[g] = np.arange(n_t, dtype=np.int32)
         self.has_conditional = bool(self.groups["conditional"])
@@ -403,9 +407,10 @@ class TransitionSetup:
                                 and _rows_ascending(self.fwd["conditional"], chain.indptr))
 
     @classmethod
-    def for_codes(cls, chain: Chain, models: list[Any], n_codes: Sequence[int], cond_sorted: bool) -> TransitionSetup:
+    def for_codes(cls, chain: Chain, models: list[Any], n_codes: Sequence[int], layout: dict[str, JointCodes],
+                  cond_sorted: bool) -> TransitionSetup:
         """The setup of moves held elsewhere (the along-road motion's, whose tables hold the joint codes): every
-        group coded with ``n_codes`` codes per model; no per-transition arrays."""
+        group coded with ``n_codes`` codes per model, joined as ``layout`` says; no per-transition arrays."""
         self = cls.__new__(cls)
         self.chain, self.models, self.n_codes = chain, models, [int(c) for c in n_codes]
         self.groups = model_groups(models)
@@ -413,17 +418,15 @@ class TransitionSetup:
         self.fwd = {g: empty for g in self.groups}
         self.pull = {g: empty for g in self.groups}
         self.coded = {g: True for g in self.groups}
+        self.layout = dict(layout)
         self.has_conditional = bool(self.groups["conditional"])
         self.cond_sorted = bool(cond_sorted and self.has_conditional)
-        self._table_sizes = {g: int(np.prod([self.n_codes[k] for k in ks])) if ks else 1
-                             for g, ks in self.groups.items()}
         return self
 
     def table_size(self, group: str) -> int:
         """Entries of a step's table of ``group`` (a table of ones when nothing is measured has this many)."""
-        sizes = getattr(self, "_table_sizes", None)
-        if sizes is not None:
-            return sizes[group]
+        if self.coded[group]:
+            return self.layout[group].size
         return int(self.fwd[group].max(initial=0)) + 1
 
     def pull_order(self) -> np.ndarray:
@@ -451,15 +454,11 @@ class TransitionSetup:
         moves = self.chain.moves
         for g, ks in self.groups.items():
             if self.coded[g]:
-                tab = np.zeros(1)
-                for k in ks:
-                    m = self.models[k]
-                    part = (np.zeros(self.n_codes[k]) if measured[k] is None else
-                            checked(call_model("between", k, len(self.models), m, "code_log_likelihood",
-                                               measured[k], self.n_codes[k]), (self.n_codes[k],), m,
-                                    "code_log_likelihood"))
-                    tab = np.add.outer(tab, part).reshape(-1)
-                out[g] = tab
+                parts = [np.zeros(self.n_codes[k]) if measured[k] is None else
+                         checked(call_model("between", k, len(self.models), self.models[k], "code_log_likelihood",
+                                            measured[k], self.n_codes[k]), (self.n_codes[k],), self.models[k],
+                                 "code_log_likelihood") for k in ks]
+                out[g] = self.layout[g].table(parts)
             else:
                 tab = np.zeros(self.chain.n_transitions)
                 for k in ks:
@@ -487,13 +486,10 @@ class TransitionSetup:
         n_flat = n_rows * n_meas
         for g, ks in self.groups.items():
             if self.coded[g]:
-                tab = np.zeros((n_flat, 1))
-                for k in ks:
-                    m = self.models[k]
-                    part = (np.zeros((n_flat, self.n_codes[k])) if flat[k] is None else
-                            checked(m.code_log_likelihood_many(flat[k], self.n_codes[k]), (n_flat, self.n_codes[k]),
-                                    m, "code_log_likelihood_many"))
-                    tab = (tab[:, :, None] + part[:, None, :]).reshape(n_flat, -1)
+                parts = [np.zeros((n_flat, self.n_codes[k])) if flat[k] is None else
+                         checked(self.models[k].code_log_likelihood_many(flat[k], self.n_codes[k]),
+                                 (n_flat, self.n_codes[k]), self.models[k], "code_log_likelihood_many") for k in ks]
+                tab = self.layout[g].table_many(parts, n_flat)
             else:
                 tab = np.zeros((n_flat, self.chain.n_transitions))
                 for k in ks:
@@ -648,7 +644,8 @@ class FilterSetup:
         self.chain = Chain(loc=np.arange(n, dtype=np.int64), start=np.ones(n, dtype=bool),
                            indptr=np.zeros(n + 1, dtype=np.int64), indices=np.zeros(0, dtype=np.int64),
                            weight=np.zeros(0), moves=empty_moves)
-        self.trans = TransitionSetup.for_codes(self.chain, models, self.road.n_codes, self.road.cond_sorted)
+        self.trans = TransitionSetup.for_codes(self.chain, models, self.road.n_codes, self.road.layout,
+                                               self.road.cond_sorted)
         self.pred_indptr = np.zeros(n + 1, dtype=np.int32)
         self.pred_src = np.zeros(0, dtype=np.int32)
         self.w_fwd = np.zeros(0)
@@ -670,8 +667,7 @@ class FilterSetup:
         # the prior-spread walker's move mass per evidence code (coded evidence): Σ start[src] · w over each code's
         # moves, so the background's share surviving a step's evidence table ``ev`` is ``ev @ ev_mass``
         if self.road is not None and self.trans.groups["evidence"]:
-            n_ev = int(np.prod([self.trans.n_codes[k] for k in self.trans.groups["evidence"]]))
-            self.ev_mass = move_mass_per_code(self.road.tables, self.start, n_ev)
+            self.ev_mass = move_mass_per_code(self.road.tables, self.start, self.trans.table_size("evidence"))
         elif self.trans.coded["evidence"] and self.trans.groups["evidence"]:
             src_w = np.repeat(self.start, np.diff(self.chain.indptr)) * self.w_fwd
             self.ev_mass = np.bincount(self.trans.fwd["evidence"], weights=src_w,

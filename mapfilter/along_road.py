@@ -53,6 +53,7 @@ import numpy as np
 
 from mapfilter import _road_kernel as K
 from mapfilter._road_kernel import RoadTables
+from mapfilter.joint_codes import JointCodes
 from maps.errors import DataError
 from maps.location_graph import LocationGraph
 from observation_models.base import Moves
@@ -183,6 +184,8 @@ class RoadSetup:
         :class:`~mapfilter._road_kernel.RoadTables` for the kernels.
     n_codes
         Codes of each transition model (as the pairwise chain's :class:`~mapfilter._setup.TransitionSetup`).
+    layout
+        How each group's models are joined into one code (:class:`~mapfilter.joint_codes.JointCodes`).
     cond_sorted
         Conditional codes ascend along every kernel (a step may stop at the cut-off; crossings are sorted by code).
     n_moves, n_crossing, n_demoted
@@ -193,6 +196,7 @@ class RoadSetup:
 
     tables: RoadTables
     n_codes: list[int]
+    layout: dict[str, JointCodes]
     cond_sorted: bool
     n_moves: int
     n_crossing: int
@@ -287,27 +291,33 @@ SHARED_SETUPS = SharedRoadSetups()
 
 def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], groups: dict[str, list[int]],
                max_joint: int) -> RoadSetup | None:
-    """The tables of ``road`` for ``models``, or None when a group's joint codes would exceed ``max_joint``.
+    """The tables of ``road`` for ``models``, or None when a group's joint codes would exceed ``max_joint`` or
+    what the tables hold (:data:`~mapfilter._road_kernel.EV_LIMIT` evidence codes,
+    :data:`~mapfilter._road_kernel.CODE_LIMIT` conditional ones).
 
     Codes are the models' own (``move_codes`` on the very moves the pairwise
     chain holds); joint codes per group (evidence, conditional) are formed as
-    :class:`~mapfilter._setup.TransitionSetup` forms them.
+    :class:`~mapfilter._setup.TransitionSetup` forms them: all combinations
+    when they fit, else those the moves hold (:class:`~mapfilter.joint_codes.JointCodes`).
     """
-    # ---- pass 1: how many codes each model uses (the joint layout needs them all)
+    if graph.n_states >= K.STATE_LIMIT:  # an exception's packed crossing holds the far state in 30 bits
+        return None
+    # ---- pass 1: how many codes each model uses (the joint layout needs them all), then how they are joined
     n_codes = _code_counts(graph, road, models)
-    for ks in groups.values():
-        if ks and int(np.prod([n_codes[k] for k in ks])) > max_joint:
+    limits = {"evidence": min(max_joint, K.EV_LIMIT), "conditional": min(max_joint, K.CODE_LIMIT)}
+    layout: dict[str, JointCodes] = {}
+    for g, ks in groups.items():
+        per_group = ([_checked_codes(models[k], moves) for k in ks] for moves in _all_moves(graph, road))
+        found = JointCodes.of_moves([n_codes[k] for k in ks], per_group, limits[g])
+        if found is None:
             return None
+        layout[g] = found
 
     def joint(moves: Moves) -> tuple[np.ndarray, np.ndarray]:
-        out = []
         per_model = [_checked_codes(m, moves) for m in models]
-        for g in ("evidence", "conditional"):
-            code = np.zeros(len(moves), dtype=np.int64)
-            for k in groups[g]:
-                code = code * n_codes[k] + per_model[k]
-            out.append(code.astype(np.int32))
-        return out[0], out[1]
+        ev, cond = (layout[g].encode([per_model[k] for k in groups[g]], len(moves)).astype(np.int32)
+                    for g in ("evidence", "conditional"))
+        return ev, cond
 
     # ---- pass 2: the kernels' codes, cut where a model's codes differ between the sources of a run
     ksize, rep_ev, rep_cond = _kernel_codes(graph, road, joint)
@@ -325,7 +335,7 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     run_start, n_moves, longest_m = road.run_start, road.n_moves, road.longest_m
     del keep, rep_ev, rep_cond
     # ---- crossing codes; the crossings by source (exits) and by target (entries) as trees and rows
-    codes = _crossing_codes(graph, cross_ptr, cross_dst, cross_len, joint)
+    codes = _crossing_codes(graph, cross_ptr, cross_dst, cross_len, joint, layout["evidence"].size)
     if codes is None:
         return None  # a row holds each code in 16 bits (an exception packs them so): more codes, the pairwise chain
     c_ev, c_cond = codes
@@ -346,7 +356,7 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
                            kern_cond=kern_cond, tier_lo=tier_lo, exits=exits, entries=entries,
                            inv_count=1.0 / np.maximum(n_moves, 1).astype(np.float64),
                            max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
-    return RoadSetup(tables=tables, n_codes=n_codes, cond_sorted=ascending, n_moves=int(n_moves.sum()),
+    return RoadSetup(tables=tables, n_codes=n_codes, layout=layout, cond_sorted=ascending, n_moves=int(n_moves.sum()),
                      n_crossing=n_crossing, n_demoted=n_demoted, longest_m=longest_m)
 
 
@@ -475,17 +485,18 @@ def _crossings_of(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.nda
 
 
 def _crossing_codes(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.ndarray, cross_len: np.ndarray,
-                    joint: Any) -> tuple[np.ndarray, np.ndarray] | None:
-    """(evidence, conditional) joint codes of every crossing, uint16 (what the rows and exceptions hold), or None
-    where a code reaches :data:`~mapfilter._road_kernel.CODE_LIMIT`."""
-    c_ev = np.empty(cross_dst.shape[0], dtype=np.uint16)
+                    joint: Any, n_ev: int) -> tuple[np.ndarray, np.ndarray] | None:
+    """(evidence, conditional) joint codes of every crossing, the conditional ones uint16 (what the rows hold), the
+    evidence ones too where they fit, or None where a code reaches :data:`~mapfilter._road_kernel.EV_LIMIT` or
+    :data:`~mapfilter._road_kernel.CODE_LIMIT`."""
+    c_ev = np.empty(cross_dst.shape[0], dtype=np.uint16 if n_ev <= 1 << 16 else np.uint32)
     c_cond = np.empty(cross_dst.shape[0], dtype=np.uint16)
     for s0, s1 in _source_chunks(cross_ptr):
         lo, hi = int(cross_ptr[s0]), int(cross_ptr[s1])
         if hi == lo:
             continue
         ev, cond = joint(_crossings_of(graph, cross_ptr, cross_dst, cross_len, s0, s1))
-        if max(int(ev.max(initial=0)), int(cond.max(initial=0))) >= K.CODE_LIMIT:
+        if int(ev.max(initial=0)) >= K.EV_LIMIT or int(cond.max(initial=0)) >= K.CODE_LIMIT:
             return None
         c_ev[lo:hi], c_cond[lo:hi] = ev, cond
     return c_ev, c_cond

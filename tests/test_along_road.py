@@ -114,7 +114,7 @@ def _expand(view, run_start):
             out += [(s, int(view.other[tb + k]), int(view.ev[tb + k]), int(c)) for k, c in enumerate(codes)]
     for k, s in enumerate(view.exc_owner):
         for x in view.exc[view.exc_ptr[k]:view.exc_ptr[k + 1]]:
-            out.append((int(s), int(x >> 32), int((x >> 16) & 0xFFFF), int(x & 0xFFFF)))
+            out.append((int(s), int(RK._far(x)), int(RK._ev(x)), int(RK._cond(x))))
     return out
 
 
