@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from evaluation.simulate import dense_walks
-from mapfilter import HistogramFilter, OdometryMotion
+from mapfilter import HistogramFilter, OdometryMotion, ParticleFilter
 from mapfilter import _road_kernel as RK
 from mapfilter.joint_codes import JointCodes
 from maps.synthetic import CityParams, synthetic_city
@@ -127,3 +127,24 @@ def test_more_occurring_combinations_than_tabulated_score_each_move(city, monkey
     assert filt.setup.representation == "pairs (the transition models' joint codes exceed the along-road tables)"
     assert not filt.setup.trans.coded["evidence"]
     assert _worst_l1(filt, reference, _walks(city, 2, 20, seed=3)) <= 0.02
+
+
+def test_the_particle_filter_draws_the_same_particles_with_the_occurring_combinations(city, monkeypatch) -> None:
+    """The compact layout gives every move the full table's weight, so a seeded particle filter draws the same."""
+    bits, trans = _models()
+    walks = _walks(city, 2, 15, seed=4)
+
+    def estimates() -> tuple[list[int], bool]:
+        pf = ParticleFilter(city, bits, 2000, trans, OdometryMotion(30.0), seed=7)
+        assert pf.setup.trans.coded["evidence"]
+        out = []
+        for obs, between in walks:
+            pf.reset()
+            out += [b.best for b in pf.run(obs, between)]
+        return out, pf.setup.trans.layout["evidence"].compact
+
+    full, was_compact = estimates()
+    monkeypatch.setattr("mapfilter._setup._MAX_JOINT_CODES", SMALL_LIMIT)
+    compact, is_compact = estimates()
+    assert not was_compact and is_compact
+    assert compact == full
