@@ -7,7 +7,9 @@ an output path, or text that names no file), so a command added later — or an
 output flag typed as a plain string — fails here until the plan knows it.
 Then every output option is pointed at every input option of its command
 (the same path, a symbolic link, a hard link), and at every other output
-option: the plan must refuse each before the command starts.
+option: the plan must refuse each before the command starts. The ``python -m``
+scripts (studies, benchmarks, converters) are walked the same way, and each
+script is run with each output pointed at each of its inputs.
 """
 
 from __future__ import annotations
@@ -19,8 +21,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from test_cli_reliability import _script_modules
 
-from evaluation.arguments import ArgType
+from evaluation.arguments import ArgType, CommandParser
 from evaluation.cli import build_parser
 from evaluation.outputs import (
     CacheFolder,
@@ -203,3 +206,135 @@ def test_two_outputs_naming_one_file_are_refused(tmp_path: Path, words: tuple[st
     os.link(target, tmp_path / "other.png")
     with pytest.raises(DataError, match="both name|would overwrite"):
         _declare(argv_for(words, parser, {a: str(target), b: str(tmp_path / "other.png")}, tmp_path))
+
+
+# ----------------------------------------------------------------------------- the python -m scripts
+class _Parsed(Exception):
+    """Raised instead of parsing: carries a script's parser, so that walking the scripts runs none of them."""
+
+
+def script_parsers() -> list[tuple[str, tuple[str, ...], argparse.ArgumentParser]]:
+    """(module, sub-command words, parser) of every ``python -m`` script module (and of its sub-commands)."""
+    import importlib
+    from unittest import mock
+
+    def parse_args(self: CommandParser, *_: object, **__: object) -> None:
+        raise _Parsed(self)
+
+    out = []
+    with mock.patch.object(CommandParser, "parse_args", parse_args):
+        for module in _script_modules():
+            main = importlib.import_module(module).main
+            try:
+                getattr(main, "__wrapped__", main)([])  # the script's own main, not its exit-code wrapper
+            except _Parsed as parsed:
+                out += [(module, words, p) for words, p in leaf_parsers(parsed.args[0])]
+            else:
+                raise AssertionError(f"{module}: main did not parse its arguments with a CommandParser")
+    return out
+
+
+def script_values(parser: argparse.ArgumentParser) -> list[argparse.Action]:
+    """The options that take a value, and the positional arguments (a script's input is often one)."""
+    return [*value_options(parser), *(a for a in parser._actions if not a.option_strings
+                                      and not isinstance(a, argparse._SubParsersAction))]
+
+
+def _name(action: argparse.Action) -> str:
+    return action.option_strings[0] if action.option_strings else action.dest
+
+
+SCRIPTS = script_parsers()
+SCRIPT_OPTIONS = [(m, w, a) for m, w, p in SCRIPTS for a in script_values(p)]
+
+
+@pytest.mark.parametrize("module, words, action", SCRIPT_OPTIONS,
+                         ids=[" ".join((m, *w, _name(a))) for m, w, a in SCRIPT_OPTIONS])
+def test_every_script_option_says_whether_it_names_a_path(module: str, words: tuple[str, ...],
+                                                          action: argparse.Action) -> None:
+    path_kind(action)  # raises Untyped with what to do
+
+
+def test_the_walk_sees_every_script() -> None:
+    modules = {m for m, _, _ in SCRIPTS}
+    assert len(modules) >= 30 and {"evaluation.studies.bit_agreement", "evaluation.benchmarks.bench_scale",
+                                   "evaluation.dense.sequence_files"} <= modules, modules
+    assert ("evaluation.calibration.command", ("fit",)) in {(m, w) for m, w, _ in SCRIPTS}
+
+
+def _accepts(action: argparse.Action, folder: bool) -> bool:
+    """Whether an input option takes a folder (``folder``) or a file."""
+    expected = getattr(action.type, "expected", "")
+    return ("folder" in expected) if folder else ("file" in expected)
+
+
+def _script_argv(parser: argparse.ArgumentParser, given: dict[argparse.Action, str], root: Path) -> list[str]:
+    """``given``, a value for every other required option, and an input for every other (visible) input option:
+    a script may check that inputs come together before its plan (``--dataset`` with ``--osm``)."""
+    chosen = dict(given)
+    for a in script_values(parser):
+        excluded = any(a in g._group_actions and set(g._group_actions) & set(chosen)
+                       for g in parser._mutually_exclusive_groups)  # by an option already chosen
+        if a in chosen or excluded or a.help == argparse.SUPPRESS:
+            continue
+        if a.required or not a.option_strings or path_kind(a) is InputPath:
+            chosen[a] = _filler(a, root)
+    words = [v for a, v in chosen.items() if not a.option_strings for v in _values(a, v)]
+    return words + [w for a, v in chosen.items() if a.option_strings for w in (a.option_strings[0], *_values(a, v))]
+
+
+def _may_be(action: argparse.Action, kinds: tuple[type, ...]) -> bool:
+    """Whether the option's values are of ``kinds``; an untyped option may be anything (its case fails)."""
+    try:
+        return path_kind(action) in kinds
+    except Untyped:
+        return True
+
+
+def _reads_and_writes(parser: argparse.ArgumentParser) -> bool:
+    """Whether the script has an output option and another option that is an input."""
+    values = script_values(parser)
+    return any(_may_be(o, (*FILE_OUTPUTS, OutputFolder)) and any(_may_be(i, (InputPath,)) for i in values if i is not o)
+               for o in values)
+
+
+SCRIPT_IO = [(m, w, p) for m, w, p in SCRIPTS if _reads_and_writes(p)]
+
+
+@pytest.mark.parametrize("module, words, parser", SCRIPT_IO, ids=[" ".join((m, *w)) for m, w, _ in SCRIPT_IO])
+def test_a_scripts_output_over_its_input_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str], module: str,
+                                                    words: tuple[str, ...], parser: argparse.ArgumentParser) -> None:
+    """``python -m <script> ... --json X`` where X is one of its inputs (each output over each input): one line,
+    exit code 2, X unchanged."""
+    import importlib
+
+    main = importlib.import_module(module).main
+    values = script_values(parser)
+    pairs = [(o, i) for o in values for i in values if path_kind(o) in (*FILE_OUTPUTS, OutputFolder)
+             and path_kind(i) is InputPath and i.help != argparse.SUPPRESS and not _conflicts(words, parser, o, i)]
+    assert pairs
+    for k, (out, inp) in enumerate(pairs):
+        root = tmp_path / str(k)
+        folder = path_kind(out) is OutputFolder
+        if _accepts(inp, folder):  # an input of the output's kind: the refusal under test is the overwrite
+            source = root / "given"
+            source.mkdir(parents=True)
+            if not folder:
+                source = source / "input.png"
+                source.write_text("input\n")
+        else:
+            source = _make_input(inp, root / "given")
+        before = source.read_bytes() if source.is_file() else sorted(source.iterdir())
+        capsys.readouterr()
+        try:
+            code = main([*words, *_script_argv(parser, {inp: str(source), out: str(source)}, root)])
+        except SystemExit as exc:
+            code = exc.code
+        captured = capsys.readouterr()
+        lines = (captured.out + captured.err).strip().splitlines()
+        what = f"{_name(out)} over {_name(inp)}"
+        assert code == 2 and len(lines) == 1, (what, code, lines)
+        expected = ("would overwrite the input" if _accepts(inp, folder)
+                    else "expected a folder" if folder else "expected a file name")
+        assert expected in lines[0], (what, lines)
+        assert (source.read_bytes() if source.is_file() else sorted(source.iterdir())) == before, what

@@ -23,13 +23,13 @@ Run from the repository root::
 from __future__ import annotations
 
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, open_probability, output_file, positive_int
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 
 DEFAULT_THRESHOLDS = (1e-30, 1e-20, 1e-15, 1e-12, 1e-9, 1e-6)
 REPORT_AT = (5, 10, 20, 30, 40)
@@ -105,25 +105,20 @@ HEADER = ("| area | threshold | top-1 % L = 5/10/20/30/40 | max top-1 change (po
 
 @script("python -m evaluation.benchmarks.bench_active_set")
 def main(argv: list[str] | None = None) -> int:
-    from maps.errors import DataError
-
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", nargs="+", required=True, help="StreetLearn area folders")
-    p.add_argument("--thresholds", nargs="+", type=float, default=list(DEFAULT_THRESHOLDS))
-    p.add_argument("--routes", type=int, default=None, help="first N test routes (default all)")
-    p.add_argument("--json", default=None, help="write the rows here")
+    p.add_argument("--dataset", nargs="+", type=existing_dir, required=True, help="StreetLearn area folders")
+    p.add_argument("--thresholds", nargs="+", type=open_probability, default=list(DEFAULT_THRESHOLDS))
+    p.add_argument("--routes", type=positive_int, default=None, help="first N test routes (default all)")
+    p.add_argument("--json", type=output_file, default=None, help="write the rows here")
     args = p.parse_args(argv)
-    if any(not (0.0 < t < 1.0) for t in args.thresholds):
-        raise DataError(f"--thresholds: expected shares in (0, 1), got {args.thresholds}")
-    for folder in args.dataset:
-        if not Path(folder).is_dir():
-            raise DataError(f"--dataset {folder}: not a folder")
-    print(HEADER)
-    rows = [r for folder in args.dataset for r in area_rows(folder, args.thresholds, args.routes)]
-    if args.json:
-        from maps.atomic import write_json
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        print(HEADER)
+        rows = [r for folder in args.dataset for r in area_rows(folder, args.thresholds, args.routes)]
+        if args.json:
+            from maps.atomic import write_json
 
-        write_json(args.json, {"rows": rows, "method": "bayes (evaluate's), bsd:resnet18, binary turns at 30°"})
+            write_json(args.json, {"rows": rows, "method": "bayes (evaluate's), bsd:resnet18, binary turns at 30°"})
     return 0
 
 

@@ -18,8 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, output_file, positive_int
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from mapfilter import HistogramFilter, NoUTurn, NumpyHistogramFilter, ParticleFilter, ViterbiMatcher
 from maps.atomic import write_json
 from maps.turns import route_turns
@@ -96,20 +97,22 @@ def run(dataset: str | None, n_routes: int = 500, numpy_routes: int = 10, partic
 @script("python -m evaluation.benchmarks.bench_filters")
 def main(argv: list[str] | None = None) -> int:
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", help="StreetLearn area folder (default: the synthetic city)")
-    p.add_argument("--routes", type=int, default=500)
-    p.add_argument("--particles", type=int, default=2000)
-    p.add_argument("--json", help="write the figures here")
+    p.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder (default: the synthetic city)")
+    p.add_argument("--routes", type=positive_int, default=500)
+    p.add_argument("--particles", type=positive_int, default=2000)
+    p.add_argument("--json", type=output_file, help="write the figures here")
     args = p.parse_args(argv)
-    out = run(args.dataset, args.routes, particles=args.particles)
-    print(f"{out['area']}: {out['n_states']} states, {out['n_edges']} edges, routes of {out['route_length']}")
-    print(f"{'method':42s} {'routes':>7s} {'seconds':>9s} {'steps/s':>12s} {'steps/CPU-s':>12s}")
-    for label, row in out["methods"].items():
-        print(f"{label:42s} {row['routes']:7d} {row['seconds']:9.3f} {row['steps_per_s']:12,.0f} "
-              f"{row['steps_per_cpu_s']:12,.0f}")
-    print(f"numba / numpy (same filter): {out['numba_over_numpy']:.0f}x")
-    if args.json:
-        write_json(args.json, out)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        out = run(args.dataset, args.routes, particles=args.particles)
+        print(f"{out['area']}: {out['n_states']} states, {out['n_edges']} edges, routes of {out['route_length']}")
+        print(f"{'method':42s} {'routes':>7s} {'seconds':>9s} {'steps/s':>12s} {'steps/CPU-s':>12s}")
+        for label, row in out["methods"].items():
+            print(f"{label:42s} {row['routes']:7d} {row['seconds']:9.3f} {row['steps_per_s']:12,.0f} "
+                  f"{row['steps_per_cpu_s']:12,.0f}")
+        print(f"numba / numpy (same filter): {out['numba_over_numpy']:.0f}x")
+        if args.json:
+            write_json(args.json, out)
     return 0
 
 

@@ -21,8 +21,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_file, output_file, positive_float, positive_int
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 
 DEFAULT_OSM = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "osm" / \
     "london_fitzrovia_marylebone.osm.pbf"
@@ -47,9 +48,9 @@ def _one(osm: str, spacing: float, radius: float) -> dict:
             "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
 
 
-def _subprocess(osm: str, spacing: float, radius: float, cache_dir: str | None = None) -> dict:
+def _subprocess(osm: str | os.PathLike[str], spacing: float, radius: float, cache_dir: str | None = None) -> dict:
     code = ("import json, sys; from evaluation.benchmarks.bench_maps import _one; "
-            f"print(json.dumps(_one({osm!r}, {spacing!r}, {radius!r})))")
+            f"print(json.dumps(_one({os.fspath(osm)!r}, {spacing!r}, {radius!r})))")
     env = dict(os.environ)
     if cache_dir is not None:
         env["NUMBA_CACHE_DIR"] = cache_dir  # an empty cache: the run compiles the kernels from scratch
@@ -61,34 +62,38 @@ def _subprocess(osm: str, spacing: float, radius: float, cache_dir: str | None =
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--osm", default=str(DEFAULT_OSM))
-    p.add_argument("--spacing", type=float, nargs="+", default=[10.0, 1.0])
-    p.add_argument("--radius", type=float, default=30.0)
-    p.add_argument("--repeat", type=int, default=3, help="runs per spacing (the best is reported)")
-    p.add_argument("--json", help="write the results here")
+    p.add_argument("--osm", type=existing_file, default=DEFAULT_OSM)  # the default is checked below
+    p.add_argument("--spacing", type=positive_float, nargs="+", default=[10.0, 1.0])
+    p.add_argument("--radius", type=positive_float, default=30.0)
+    p.add_argument("--repeat", type=positive_int, default=3, help="runs per spacing (the best is reported)")
+    p.add_argument("--json", type=output_file, help="write the results here")
     args = p.parse_args(argv)
     if not Path(args.osm).is_file():
         print(f"bench_maps: {args.osm} not found", file=sys.stderr)
         return 2
-    with tempfile.TemporaryDirectory() as cold_cache:
-        cold = _subprocess(args.osm, 10.0, args.radius, cache_dir=cold_cache)
-    _subprocess(args.osm, 10.0, args.radius)  # fills the normal numba cache if it is empty
-    results = {"osm": str(Path(args.osm).resolve()), "cold_compile_file_to_map_s": cold["file_to_map_s"],
-               "runs": []}
-    for s in args.spacing:
-        runs = [_subprocess(args.osm, s, args.radius) for _ in range(args.repeat)]
-        best = min(runs, key=lambda r: r["file_to_map_s"])
-        best["all_file_to_map_s"] = [r["file_to_map_s"] for r in runs]
-        best["target_s"] = TARGETS_S.get(s)
-        results["runs"].append(best)
-        tgt = f" (target < {TARGETS_S[s]:g} s)" if s in TARGETS_S else ""
-        print(f"spacing {s:g} m: {best['n_states']} states, read {best['read_s']:.2f} s + build {best['build_s']:.2f} s"
-              f" = {best['file_to_map_s']:.2f} s{tgt}; peak RSS {best['peak_rss_mib']:.0f} MiB")
-    print(f"first run ever (numba compiles its kernels, then caches them): {cold['file_to_map_s']:.1f} s at 10 m")
-    if args.json:
-        from maps.atomic import write_json
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        plan.input(args.osm, "--osm")  # also the default
+        with tempfile.TemporaryDirectory() as cold_cache:
+            cold = _subprocess(args.osm, 10.0, args.radius, cache_dir=cold_cache)
+        _subprocess(args.osm, 10.0, args.radius)  # fills the normal numba cache if it is empty
+        results = {"osm": str(Path(args.osm).resolve()), "cold_compile_file_to_map_s": cold["file_to_map_s"],
+                   "runs": []}
+        for s in args.spacing:
+            runs = [_subprocess(args.osm, s, args.radius) for _ in range(args.repeat)]
+            best = min(runs, key=lambda r: r["file_to_map_s"])
+            best["all_file_to_map_s"] = [r["file_to_map_s"] for r in runs]
+            best["target_s"] = TARGETS_S.get(s)
+            results["runs"].append(best)
+            tgt = f" (target < {TARGETS_S[s]:g} s)" if s in TARGETS_S else ""
+            print(f"spacing {s:g} m: {best['n_states']} states, read {best['read_s']:.2f} s + build "
+                  f"{best['build_s']:.2f} s = {best['file_to_map_s']:.2f} s{tgt}; "
+                  f"peak RSS {best['peak_rss_mib']:.0f} MiB")
+        print(f"first run ever (numba compiles its kernels, then caches them): {cold['file_to_map_s']:.1f} s at 10 m")
+        if args.json:
+            from maps.atomic import write_json
 
-        write_json(args.json, results)
+            write_json(args.json, results)
     return 0
 
 

@@ -16,8 +16,9 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, output_file, positive_int
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 
 DEFAULT_DATASET = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "streetlearn" / "unionsquare5k"
 
@@ -48,21 +49,25 @@ def bench(folder: Path, repeat: int) -> dict[str, dict[str, float]]:
 @script("python -m evaluation.benchmarks.bench_matfile")
 def main(argv: Sequence[str] | None = None) -> int:
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="StreetLearn area folder")
-    p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--json", help="write the timings here")
+    p.add_argument("--dataset", type=existing_dir, default=DEFAULT_DATASET, help="StreetLearn area folder")
+    p.add_argument("--repeat", type=positive_int, default=3)
+    p.add_argument("--json", type=output_file, help="write the timings here")
     args = p.parse_args(argv)
-    res = bench(args.dataset.resolve(), args.repeat)
-    print(f"{'file':40s} {'MiB':>6s} {'check s':>8s} {'loadmat s':>9s}")
-    for name, r in res.items():
-        print(f"{name:40s} {r['mib']:6.2f} {r['check_s']:8.3f} {r['loadmat_s']:9.3f}")
-    total_c = sum(r["check_s"] for r in res.values())
-    total_l = sum(r["loadmat_s"] for r in res.values())
-    print(f"{'all':40s} {'':6s} {total_c:8.3f} {total_l:9.3f}")
-    if args.json:
-        from maps.atomic import write_json
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        plan.input(args.dataset, "--dataset")  # also the default
+        res = bench(Path(args.dataset).resolve(), args.repeat)
+        print(f"{'file':40s} {'MiB':>6s} {'check s':>8s} {'loadmat s':>9s}")
+        for name, r in res.items():
+            print(f"{name:40s} {r['mib']:6.2f} {r['check_s']:8.3f} {r['loadmat_s']:9.3f}")
+        total_c = sum(r["check_s"] for r in res.values())
+        total_l = sum(r["loadmat_s"] for r in res.values())
+        print(f"{'all':40s} {'':6s} {total_c:8.3f} {total_l:9.3f}")
+        if args.json:
+            from maps.atomic import write_json
 
-        write_json(args.json, {"dataset": str(args.dataset), "files": res, "check_s": total_c, "loadmat_s": total_l})
+            write_json(args.json, {"dataset": str(args.dataset), "files": res, "check_s": total_c,
+                                   "loadmat_s": total_l})
     return 0
 
 

@@ -133,7 +133,7 @@ def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
 
 @script("python -m evaluation.benchmarks.bench_memory")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.arguments import existing_dir, existing_file, float_in, output_dir, seed
+    from evaluation.arguments import existing_dir, existing_file, float_in, output_dir, positive_float, seed
     from evaluation.cli import CommandParser
     from evaluation.outputs import OutputPlan
     from maps.atomic import atomic_open, write_json
@@ -146,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tree", type=existing_dir, default=None, help="another checkout whose filters to measure")
     p.add_argument("--before", type=existing_file, default=None, help="a bench_memory.json to print as the before")
     p.add_argument("--out", type=output_dir, default=None, help="folder for bench_memory.json and .md")
-    p.add_argument("--worker", type=float, default=None, help=argparse.SUPPRESS)
+    p.add_argument("--worker", type=positive_float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker is not None:
         print(json.dumps(measure(args.worker, args.seed)))

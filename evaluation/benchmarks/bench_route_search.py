@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, integer, text
 from evaluation.exits import script
 from mapfilter.route_search import HammingRouteMatcher
 from maps.location_graph import LocationGraph
@@ -60,9 +60,9 @@ def naive_search(graph: LocationGraph, obs: np.ndarray, turns: np.ndarray | None
 def main(argv: list[str] | None = None) -> None:
     """Run the benchmark and print seconds per route and the speed-up ratios."""
     ap = CommandParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("dataset")
-    ap.add_argument("--observations", default="bsd:resnet18")
-    ap.add_argument("--naive-routes", type=int, default=2, help="routes timed with the naive port (it is slow)")
+    ap.add_argument("dataset", type=existing_dir)
+    ap.add_argument("--observations", type=text, default="bsd:resnet18")
+    ap.add_argument("--naive-routes", type=integer, default=2, help="routes timed with the naive port (it is slow)")
     args = ap.parse_args(argv)
     area = StreetLearnArea(args.dataset)
     graph, routes = area.graph, area.test_routes

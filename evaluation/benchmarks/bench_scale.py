@@ -66,8 +66,18 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import (
+    ArgType,
+    CommandParser,
+    existing_dir,
+    existing_file,
+    output_dir,
+    positive_float,
+    seed,
+)
+from evaluation.arguments import text as free_text  # main has a local `text`
 from evaluation.exits import script
+from evaluation.outputs import InputPath, OutputPlan
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_OSM = REPO / ".." / "shared" / "data" / "osm" / "manhattan_lower_financial_district.osm.pbf"
@@ -711,91 +721,100 @@ def _sizes(values: list[str]) -> list[int]:
     return out
 
 
+#: ``--osm``: an extract (one that is not there is left out, with a note), or '' to leave it out
+_osm_extract = ArgType(lambda t: InputPath(t) if t else t, "an OSM extract, or '' to leave it out", "file", InputPath)
+
+
 @script("python -m evaluation.benchmarks.bench_scale")
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark and print/write the results."""
     from maps.errors import DataError
 
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", nargs="*", help="synthetic cities at 10 m, target numbers of states "
+    p.add_argument("--sizes", nargs="*", type=free_text, help="synthetic cities at 10 m, target numbers of states "
                    f"(default {' '.join(f'{s:g}' for s in DEFAULT_SIZES)})")
-    p.add_argument("--dense-sizes", nargs="*", help=f"synthetic cities at {DENSE_SPACING_M:g} m (odometry rows; default "
-                   f"{' '.join(f'{s:g}' for s in DEFAULT_DENSE_SIZES)})")
-    p.add_argument("--big-sizes", nargs="*", default=[], help="cities at 10 m built and stepped with uniform motion only")
-    p.add_argument("--osm", default=str(DEFAULT_OSM), help="OSM extract for the 1 m dense map ('' to leave it out)")
-    p.add_argument("--osm-spacing", type=float, default=1.0)
+    p.add_argument("--dense-sizes", nargs="*", type=free_text, help=f"synthetic cities at {DENSE_SPACING_M:g} m "
+                   f"(odometry rows; default {' '.join(f'{s:g}' for s in DEFAULT_DENSE_SIZES)})")
+    p.add_argument("--big-sizes", nargs="*", type=free_text, default=[],
+                   help="cities at 10 m built and stepped with uniform motion only")
+    p.add_argument("--osm", type=_osm_extract, default=str(DEFAULT_OSM),
+                   help="OSM extract for the 1 m dense map ('' to leave it out)")
+    p.add_argument("--osm-spacing", type=positive_float, default=1.0)
     p.add_argument("--quick", action="store_true", help=f"small maps only ({QUICK_SIZES}, dense {QUICK_DENSE_SIZES}, no OSM)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", required=False, help="folder for bench_scale.json / .md / .png")
-    p.add_argument("--tree", default=None, metavar="CHECKOUT",
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--out", type=output_dir, required=False, help="folder for bench_scale.json / .md / .png")
+    p.add_argument("--tree", type=existing_dir, default=None, metavar="CHECKOUT",
                    help="time another checkout's filters (e.g. an unpacked 'git archive' of the commit before), with "
                         "this benchmark: the before of a comparison run in the same session")
-    p.add_argument("--before", nargs="+", default=None, metavar="JSON",
+    p.add_argument("--before", nargs="+", type=existing_file, default=None, metavar="JSON",
                    help="earlier runs' bench_scale.json: printed beside this run's, before → after")
-    p.add_argument("--before-label", default="before", help="what the before is, in the table's caption")
-    p.add_argument("--from-json", nargs="+", metavar="JSON",
+    p.add_argument("--before-label", type=free_text, default="before",
+                   help="what the before is, in the table's caption")
+    p.add_argument("--from-json", nargs="+", type=existing_file, metavar="JSON",
                    help="print the tables and draw the plot of earlier runs' bench_scale.json files (together)")
-    p.add_argument("--worker", help=argparse.SUPPRESS)
+    p.add_argument("--worker", type=free_text, help=argparse.SUPPRESS)
     p.add_argument("--methods", default="all", choices=("all", "uniform"), help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:
         print(json.dumps(run_map(json.loads(args.worker), args.methods)))
         return 0
-    before = _load(args.before, "--before") if args.before else None
-    if args.from_json:
-        results = _load(args.from_json, "--from-json")
-        text = tables(results, before, args.before_label)
-        print(text)
-        if args.out:
-            _write_report(Path(args.out), results, before, text)
-        return 0
     sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
     dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
                    [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)])
     big = _sizes(args.big_sizes)
-    if args.osm_spacing <= 0:
-        raise DataError(f"--osm-spacing: expected a positive number of metres, got {args.osm_spacing}")
-    tree = Path(args.tree).resolve() if args.tree else None
-    if tree is not None and not (tree / "mapfilter" / "__init__.py").is_file():
-        raise DataError(f"--tree {args.tree}: expected a checkout of the project (no mapfilter/__init__.py there)")
-    specs: list[tuple[dict[str, Any], str]] = [
-        ({"kind": "synthetic", "states": n, "spacing": 10.0, "seed": args.seed}, "all") for n in sizes]
-    specs += [({"kind": "synthetic", "states": n, "spacing": DENSE_SPACING_M, "seed": args.seed}, "all") for n in dense]
-    osm_note = None
-    if args.osm and not args.quick:
-        if Path(args.osm).is_file():
-            specs.append(({"kind": "osm", "path": str(Path(args.osm).resolve()), "spacing": args.osm_spacing}, "all"))
-        else:
-            osm_note = f"OSM extract {args.osm} not found: its dense map is left out"
-            print(f"bench_scale: {osm_note}", file=sys.stderr)
-    specs += [({"kind": "synthetic", "states": n, "spacing": 10.0, "seed": args.seed}, "uniform") for n in big]
-    out_dir = Path(args.out) if args.out else None
-    if out_dir is not None and out_dir.exists() and not out_dir.is_dir():
-        print(f"bench_scale: --out {out_dir}: expected a folder", file=sys.stderr)
-        return 2
-    from tqdm import tqdm
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        out_dir = Path(args.out) if args.out else None
+        if out_dir is not None:  # declared before the work: none may overwrite a --before or --from-json file
+            for name in ["bench_scale.md", "bench_scale.png"] + ([] if args.from_json else ["bench_scale.json"]):
+                plan.file(out_dir / name, "--out", figure=name.endswith(".png"))
+        before = _load(args.before, "--before") if args.before else None
+        if args.from_json:
+            results = _load(args.from_json, "--from-json")
+            text = tables(results, before, args.before_label)
+            print(text)
+            if out_dir is not None:
+                _write_report(out_dir, results, before, text)
+            return 0
+        tree = Path(args.tree).resolve() if args.tree else None
+        if tree is not None and not (tree / "mapfilter" / "__init__.py").is_file():
+            raise DataError(f"--tree {args.tree}: expected a checkout of the project (no mapfilter/__init__.py there)")
+        specs: list[tuple[dict[str, Any], str]] = [
+            ({"kind": "synthetic", "states": n, "spacing": 10.0, "seed": args.seed}, "all") for n in sizes]
+        specs += [({"kind": "synthetic", "states": n, "spacing": DENSE_SPACING_M, "seed": args.seed}, "all")
+                  for n in dense]
+        osm_note = None
+        if args.osm and not args.quick:
+            if Path(args.osm).is_file():
+                specs.append(({"kind": "osm", "path": str(Path(args.osm).resolve()), "spacing": args.osm_spacing},
+                              "all"))
+            else:
+                osm_note = f"OSM extract {args.osm} not found: its dense map is left out"
+                print(f"bench_scale: {osm_note}", file=sys.stderr)
+        specs += [({"kind": "synthetic", "states": n, "spacing": 10.0, "seed": args.seed}, "uniform") for n in big]
+        from tqdm import tqdm
 
-    from maps.synthetic import synthetic_city
+        from maps.synthetic import synthetic_city
 
-    synthetic_city(seed=0)  # fills numba's on-disk cache: build times exclude the one-off compilation
-    t0 = time.perf_counter()
-    results = [_subprocess(spec, methods, tree) for spec, methods in tqdm(specs, desc="maps", unit="map")]
-    text = tables(results, before, args.before_label)
-    print(text)
-    payload = {"setting": {"routes": ROUTES, "steps": STEPS, "localised_steps": LOCALISED_STEPS,
-                           "bsd_accuracy": ACCURACY, "turns": "binary", "turn_threshold_deg": TURN_THRESHOLD_DEG,
-                           "particles": N_PARTICLES, "dense_spacing_m": DENSE_SPACING_M,
-                           "odometry_reach_m": ODOMETRY_REACH_M, "odometry_noise": ODOMETRY_NOISE},
-               "filters": str(tree) if tree else "this tree",
-               "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
-               "osm_note": osm_note, "total_s": time.perf_counter() - t0, "results": results}
-    if out_dir is not None:
-        from maps.atomic import write_json
+        synthetic_city(seed=0)  # fills numba's on-disk cache: build times exclude the one-off compilation
+        t0 = time.perf_counter()
+        results = [_subprocess(spec, methods, tree) for spec, methods in tqdm(specs, desc="maps", unit="map")]
+        text = tables(results, before, args.before_label)
+        print(text)
+        payload = {"setting": {"routes": ROUTES, "steps": STEPS, "localised_steps": LOCALISED_STEPS,
+                               "bsd_accuracy": ACCURACY, "turns": "binary", "turn_threshold_deg": TURN_THRESHOLD_DEG,
+                               "particles": N_PARTICLES, "dense_spacing_m": DENSE_SPACING_M,
+                               "odometry_reach_m": ODOMETRY_REACH_M, "odometry_noise": ODOMETRY_NOISE},
+                   "filters": str(tree) if tree else "this tree",
+                   "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
+                   "osm_note": osm_note, "total_s": time.perf_counter() - t0, "results": results}
+        if out_dir is not None:
+            from maps.atomic import write_json
 
-        write_json(out_dir / "bench_scale.json", payload)
-        _write_report(out_dir, results, before, text)
-        print(f"wrote {out_dir}/bench_scale.json, .md and .png")
-    return 0 if all("error" not in r for r in results) else 1
+            write_json(out_dir / "bench_scale.json", payload)
+            _write_report(out_dir, results, before, text)
+            print(f"wrote {out_dir}/bench_scale.json, .md and .png")
+        return 0 if all("error" not in r for r in results) else 1
 
 
 if __name__ == "__main__":

@@ -22,8 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, output_file, positive_float
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 
 CUTS = {
     "manhattan_lower_financial_district.osm.pbf": (-74.0120, 40.7040, -74.0040, 40.7100),
@@ -69,24 +70,28 @@ def _compare(pbf: Path, bbox: tuple[float, float, float, float], spacing: float,
 def main(argv: list[str] | None = None) -> int:
     """Run the comparison and print/write the results."""
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--osm-dir", default=str(DEFAULT_DIR), help="folder of the shared .osm.pbf extracts")
-    p.add_argument("--spacing", type=float, default=10.0)
-    p.add_argument("--json", help="write the results here")
+    p.add_argument("--osm-dir", type=existing_dir, default=DEFAULT_DIR, help="folder of the shared .osm.pbf extracts")
+    p.add_argument("--spacing", type=positive_float, default=10.0)
+    p.add_argument("--json", type=output_file, help="write the results here")
     args = p.parse_args(argv)
-    rows = []
-    with tempfile.TemporaryDirectory() as tmp:
-        for name, bbox in CUTS.items():
-            pbf = Path(args.osm_dir) / name
-            if not pbf.is_file():
-                print(f"skip {name}: not in {args.osm_dir}")
-                continue
-            row = _compare(pbf, bbox, args.spacing, Path(tmp))
-            rows.append(row)
-            print(json.dumps(row))
-    if args.json:
-        from maps.atomic import write_json
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        plan.input(args.osm_dir, "--osm-dir")  # also the default
+        rows = []
+        with tempfile.TemporaryDirectory() as tmp:
+            plan.cache(tmp, "the work folder")  # the cuts, as OSM XML
+            for name, bbox in CUTS.items():
+                pbf = Path(args.osm_dir) / name
+                if not pbf.is_file():
+                    print(f"skip {name}: not in {args.osm_dir}")
+                    continue
+                row = _compare(pbf, bbox, args.spacing, Path(tmp))
+                rows.append(row)
+                print(json.dumps(row))
+        if args.json:
+            from maps.atomic import write_json
 
-        write_json(args.json, rows)
+            write_json(args.json, rows)
     return 0
 
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, existing_file, non_negative_int, positive_int
 from evaluation.exits import script
 
 SHARED = Path(__file__).resolve().parents[2] / ".." / "shared" / "data"
@@ -37,10 +37,10 @@ def main(argv: list[str] | None = None) -> int:
     from maps.streetlearn import StreetLearnArea
 
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dataset", default=str(SHARED / "streetlearn" / "wallstreet5k"))
-    p.add_argument("--osm", default=str(SHARED / "osm" / "manhattan_lower_financial_district.osm.pbf"))
-    p.add_argument("--route", type=int, default=5)
-    p.add_argument("--points", type=int, default=1000, help="posterior points per step before the cap")
+    p.add_argument("--dataset", type=existing_dir, default=SHARED / "streetlearn" / "wallstreet5k")
+    p.add_argument("--osm", type=existing_file, default=SHARED / "osm" / "manhattan_lower_financial_district.osm.pbf")
+    p.add_argument("--route", type=non_negative_int, default=5)
+    p.add_argument("--points", type=positive_int, default=1000, help="posterior points per step before the cap")
     args = p.parse_args(argv)
     osm = read_osm(args.osm)
     area = StreetLearnArea(args.dataset)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, positive_int
 from evaluation.exits import script
 
 
@@ -31,8 +31,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from maps.synthetic import synthetic_city
 
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--steps", type=int, default=10_000, help="observations in the run (default 10000)")
-    p.add_argument("--max-steps", type=int, nargs="+", default=[2000, 500], help="thinned page sizes")
+    p.add_argument("--steps", type=positive_int, default=10_000, help="observations in the run (default 10000)")
+    p.add_argument("--max-steps", type=positive_int, nargs="+", default=[2000, 500], help="thinned page sizes")
     args = p.parse_args(argv)
     graph = synthetic_city(seed=0)
     assert graph.latlon is not None

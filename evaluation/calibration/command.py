@@ -37,6 +37,7 @@ from evaluation.arguments import (
     existing_file,
     float_in,
     int_in,
+    model_spec,
     output_file,
     positive_int,
     seed,
@@ -71,10 +72,10 @@ def _parser() -> argparse.ArgumentParser:
     src = f.add_mutually_exclusive_group(required=True)
     src.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder to fit on")
     src.add_argument("--map", type=existing_file, help="built map .npz: virtual users observe through the specs")
-    f.add_argument("--observations", action="append", required=True, metavar="SPEC",
+    f.add_argument("--observations", action="append", type=model_spec, required=True, metavar="SPEC",
                    help="with --dataset: one source (bsd:<net>, es:<s>, mes:<v>, fused:<a>+<b>, bsd:all); with "
                         "--map: the observation model specs (repeatable), as mapfilter evaluate takes them")
-    f.add_argument("--transitions", action="append", default=[], metavar="SPEC",
+    f.add_argument("--transitions", action="append", type=model_spec, default=[], metavar="SPEC",
                    help="with --map: transition model specs besides the turns (repeatable)")
     f.add_argument("--turns", default="binary", choices=("none", "binary", "lr"), help="with --map (default binary)")
     f.add_argument("--turn-threshold", type=turn_threshold, default=None, help="with --map: degrees")
@@ -85,7 +86,7 @@ def _parser() -> argparse.ArgumentParser:
     f.add_argument("--length", type=int_in(2), default=40, help="with --map: route length (default 40)")
     f.add_argument("--seed", type=seed, default=1, help="with --map: the users' seed (default 1; evaluate's is 0)")
     f.add_argument("--method", default="bayes", choices=("bayes", "particle"), help="the filter fitted through")
-    f.add_argument("--only", action="append", default=None, metavar="KEY",
+    f.add_argument("--only", action="append", type=text, default=None, metavar="KEY",
                    help="with --map: fit only this parameter (<spec>.<name>, turns.eps, <spec>.exponent), repeatable")
     f.add_argument("--joint", action="store_true", help="with --map: one exponent per observation model too")
     f.add_argument("--embedding-distance", choices=DISTANCES, default=EMBEDDING_DISTANCE,

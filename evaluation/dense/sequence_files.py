@@ -41,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, output_dir, positive_int, text
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from maps.atomic import atomic_open
 from maps.errors import DataError
 
@@ -469,15 +470,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     from maps.streetlearn import StreetLearnArea
 
     p = CommandParser(description="Write a StreetLearn area's published test routes as sequence files.")
-    p.add_argument("area", help="StreetLearn area folder")
-    p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--observations", default="bsd:resnet18", help="bsd:<net> (default bsd:resnet18)")
-    p.add_argument("--routes", type=int, default=None, help="the first N routes (default all)")
+    p.add_argument("area", type=existing_dir, help="StreetLearn area folder")
+    p.add_argument("--out", type=output_dir, required=True, help="output folder")
+    p.add_argument("--observations", type=text, default="bsd:resnet18", help="bsd:<net> (default bsd:resnet18)")
+    p.add_argument("--routes", type=positive_int, default=None, help="the first N routes (default all)")
     p.add_argument("--format", default="csv", choices=("csv", "jsonl"))
     args = p.parse_args(argv)
-    area = StreetLearnArea(args.area)
-    routes = None if args.routes is None else range(args.routes)
-    files = streetlearn_to_sequences(area, args.observations, args.out, routes, args.format)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        area = StreetLearnArea(args.area)
+        routes = None if args.routes is None else range(args.routes)
+        files = streetlearn_to_sequences(area, args.observations, args.out, routes, args.format)
     print(f"wrote {len(files)} sequence files to {args.out}")
     return 0
 

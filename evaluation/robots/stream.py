@@ -22,7 +22,7 @@ from collections.abc import Iterator, Sequence
 
 import numpy as np
 
-from evaluation.arguments import CommandParser, turn_threshold
+from evaluation.arguments import CommandParser, existing_file, turn_threshold
 from evaluation.dense.recorded import RecordedSensors, recorded_to_trial
 from evaluation.dense.sequence_files import RecordedSequence, read_sequence
 from evaluation.exits import script
@@ -60,7 +60,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.robots.stream FILE [--turns lr|binary|none] [--compass] [--heading-change]``."""
     p = CommandParser(prog="python -m evaluation.robots.stream",
                                 description="Write a sequence file as mapfilter localise's JSON Lines input.")
-    p.add_argument("sequence", help="a sequence file (docs/sequences.md) with bits")
+    p.add_argument("sequence", type=existing_file, help="a sequence file (docs/sequences.md) with bits")
     p.add_argument("--turns", default="lr", choices=TURN_MODES, help="turn codes between rows")
     p.add_argument("--turn-threshold", type=turn_threshold, default=None, help="degrees (default 30 binary, 60 lr)")
     p.add_argument("--compass", action="store_true", help="observation: [bits, heading_deg]")

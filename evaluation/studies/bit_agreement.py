@@ -42,10 +42,21 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from evaluation.arguments import CommandParser, deprecated_alias
+from evaluation.arguments import (
+    CommandParser,
+    cache_dir,
+    deprecated_alias,
+    existing_path,
+    non_negative_float,
+    output_figure,
+    output_file,
+    positive_float,
+    text,
+)
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.inputs import DenseMap, default_cache_dir, dense_map, matched_states
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from evaluation.routes.validate_bsd import validate_bsd
 from evaluation.studies import bit_scores as bs
 from maps.atomic import write_json
@@ -381,21 +392,21 @@ def build_parser() -> argparse.ArgumentParser:
     """Arguments of ``python -m evaluation.studies.bit_agreement``."""
     p = CommandParser(prog="python -m evaluation.studies.bit_agreement",
                                 description=__doc__.split("\n\n")[0])
-    p.add_argument("--calibrate-on", dest="calibrate", nargs=2, metavar=("DATASET", "OSM"),
+    p.add_argument("--calibrate-on", dest="calibrate", nargs=2, type=existing_path, metavar=("DATASET", "OSM"),
                    help="calibration area and its extract: every choice is made here (required)")
-    p.add_argument("--calibrate", dest="calibrate", nargs=2, action=deprecated_alias("--calibrate-on"),
-                   help=argparse.SUPPRESS)
-    p.add_argument("--test", nargs=2, required=True, metavar=("DATASET", "OSM"),
+    p.add_argument("--calibrate", dest="calibrate", nargs=2, type=existing_path,
+                   action=deprecated_alias("--calibrate-on"), help=argparse.SUPPRESS)
+    p.add_argument("--test", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"),
                    help="test area and its extract: only reported")
-    p.add_argument("--spacing", type=float, default=2.0, help="dense map spacing in metres (default 2)")
-    p.add_argument("--radius", type=float, default=30.0, help="BSD radius in metres (default 30)")
-    p.add_argument("--edge-margin", type=float, default=30.0,
+    p.add_argument("--spacing", type=positive_float, default=2.0, help="dense map spacing in metres (default 2)")
+    p.add_argument("--radius", type=positive_float, default=30.0, help="BSD radius in metres (default 30)")
+    p.add_argument("--edge-margin", type=non_negative_float, default=30.0,
                    help="use panoramas at least this far inside the extract's box, metres (default 30)")
-    p.add_argument("--nets", nargs="+", default=None, help="CNN nets to score (default: all the area has)")
+    p.add_argument("--nets", nargs="+", type=text, default=None, help="CNN nets to score (default: all the area has)")
     p.add_argument("--grid", default="full", choices=("full", "small"), help="candidate grid (default full)")
-    p.add_argument("--cache-dir", default=None, help=f"dense-map cache (default {default_cache_dir()})")
-    p.add_argument("--json", required=True, help="write the results here")
-    p.add_argument("--plot", help="write the figure here (PNG)")
+    p.add_argument("--cache-dir", type=cache_dir, default=None, help=f"dense-map cache (default {default_cache_dir()})")
+    p.add_argument("--json", type=output_file, required=True, help="write the results here")
+    p.add_argument("--plot", type=output_figure, help="write the figure here (PNG)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -407,26 +418,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.calibrate is None:
         raise DataError("--calibrate-on DATASET OSM: required (the area every choice is made on)")
-    for flag, v in (("--spacing", args.spacing), ("--radius", args.radius)):
-        if not np.isfinite(v) or v <= 0:
-            raise DataError(f"{flag} {v}: expected a positive distance in metres")
-    if not np.isfinite(args.edge_margin) or args.edge_margin < 0:
-        raise DataError(f"--edge-margin {args.edge_margin}: expected a non-negative distance in metres")
     nets = args.nets
     if nets is not None and MAIN_NET not in nets:
         raise DataError(f"--nets {nets}: the criterion needs {MAIN_NET}")
-    calib = load_area(*args.calibrate, edge_margin_m=args.edge_margin, nets=nets)
-    test = load_area(*args.test, edge_margin_m=args.edge_margin, nets=calib.nets)
-    cache = Path(args.cache_dir) if args.cache_dir else default_cache_dir()
-    result = run_study(calib, test, candidate_grid(args.grid), args.spacing, args.radius, cache,
-                       progress=not args.quiet)
-    result["edge_margin_m"] = args.edge_margin
-    result["grid"] = args.grid
-    write_json(args.json, result)
-    if args.plot:
-        from evaluation.studies.bit_agreement_plot import plot_bit_agreement
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        calib = load_area(*args.calibrate, edge_margin_m=args.edge_margin, nets=nets)
+        test = load_area(*args.test, edge_margin_m=args.edge_margin, nets=calib.nets)
+        cache = Path(args.cache_dir) if args.cache_dir else plan.cache(default_cache_dir(), "--cache-dir")
+        result = run_study(calib, test, candidate_grid(args.grid), args.spacing, args.radius, cache,
+                           progress=not args.quiet)
+        result["edge_margin_m"] = args.edge_margin
+        result["grid"] = args.grid
+        write_json(args.json, result)
+        if args.plot:
+            from evaluation.studies.bit_agreement_plot import plot_bit_agreement
 
-        plot_bit_agreement(result, args.plot)
+            plot_bit_agreement(result, args.plot)
     print_summary(result)
     return 0
 

@@ -36,7 +36,15 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser, existing_dir, existing_file, output_figure, output_file, positive_int
+from evaluation.arguments import (
+    CommandParser,
+    existing_dir,
+    existing_file,
+    output_figure,
+    output_file,
+    positive_int,
+    text,
+)
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
 from evaluation.routes.evaluate import dataset_task, evaluate_task
@@ -201,7 +209,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--after", type=existing_file, default=None,
                    help="calibration file after (default: the shipped one)")
     p.add_argument("--routes", type=positive_int, default=None, help="first N routes only")
-    p.add_argument("--sources", default=None, help="comma-separated sources (default: all of the study)")
+    p.add_argument("--sources", type=text, default=None, help="comma-separated sources (default: all of the study)")
     p.add_argument("--json", type=output_file, required=True)
     p.add_argument("--markdown", type=output_file, default=None)
     p.add_argument("--plot", type=output_figure, default=None)

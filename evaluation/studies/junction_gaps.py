@@ -34,8 +34,18 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.arguments import CommandParser, add_setting_arguments, settings_from_args
+from evaluation.arguments import (
+    CommandParser,
+    add_setting_arguments,
+    existing_dir,
+    existing_file,
+    non_negative_int,
+    output_file,
+    settings_from_args,
+    text,
+)
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from maps.atomic import write_json
 from maps.bsd import compute_bsd, junction_distances
 from maps.definition import MapDefinition
@@ -168,17 +178,21 @@ def _summary(which: np.ndarray, cls: np.ndarray, cnn_bit: np.ndarray, inside: np
 def main(argv: Sequence[str] | None = None) -> int:
     """``python -m evaluation.studies.junction_gaps``: print and write the classification."""
     p = CommandParser(prog="python -m evaluation.studies.junction_gaps", description=__doc__.split("\n\n")[0])
-    p.add_argument("--dataset", required=True, help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
-    p.add_argument("--osm", required=True, help="OpenStreetMap extract covering the area")
-    p.add_argument("--observations", default="bsd:resnet18", help="CNN bits whose rate of 1s is shown per class")
-    p.add_argument("--examples", type=int, default=5, help="examples listed per class")
-    p.add_argument("--json", required=True, help="write the classification here")
+    p.add_argument("--dataset", type=existing_dir, required=True,
+                   help="StreetLearn area folder (coords.csv, graph.mat, bsd_<net>.mat)")
+    p.add_argument("--osm", type=existing_file, required=True, help="OpenStreetMap extract covering the area")
+    p.add_argument("--observations", type=text, default="bsd:resnet18",
+                   help="CNN bits whose rate of 1s is shown per class")
+    p.add_argument("--examples", type=non_negative_int, default=5, help="examples listed per class")
+    p.add_argument("--json", type=output_file, required=True, help="write the classification here")
     add_setting_arguments(p, MapDefinition, MapDefinition(), exclude=("spacing_m", "two_way"))
     args = p.parse_args(argv)
     definition, _ = settings_from_args(args, MapDefinition())
-    r = junction_gaps(args.dataset, args.osm, definition.radius_m, args.observations, definition.osm_options(),
-                      definition.build_options(), args.examples)
-    write_json(args.json, r)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        r = junction_gaps(args.dataset, args.osm, definition.radius_m, args.observations, definition.osm_options(),
+                          definition.build_options(), args.examples)
+        write_json(args.json, r)
     print(f"{r['dataset']} ({r['roads']}, junctions {r['junctions']}, radius {r['junction_radius_m']:g} m): "
           f"{r['n_panoramas']} panoramas")
     for name, b in r["bits"].items():

@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser, output_file
+from evaluation.arguments import CommandParser, output_file, text
 from evaluation.calibration.reliability import posterior_calibration
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
@@ -167,7 +167,7 @@ CASES = {"histogram-exact": lambda: sparse_case("histogram-exact"),
 @script("python -m evaluation.studies.posterior_consistency")
 def main(argv: Sequence[str] | None = None) -> int:
     p = CommandParser(description=__doc__.split("\n")[0])
-    p.add_argument("--cases", default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
+    p.add_argument("--cases", type=text, default=",".join(CASES), help=f"comma-separated, of {', '.join(CASES)}")
     p.add_argument("--json", type=output_file, default=None)
     args = p.parse_args(argv)
     names = [c.strip() for c in args.cases.split(",") if c.strip()]

@@ -30,8 +30,9 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, int_in, output_figure, output_file, positive_int, seed
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from mapfilter.smoothing import FixedLagSmoother, StepInput
 from maps.atomic import write_json
 from maps.errors import DataError
@@ -194,22 +195,22 @@ def plot(result: dict[str, Any], target: str) -> None:
 @script("python -m evaluation.studies.smoother_lag")
 def main(argv: list[str] | None = None) -> int:
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--walks", type=int, default=50)
-    p.add_argument("--steps", type=int, default=40)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", required=True)
-    p.add_argument("--plot", default=None)
+    p.add_argument("--walks", type=positive_int, default=50)
+    p.add_argument("--steps", type=int_in(2), default=40)
+    p.add_argument("--seed", type=seed, default=0)
+    p.add_argument("--json", type=output_file, required=True)
+    p.add_argument("--plot", type=output_figure, default=None)
     p.add_argument("--robust", default="huber", choices=("huber", "cauchy", "none"),
                    help="robust kernel on the road priors")
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
-    if args.walks < 1 or args.steps < 2:
-        p.error("--walks must be >= 1 and --steps >= 2")
-    result = study(args.walks, args.steps, args.seed, robust=None if args.robust == "none" else args.robust,
-                   progress=not args.quiet)
-    write_json(args.json, result)
-    if args.plot:
-        plot(result, args.plot)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        result = study(args.walks, args.steps, args.seed, robust=None if args.robust == "none" else args.robust,
+                       progress=not args.quiet)
+        write_json(args.json, result)
+        if args.plot:
+            plot(result, args.plot)
     for c in result["cases"]:
         print(f"{c['shape']:>8} ρ={c['rho']:g}: raw along {c['raw']['rms_along_m']:.2f} m, across "
               f"{c['raw']['rms_across_m']:.2f} m, within 5 m {100 * c['raw']['within_5m']:.1f} %")

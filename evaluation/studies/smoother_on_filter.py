@@ -30,10 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, existing_dir, existing_file, float_in, output_file, positive_int, seed
 from evaluation.dense.scores import score_estimates
 from evaluation.dense.sequence import TrialSequence
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from mapfilter.smoothing import FixedLagSmoother, LocalFrame, StepInput
 from maps.atomic import write_json
 from maps.definition import MapDefinition
@@ -122,43 +123,47 @@ def _digest(summary: dict[str, Any]) -> dict[str, Any]:
 @script("python -m evaluation.studies.smoother_on_filter")
 def main(argv: list[str] | None = None) -> int:
     p = CommandParser(description=__doc__.splitlines()[0])
-    p.add_argument("--accuracy", type=float, nargs="+", default=[0.85, 0.75],
-                   help="simulated bit accuracy (synthetic) or the model's q (--dataset)")
-    p.add_argument("--routes", type=int, default=40)
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--dataset", help="StreetLearn area folder: run on its test routes instead")
-    p.add_argument("--osm", help="OpenStreetMap extract of --dataset")
-    p.add_argument("--json", required=True)
+    p.add_argument("--accuracy", type=float_in(0.5, 1.0, lo_open=True, hi_open=True), nargs="+",
+                   default=[0.85, 0.75], help="simulated bit accuracy (synthetic) or the model's q (--dataset)")
+    p.add_argument("--routes", type=positive_int, default=40)
+    p.add_argument("--seed", type=seed, default=1)
+    p.add_argument("--dataset", type=existing_dir, help="StreetLearn area folder: run on its test routes instead")
+    p.add_argument("--osm", type=existing_file, help="OpenStreetMap extract of --dataset")
+    p.add_argument("--json", type=output_file, required=True)
     args = p.parse_args(argv)
-    if args.routes < 1 or not all(0.5 < a < 1 for a in args.accuracy):
-        p.error("--routes must be >= 1 and every --accuracy in (0.5, 1)")
     if (args.dataset is None) != (args.osm is None):
         p.error("--dataset and --osm go together")
-    t0 = time.perf_counter()
-    out: dict[str, Any] = {"routes": args.routes, "seed": args.seed, "lags": list(LAGS),
-                           "data": args.dataset or "synthetic city (seed 2, 2 m)", "cases": []}
-    for acc in args.accuracy:
-        if args.dataset:
-            graph, seqs, runs = trial_runs(args.dataset, args.osm, acc, args.routes, args.seed)
-        else:
-            graph, seqs, runs = filter_runs(acc, args.routes, args.seed)
-        filtered = _digest(score_estimates([r.estimate_latlon for r in runs], seqs).summary)
-        case: dict[str, Any] = {"accuracy": acc, "filtered": filtered, "causal": [], "delayed": []}
-        print(f"accuracy {acc:g}: filter within 5 m, mean over L=10..40 {100 * filtered['within_5m_mean_L10_40']:.1f} "
-              f"%, L=40 {100 * filtered['within_5m_L40']:.1f} %, median |along| (≤ 25 m) "
-              f"{filtered['median_along_road_near_m_mean_L10_40']:.2f} m")
-        for lag in LAGS:
-            causal, delayed = smooth_runs(graph, seqs, runs, lag)
-            c, d = (_digest(score_estimates(t, seqs).summary) for t in (causal, delayed))
-            case["causal"].append(c)
-            case["delayed"].append(d)
-            print(f"  lag {lag:>2}: as it arrives {100 * c['within_5m_mean_L10_40']:.1f} % / L=40 "
-                  f"{100 * c['within_5m_L40']:.1f} % / along {c['median_along_road_near_m_mean_L10_40']:.2f} m; "
-                  f"last refinement {100 * d['within_5m_mean_L10_40']:.1f} % / along "
-                  f"{d['median_along_road_near_m_mean_L10_40']:.2f} m")
-        out["cases"].append(case)
-    out["seconds"] = round(time.perf_counter() - t0, 1)
-    write_json(args.json, out)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        if args.dataset:  # its dense map is built there, or read back
+            from evaluation.dense.inputs import default_cache_dir
+
+            plan.cache(default_cache_dir(), "the dense-map cache")
+        t0 = time.perf_counter()
+        out: dict[str, Any] = {"routes": args.routes, "seed": args.seed, "lags": list(LAGS),
+                               "data": args.dataset or "synthetic city (seed 2, 2 m)", "cases": []}
+        for acc in args.accuracy:
+            if args.dataset:
+                graph, seqs, runs = trial_runs(args.dataset, args.osm, acc, args.routes, args.seed)
+            else:
+                graph, seqs, runs = filter_runs(acc, args.routes, args.seed)
+            filtered = _digest(score_estimates([r.estimate_latlon for r in runs], seqs).summary)
+            case: dict[str, Any] = {"accuracy": acc, "filtered": filtered, "causal": [], "delayed": []}
+            print(f"accuracy {acc:g}: filter within 5 m, mean over L=10..40 "
+                  f"{100 * filtered['within_5m_mean_L10_40']:.1f} %, L=40 {100 * filtered['within_5m_L40']:.1f} %, "
+                  f"median |along| (≤ 25 m) {filtered['median_along_road_near_m_mean_L10_40']:.2f} m")
+            for lag in LAGS:
+                causal, delayed = smooth_runs(graph, seqs, runs, lag)
+                c, d = (_digest(score_estimates(t, seqs).summary) for t in (causal, delayed))
+                case["causal"].append(c)
+                case["delayed"].append(d)
+                print(f"  lag {lag:>2}: as it arrives {100 * c['within_5m_mean_L10_40']:.1f} % / L=40 "
+                      f"{100 * c['within_5m_L40']:.1f} % / along {c['median_along_road_near_m_mean_L10_40']:.2f} m; "
+                      f"last refinement {100 * d['within_5m_mean_L10_40']:.1f} % / along "
+                      f"{d['median_along_road_near_m_mean_L10_40']:.2f} m")
+            out["cases"].append(case)
+        out["seconds"] = round(time.perf_counter() - t0, 1)
+        write_json(args.json, out)
     print(f"  {out['seconds']:.1f} s")
     return 0
 

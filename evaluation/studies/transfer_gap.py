@@ -31,7 +31,7 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.arguments import CommandParser, existing_dir, output_file, positive_int
+from evaluation.arguments import CommandParser, existing_dir, output_file, positive_int, text
 from evaluation.calibration.shipped import Calibration, shipped_calibrations
 from evaluation.exits import script
 from evaluation.outputs import OutputPlan
@@ -94,21 +94,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = CommandParser(prog="python -m evaluation.studies.transfer_gap", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("areas", nargs="+", type=existing_dir, help="StreetLearn area folders")
-    p.add_argument("--sources", default=None, help="comma-separated sources (default: every single and fused one "
-                   "of python -m evaluation.studies.calibrated_fusion)")
+    p.add_argument("--sources", type=text, default=None, help="comma-separated sources (default: every single and "
+                   "fused one of python -m evaluation.studies.calibrated_fusion)")
     p.add_argument("--routes", type=positive_int, default=None, help="first N routes only")
     p.add_argument("--json", type=output_file, required=True)
     p.add_argument("--markdown", type=output_file, default=None)
     args = p.parse_args(argv)
     sources = [s.strip() for s in args.sources.split(",")] if args.sources else [*SINGLES, *FUSED]
-    fits = shipped_calibrations()
-    areas = [StreetLearnArea(folder) for folder in args.areas]
-    own = {a.name: in_area_fit(a, fits) for a in areas}  # every area and source checked before the first run
-    for a in areas:
-        for source in sources:
-            resolve_sources(a, source)  # a malformed spec, or a source the area lacks: one line
     with OutputPlan() as plan:
         plan.declare_args(args)
+        fits = shipped_calibrations()
+        areas = [StreetLearnArea(folder) for folder in args.areas]
+        own = {a.name: in_area_fit(a, fits) for a in areas}  # every area and source checked before the first run
+        for a in areas:
+            for source in sources:
+                resolve_sources(a, source)  # a malformed spec, or a source the area lacks: one line
         result: dict[str, Any] = {"how": "python -m evaluation.studies.transfer_gap", "method": "bayes",
                                   "turns": "binary (30°)", "in_area": IN_AREA, "areas": {}}
         for area in areas:

@@ -47,12 +47,21 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import (
+    CommandParser,
+    cache_dir,
+    existing_dir,
+    existing_file,
+    existing_path,
+    output_file,
+    positive_int,
+)
 from evaluation.dense.design import BEFORE, CHOSEN, TrialDesign, TrialSetup
 from evaluation.dense.inputs import TrialInputs, default_cache_dir, prepare
 from evaluation.dense.run import run_trial
 from evaluation.dense.scores import headline, standard_error_pct
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from maps.atomic import write_json
 from maps.definition import MapDefinition
 from maps.errors import DataError
@@ -180,15 +189,15 @@ def markdown_table(study: dict[str, Any]) -> str:
 
 def build_parser() -> argparse.ArgumentParser:
     p = CommandParser(prog="python -m evaluation.studies.trial_design", description=__doc__.split("\n")[0])
-    p.add_argument("--dataset", required=True, help="the DEVELOPMENT area (never the test area)")
-    p.add_argument("--osm", required=True)
-    p.add_argument("--calibrate-on", nargs=2, required=True, metavar=("DATASET", "OSM"))
-    p.add_argument("--routes", type=int, default=None)
+    p.add_argument("--dataset", type=existing_dir, required=True, help="the DEVELOPMENT area (never the test area)")
+    p.add_argument("--osm", type=existing_file, required=True)
+    p.add_argument("--calibrate-on", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"))
+    p.add_argument("--routes", type=positive_int, default=None)
     p.add_argument("--size", default="full", choices=("full", "small"))
-    p.add_argument("--particles", type=int, default=20_000)
-    p.add_argument("--cache-dir", default=None)
-    p.add_argument("--json", required=True)
-    p.add_argument("--markdown", default=None, help="also write the table as Markdown here")
+    p.add_argument("--particles", type=positive_int, default=20_000)
+    p.add_argument("--cache-dir", type=cache_dir, default=None)
+    p.add_argument("--json", type=output_file, required=True)
+    p.add_argument("--markdown", type=output_file, default=None, help="also write the table as Markdown here")
     p.add_argument("--quiet", action="store_true")
     return p
 
@@ -199,14 +208,16 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     setup = TrialSetup(n_routes=args.routes)
-    study = run_study(args.dataset, args.osm, tuple(args.calibrate_on), variants(args.size), setup,
-                      particles=args.particles, cache_dir=args.cache_dir or default_cache_dir(),
-                      progress=not args.quiet)
-    write_json(args.json, study)
-    table = markdown_table(study)
-    if args.markdown:
-        with atomic_open(args.markdown, "w") as f:
-            f.write(table + "\n")
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        cache = args.cache_dir or plan.cache(default_cache_dir(), "--cache-dir")
+        study = run_study(args.dataset, args.osm, tuple(args.calibrate_on), variants(args.size), setup,
+                          particles=args.particles, cache_dir=cache, progress=not args.quiet)
+        write_json(args.json, study)
+        table = markdown_table(study)
+        if args.markdown:
+            with atomic_open(args.markdown, "w") as f:
+                f.write(table + "\n")
     print(table)
     return 0
 

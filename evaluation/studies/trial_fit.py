@@ -49,6 +49,7 @@ from evaluation.arguments import (
     existing_dir,
     existing_file,
     existing_path,
+    not_a_path,
     output_file,
     positive_float,
     positive_int,
@@ -96,6 +97,7 @@ def fit_stages(dataset: str, osm: str, calibrate_on: tuple[str, str], routes: in
     return design, records
 
 
+@not_a_path
 def _stages(text: str) -> tuple[int, ...]:
     """``--stages``: some of 1, 2, 3, 4, comma-separated."""
     try:

@@ -35,13 +35,14 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
-from evaluation.arguments import CommandParser
+from evaluation.arguments import CommandParser, cache_dir, existing_dir, existing_file, existing_path, output_file
 from evaluation.dense.design import CHOSEN, TrialSetup
 from evaluation.dense.inputs import TrialInputs, default_cache_dir, matched_states, prepare
 from evaluation.dense.run import run_trial
 from evaluation.dense.scores import headline
 from evaluation.dense.sequence import TrialSequence
 from evaluation.exits import script
+from evaluation.outputs import OutputPlan
 from mapfilter import OdometryMotion
 from maps.atomic import write_json
 from maps.geodesy import degree_scale
@@ -148,19 +149,21 @@ def independent_flip_control(inputs: TrialInputs, rates: Sequence[float], seed: 
 @script("python -m evaluation.studies.trial_limits")
 def main(argv: Sequence[str] | None = None) -> int:
     p = CommandParser(prog="python -m evaluation.studies.trial_limits", description=__doc__.split("\n")[0])
-    p.add_argument("--dataset", required=True)
-    p.add_argument("--osm", required=True)
-    p.add_argument("--calibrate-on", nargs=2, required=True, metavar=("DATASET", "OSM"))
-    p.add_argument("--cache-dir", default=None)
-    p.add_argument("--json", required=True)
+    p.add_argument("--dataset", type=existing_dir, required=True)
+    p.add_argument("--osm", type=existing_file, required=True)
+    p.add_argument("--calibrate-on", nargs=2, type=existing_path, required=True, metavar=("DATASET", "OSM"))
+    p.add_argument("--cache-dir", type=cache_dir, default=None)
+    p.add_argument("--json", type=output_file, required=True)
     args = p.parse_args(argv)
-    inputs = prepare(TrialSetup(), args.dataset, args.osm, tuple(args.calibrate_on),
-                     args.cache_dir or default_cache_dir(), progress=False)
-    errors = cnn_errors(inputs)
-    out = {"area": inputs.area.name, "osm": args.osm, "reachability": reachability(inputs),
-           "lateral_offsets": lateral_offsets(inputs), "heading_change_tails": heading_change_tails(inputs),
-           "cnn_errors": errors, "control": independent_flip_control(inputs, errors["error_rate"])}
-    write_json(args.json, out)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        inputs = prepare(TrialSetup(), args.dataset, args.osm, tuple(args.calibrate_on),
+                         args.cache_dir or plan.cache(default_cache_dir(), "--cache-dir"), progress=False)
+        errors = cnn_errors(inputs)
+        out = {"area": inputs.area.name, "osm": args.osm, "reachability": reachability(inputs),
+               "lateral_offsets": lateral_offsets(inputs), "heading_change_tails": heading_change_tails(inputs),
+               "cnn_errors": errors, "control": independent_flip_control(inputs, errors["error_rate"])}
+        write_json(args.json, out)
     import json
 
     print(json.dumps(out, indent=1))

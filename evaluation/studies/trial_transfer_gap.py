@@ -37,7 +37,15 @@ import argparse
 from collections.abc import Sequence
 from typing import Any
 
-from evaluation.arguments import CommandParser, cache_dir, existing_path, output_file, positive_float, positive_int
+from evaluation.arguments import (
+    CommandParser,
+    cache_dir,
+    existing_path,
+    not_a_path,
+    output_file,
+    positive_float,
+    positive_int,
+)
 from evaluation.calibration.leakage import refuse_leakage
 from evaluation.dense.design import CHOSEN, TrialSetup
 from evaluation.dense.inputs import LabelledBits, calibration_area, default_cache_dir, prepare
@@ -53,6 +61,7 @@ IN_AREA = ("IN-AREA (leaks: the bits' confusion is counted on the test area itse
 LENGTHS = (10, 20, 40)
 
 
+@not_a_path
 def _cells(text: str) -> tuple[str, ...]:
     """``--cells``: some of bits, compass, heading-change, comma-separated."""
     cells = tuple(t.strip() for t in text.split(",") if t.strip())
@@ -149,10 +158,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--quiet", action="store_true")
     args = p.parse_args(argv)
     test, other = (str(args.test[0]), str(args.test[1])), (str(args.other[0]), str(args.other[1]))
-    test_area = StreetLearnArea(test[0])
-    refuse_leakage(test_area, StreetLearnArea(other[0]), "--other")  # the transferred run obeys the rule
     with OutputPlan() as plan:
         plan.declare_args(args)
+        test_area = StreetLearnArea(test[0])
+        refuse_leakage(test_area, StreetLearnArea(other[0]), "--other")  # the transferred run obeys the rule
         cache = args.cache_dir or plan.cache(default_cache_dir(), "--cache-dir")
         result: dict[str, Any] = {"how": "python -m evaluation.studies.trial_transfer_gap", "method": "bayes",
                                   "design": "chosen", "smoother": False, "in_area": IN_AREA,
