@@ -133,8 +133,15 @@ def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
 
 @script("python -m evaluation.benchmarks.bench_memory")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.arguments import existing_dir, existing_file, float_in, output_dir, positive_float, seed
-    from evaluation.cli import CommandParser
+    from evaluation.arguments import (
+        CommandParser,
+        existing_dir,
+        existing_file,
+        float_in,
+        output_dir,
+        positive_float,
+        seed,
+    )
     from evaluation.outputs import OutputPlan
     from maps.atomic import atomic_open, write_json
     from maps.errors import DataError

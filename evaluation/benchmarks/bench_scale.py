@@ -706,7 +706,7 @@ def _write_report(out_dir: Path, results: list[dict[str, Any]], before: list[dic
     plot(results, out_dir / "bench_scale.png", before)
 
 
-def _sizes(values: list[str]) -> list[int]:
+def _sizes(values: list[str], option: str = "--sizes") -> list[int]:
     from maps.errors import DataError
 
     out = []
@@ -714,9 +714,9 @@ def _sizes(values: list[str]) -> list[int]:
         try:
             n = int(float(v))
         except ValueError:
-            raise DataError(f"--sizes: expected numbers of states (e.g. 1e6), got {v!r}") from None
+            raise DataError(f"{option}: expected numbers of states (e.g. 1e6), got {v!r}") from None
         if n < 100:
-            raise DataError(f"--sizes: expected at least 100 states, got {v!r}")
+            raise DataError(f"{option}: expected at least 100 states, got {v!r}")
         out.append(n)
     return out
 
@@ -760,8 +760,8 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     sizes = _sizes(args.sizes if args.sizes is not None else [str(s) for s in (QUICK_SIZES if args.quick else DEFAULT_SIZES)])
     dense = _sizes(args.dense_sizes if args.dense_sizes is not None else
-                   [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)])
-    big = _sizes(args.big_sizes)
+                   [str(s) for s in (QUICK_DENSE_SIZES if args.quick else DEFAULT_DENSE_SIZES)], "--dense-sizes")
+    big = _sizes(args.big_sizes, "--big-sizes")
     with OutputPlan() as plan:
         plan.declare_args(args)
         out_dir = Path(args.out) if args.out else None

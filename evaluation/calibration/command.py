@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from evaluation.arguments import (
+    CommandParser,
     classifier_accuracy,
     existing_dir,
     existing_file,
@@ -45,7 +46,6 @@ from evaluation.arguments import (
     turn_threshold,
 )
 from evaluation.calibration.shipped import DISTANCES, EMBEDDING_DISTANCE, SHIPPED
-from evaluation.cli import CommandParser
 from evaluation.exits import script
 from evaluation.outputs import OutputFile, OutputPlan
 from maps.atomic import atomic_open, write_json
