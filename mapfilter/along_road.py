@@ -304,14 +304,9 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
         return None
     # ---- pass 1: how many codes each model uses (the joint layout needs them all), then how they are joined
     n_codes = _code_counts(graph, road, models)
-    limits = {"evidence": min(max_joint, K.EV_LIMIT), "conditional": min(max_joint, K.CODE_LIMIT)}
-    layout: dict[str, JointCodes] = {}
-    for g, ks in groups.items():
-        per_group = ([_checked_codes(models[k], moves) for k in ks] for moves in _all_moves(graph, road))
-        found = JointCodes.of_moves([n_codes[k] for k in ks], per_group, limits[g])
-        if found is None:
-            return None
-        layout[g] = found
+    layout = _layouts(graph, road, models, groups, n_codes, max_joint)
+    if layout is None:
+        return None
 
     def joint(moves: Moves) -> tuple[np.ndarray, np.ndarray]:
         per_model = [_checked_codes(m, moves) for m in models]
@@ -358,6 +353,22 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
                            max_kernel=int(ksize.max(initial=0)), max_run=int(lengths.max(initial=0)))
     return RoadSetup(tables=tables, n_codes=n_codes, layout=layout, cond_sorted=ascending, n_moves=int(n_moves.sum()),
                      n_crossing=n_crossing, n_demoted=n_demoted, longest_m=longest_m)
+
+
+def _layouts(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], groups: dict[str, list[int]],
+             n_codes: list[int], max_joint: int) -> dict[str, JointCodes] | None:
+    """How each group's codes are joined (all combinations, else those the moves hold), or None where they do not
+    fit the tables. A function of its own: the moves' iterator it may leave unread holds ``road``, which the
+    caller frees before its peak."""
+    limits = {"evidence": min(max_joint, K.EV_LIMIT), "conditional": min(max_joint, K.CODE_LIMIT)}
+    layout: dict[str, JointCodes] = {}
+    for g, ks in groups.items():
+        per_group = ([_checked_codes(models[k], moves) for k in ks] for moves in _all_moves(graph, road))
+        found = JointCodes.of_moves([n_codes[k] for k in ks], per_group, limits[g])
+        if found is None:
+            return None
+        layout[g] = found
+    return layout
 
 
 def _code_counts(graph: LocationGraph, road: RoadMoves, models: Sequence[Any]) -> list[int]:

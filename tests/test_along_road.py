@@ -320,3 +320,28 @@ def test_the_threaded_step_gives_the_serial_numbers(city, active_threshold, monk
         assert a_sparse == b_sparse
     if active_threshold:  # the walks reach the active set, and fold the jump's floor back into the background
         assert any(sparse for _, sparse in runs["serial"])
+
+
+def test_the_build_frees_the_moves_before_the_entries(city, monkeypatch):
+    """The along-road moves (their lengths: 4 B a crossing) are freed before the entries are sorted out, the build's
+    second peak: nothing the build keeps (such as an iterator left unread) may hold them."""
+    import weakref
+
+    bits, trans = _models()
+    motion = OdometryMotion(30.0)
+    made, freed = [], []
+    real_moves, real_codes = motion.road_moves, RK.codes_by_target
+
+    def road_moves(graph):
+        moves = real_moves(graph)
+        made.append(weakref.ref(moves))
+        return moves
+
+    def codes_by_target(*args):
+        freed.append(all(ref() is None for ref in made))
+        return real_codes(*args)
+
+    monkeypatch.setattr(motion, "road_moves", road_moves)
+    monkeypatch.setattr(RK, "codes_by_target", codes_by_target)
+    HistogramFilter(city, bits, trans, motion)
+    assert made and freed == [True]
