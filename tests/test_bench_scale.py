@@ -56,13 +56,19 @@ def test_bench_memory_end_to_end(tmp_path, capsys):
     from evaluation.benchmarks import bench_memory
 
     out = tmp_path / "bm"
-    assert bench_memory.main(["--states", "1500", "--out", str(out)]) == 0
+    assert bench_memory.main(["--states", "1500", "--runs", "2", "--out", str(out)]) == 0
     now = json.loads((out / "bench_memory.json").read_text())
     assert all(s in now for s in bench_memory.STAGES) and now["n_states"] > 1000
     assert now["representation"] == "along the roads" and now["twin_shares_tables"]
-    assert now["process peak"] >= now["map"] + now["build peak"] - 1e-6 and now["build peak"] > 0
+    for run in now["runs"]:  # each run in its own process, its figures consistent
+        assert run["process peak"] >= run["map"] + run["build peak"] - 1e-6 and run["build peak"] > 0
+    assert len(now["runs"]) == 2
+    for s in bench_memory.STAGES:  # the median of the runs, within their range
+        lo, hi = now["range"][s]
+        assert lo <= now[s] <= hi and [lo, hi] == sorted(r[s] for r in now["runs"])
+    assert "the median of 2 runs" in capsys.readouterr().out
     # the before of a comparison: printed as before → now
-    assert bench_memory.main(["--states", "1500", "--before", str(out / "bench_memory.json")]) == 0
+    assert bench_memory.main(["--states", "1500", "--runs", "1", "--before", str(out / "bench_memory.json")]) == 0
     assert "→" in capsys.readouterr().out
 
 

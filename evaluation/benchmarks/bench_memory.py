@@ -17,11 +17,13 @@ memory the stage itself takes, above the map:
 
 Run from the repository root::
 
-    python -m evaluation.benchmarks.bench_memory --out /tmp/bm                       # 10⁶ states, ~1 min
+    python -m evaluation.benchmarks.bench_memory --out /tmp/bm                       # 10⁶ states, 3 runs, ~2 min
     python -m evaluation.benchmarks.bench_memory --tree /tmp/before --out /tmp/bm_before
     python -m evaluation.benchmarks.bench_memory --before /tmp/bm_before/bench_memory.json --out /tmp/bm
 
-``--tree`` runs another checkout's filters (the before of a comparison) with
+Each run is a fresh process; the table gives the median of ``--runs`` of them
+(default 3) and their range, since the heap keeps freed pages in an order that
+differs between identical runs. ``--tree`` runs another checkout's filters (the before of a comparison) with
 this tree's benchmark design. Writes ``bench_memory.json`` and ``bench_memory.md``.
 """
 
@@ -35,6 +37,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from evaluation.exits import script
 
@@ -117,17 +121,39 @@ def _run(n_states: float, seed: int, tree: Path | None) -> dict[str, Any]:
     return json.loads(lines[-1])
 
 
+def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several runs as one: each stage and time its median over the runs, with the runs' range (``range``) and
+    the runs themselves (``runs``). The heap keeps freed pages in an order that varies from run to run, so one
+    stage's RSS varies by up to tens of MiB between identical runs (measured: build peaks of 271-291 MiB, three runs of one tree)."""
+    keys = [*STAGES, "setup_s", "map_build_s", "libraries_mib"]
+    out = dict(runs[0])
+    for k in keys:
+        out[k] = float(np.median([r[k] for r in runs]))
+    out["range"] = {k: [min(r[k] for r in runs), max(r[k] for r in runs)] for k in keys}
+    out["runs"] = runs
+    return out
+
+
+def _cell(result: dict[str, Any], key: str) -> str:
+    """``median (min–max)`` of a summary of several runs, else the value."""
+    lo_hi = result.get("range", {}).get(key)
+    value = f"{result[key]:,.0f}"
+    return value if lo_hi is None or len(result.get("runs", ())) < 2 else f"{value} ({lo_hi[0]:,.0f}–{lo_hi[1]:,.0f})"
+
+
 def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
-    """The stages as a markdown table (``before → now`` with a before)."""
+    """The stages as a markdown table (``before → now`` with a before; medians and ranges of several runs)."""
     def cell(k: str) -> str:
-        v = f"{now[k]:,.0f}"
-        return v if before is None else f"{before[k]:,.0f} → {v}"
+        v = _cell(now, k)
+        return v if before is None else f"{_cell(before, k)} → {v}"
 
     head = "| " + " | ".join(f"{s} MiB" for s in STAGES) + " | setup s | twin shares the tables |"
     setup = f"{now['setup_s']:.2f}" if before is None else f"{before['setup_s']:.2f} → {now['setup_s']:.2f}"
     row = "| " + " | ".join(cell(s) for s in STAGES) + f" | {setup} | {now['twin_shares_tables']} |"
+    runs = len(now.get("runs", ())) or 1
     title = (f"{now['n_states']:,} states (2 m); `map` is RSS after the build (libraries {now['libraries_mib']:,.0f} "
-             "MiB) and `process peak` the largest RSS, the others above the map")
+             "MiB) and `process peak` the largest RSS, the others above the map"
+             + (f"; the median of {runs} runs, each in a fresh process (their range)" if runs > 1 else ""))
     return "\n".join([title, "", head, "|" + "---|" * (len(STAGES) + 2), row])
 
 
@@ -140,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
         float_in,
         output_dir,
         positive_float,
+        positive_int,
         seed,
     )
     from evaluation.outputs import OutputPlan
@@ -153,6 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tree", type=existing_dir, default=None, help="another checkout whose filters to measure")
     p.add_argument("--before", type=existing_file, default=None, help="a bench_memory.json to print as the before")
     p.add_argument("--out", type=output_dir, default=None, help="folder for bench_memory.json and .md")
+    p.add_argument("--runs", type=positive_int, default=3,
+                   help="runs, each in a fresh process: the table gives their median and range (default 3)")
     p.add_argument("--worker", type=positive_float, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker is not None:
@@ -174,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
         tree = None if args.tree is None else Path(args.tree)
         if tree is not None and not (tree / "mapfilter").is_dir():
             raise DataError(f"--tree: {tree} is not a mapfilter checkout (no mapfilter/ folder)")
-        now = _run(args.states, args.seed, tree)
+        now = summarise([_run(args.states, args.seed, tree) for _ in range(args.runs)])
         text = table(now, before)
         print(text)
         if args.out is not None:
