@@ -46,11 +46,6 @@ class JointCodes:
     _digits: list[np.ndarray] = field(default_factory=list, init=False, repr=False)
 
     @classmethod
-    def full(cls, radix: Sequence[int]) -> JointCodes:
-        """Every combination a code."""
-        return cls(tuple(int(n) for n in radix))
-
-    @classmethod
     def of_moves(cls, radix: Sequence[int], chunks: Iterable[Sequence[np.ndarray]], limit: int) -> JointCodes | None:
         """The full layout when ``prod(radix) <= limit``, else the combinations occurring among ``chunks`` (each
         one array of codes per model, over some moves); None when even those exceed ``limit`` (or the mixed radix
@@ -116,15 +111,7 @@ class JointCodes:
 
     def table(self, parts: Sequence[np.ndarray]) -> np.ndarray:
         """(size,) a step's log table from each model's (radix,) log table."""
-        if self.occurring is None:
-            tab = np.zeros(1)
-            for part in parts:
-                tab = np.add.outer(tab, part).reshape(-1)
-            return tab
-        tab = np.zeros(self.size)
-        for part, d in zip(parts, self.digits()):
-            tab = tab + part[d]
-        return tab
+        return self.table_many([np.asarray(part)[None, :] for part in parts], 1)[0]
 
     def table_many(self, parts: Sequence[np.ndarray], n_flat: int) -> np.ndarray:
         """(F, size) log tables from each model's (F, radix) log tables (``n_flat``: F)."""
