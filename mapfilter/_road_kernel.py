@@ -653,23 +653,36 @@ STEP_CHUNKS = 64
 
 @njit(cache=True)
 def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi, row_base, row_ptr, codes,
-             exc_owner, exc_ptr, exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g, r0, r1):
-    """Pass 1 of :func:`_predict_dense` over runs ``r0 .. r1-1``: every source's weight ``g`` (the exits' view
-    is passed array by array: a parallel loop takes no tuple of tuples)."""
+             exc_owner, exc_ptr, exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g, live, r0, r1):
+    """Pass 1 of :func:`_predict_dense` over runs ``r0 .. r1-1``: every source's weight ``g``, and ``live[r]``
+    whether any source of run ``r`` moves mass (the exits' view is passed array by array: a parallel loop takes
+    no tuple of tuples).
+
+    A source at or below ``floor`` does not move, so its normaliser (its exit row) is not read: once the belief
+    has converged most sources lie there (91 % of the 10⁶-state city's after 30 steps, measured)."""
     n_exc = exc_owner.shape[0]
     n_tiers = tier_lo.shape[0]
     k_exc = np.searchsorted(exc_owner, run_start[r0])
     for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
+        any_live = False
         if not has_cond:
             for s in range(lo, hi):
-                g[s] = b[s] * inv_count[s]
+                v = b[_U(s)] * inv_count[_U(s)]
+                g[_U(s)] = v
+                any_live |= v != 0.0
+            live[r] = any_live
             continue
         u = run_kernel[r]
         kc, zb = kc_u[u], kern_ptr[u] + u
         own, own_end, base = own_lo[r], own_hi[r], row_base[r] - own_lo[r]
         for s in range(lo, hi):
             v = b[_U(s)]
+            has_exc = k_exc < n_exc and exc_owner[k_exc] == s
+            if not v > floor:
+                g[_U(s)] = 0.0
+                k_exc += has_exc
+                continue
             z = zp[_U(zb + min(kc, hi - s))]  # the kernel's offsets left in the run
             # its exit row (none away from the run's end), tier by tier to the cut-off; written out here and in
             # push_active: as an inline helper it took the step at 10⁶ states from 24-44 to 40-77 ms (measured on
@@ -688,14 +701,17 @@ def _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, own_lo, own_hi
                         c += 1
                     if c < c1:
                         break
-            if k_exc < n_exc and exc_owner[k_exc] == s:
+            if has_exc:
                 for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
                     cc = _cond(exc[c])
                     if cc > cond_limit:
                         break
                     z += cond_tab[cc]
                 k_exc += 1
-            g[_U(s)] = v * (b_scale / z) if (v > floor and z > 0.0) else 0.0
+            w = v * (b_scale / z) if z > 0.0 else 0.0
+            g[_U(s)] = w
+            any_live |= w != 0.0
+        live[r] = any_live
 
 
 @njit(cache=True)
@@ -750,8 +766,8 @@ def _later_tiers(acc, row_ptr, codes, i, n_cut, pos, n_h, h, cond_tab, cond_limi
 
 @njit(cache=True)
 def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes,
-           exc_owner, exc_ptr, exc, kc_u, kw, g, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, lik_at, lik_direct,
-           log_lik, hi_ll, threshold, r0, r1):
+           exc_owner, exc_ptr, exc, kc_u, kw, g, live, nb, post, ev_tab, cond_tab, cond_limit, fuse, lik, lik_at,
+           lik_direct, log_lik, hi_ll, threshold, r0, r1):
     """Pass 2 of :func:`_predict_dense` over runs ``r0 .. r1-1`` (the entries' view array by array); (moved,
     kept, best, best_v, n_big) of them.
 
@@ -765,6 +781,14 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     within the cut-off: the entry tree's sources weighed by their evidence
     (``h``) are computed once per run as far as it reaches, and the loop over a
     row's codes has no other test than the cut-off.
+
+    A run none of whose sources moves mass (``live``, from pass 1) skips its
+    kernel, one that no entry source reaches its rows, and one that neither
+    reaches (nor any exception) its update: its states stay 0, which is what
+    the sums would give (adding ``0 · w`` changes no sum), so the numbers are
+    those of the full sweeps. Once the belief has converged most runs are so
+    (the pass at 10⁶ states then costs a fraction of the first steps', measured
+    in :mod:`evaluation.benchmarks.bench_scale`).
     """
     n_exc = exc_owner.shape[0]
     k_exc = np.searchsorted(exc_owner, run_start[r0])
@@ -772,13 +796,16 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     for r in range(r0, r1):
         longest = max(longest, tree_ptr[r + 1] - tree_ptr[r])
     h = np.empty(longest)
+    reached = np.zeros(r1 - r0, dtype=np.bool_)  # whether any mass enters a run (its kernel or its entry rows)
     n_cut = _tiers_below(tier_lo, cond_limit)
     for r in range(r0, r1):
         lo, hi = run_start[r], run_start[r + 1]
         for j in range(lo, hi):
             nb[_U(j)] = 0.0
-        u = run_kernel[r]
-        _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
+        if live[r]:
+            u = run_kernel[r]
+            _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
+            reached[r - r0] = True
     for r in range(r0, r1):
         j0, hi_o, base, tb = own_lo[r], own_hi[r], row_base[r] - own_lo[r], tree_ptr[r]
         if j0 == hi_o:
@@ -792,8 +819,14 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
             j0, n_h = _first_reach(row_ptr, codes, base, j0, hi_o, n_cut, cond_limit)
         if n_h == 0:
             continue  # every later row's codes are no smaller: none within the cut-off
+        any_h = False
         for k in range(n_h):
-            h[_U(k)] = g[_U(other[_U(tb + k)])] * ev_tab[_U(ev[_U(tb + k)])]
+            hk = g[_U(other[_U(tb + k)])] * ev_tab[_U(ev[_U(tb + k)])]
+            h[_U(k)] = hk
+            any_h |= hk != 0.0
+        if not any_h:
+            continue
+        reached[r - r0] = True
         cnt = n_h
         for j in range(j0, hi_o):
             i = base + j
@@ -814,29 +847,33 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
                 acc = _later_tiers(acc, row_ptr, codes, i, n_cut, c1 - a, n_h, h, cond_tab, cond_limit)
             nb[_U(j)] += acc
     moved, kept, best, best_v, n_big = 0.0, 0.0, 0, 0.0, 0
-    for j in range(run_start[r0], run_start[r1]):
-        acc = nb[_U(j)]
-        if k_exc < n_exc and exc_owner[k_exc] == j:
-            for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
-                x = exc[c]
-                cc = _cond(x)
-                if cc > cond_limit:
-                    break
-                acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
-            k_exc += 1
-        if fuse:
-            i = _U(j) if lik_direct else _U(lik_at[_U(j)])
-            lj = np.exp(lik[i] - hi_ll) if log_lik else lik[i]
-            v = acc * post * lj
-            nb[_U(j)] = v
-            kept += v
-            if v > best_v:
-                best, best_v = j, v
-            n_big += v > threshold * best_v
-        else:
-            v = acc * post
-            nb[_U(j)] = v
-            moved += v
+    for r in range(r0, r1):
+        lo, hi = run_start[r], run_start[r + 1]
+        if not reached[r - r0] and not (k_exc < n_exc and exc_owner[k_exc] < hi):
+            continue  # nothing enters the run: its states stay 0
+        for j in range(lo, hi):
+            acc = nb[_U(j)]
+            if k_exc < n_exc and exc_owner[k_exc] == j:
+                for c in range(exc_ptr[k_exc], exc_ptr[k_exc + 1]):
+                    x = exc[c]
+                    cc = _cond(x)
+                    if cc > cond_limit:
+                        break
+                    acc += g[_far(x)] * (ev_tab[_ev(x)] * cond_tab[cc])
+                k_exc += 1
+            if fuse:
+                i = _U(j) if lik_direct else _U(lik_at[_U(j)])
+                lj = np.exp(lik[i] - hi_ll) if log_lik else lik[i]
+                v = acc * post * lj
+                nb[_U(j)] = v
+                kept += v
+                if v > best_v:
+                    best, best_v = j, v
+                n_big += v > threshold * best_v
+            else:
+                v = acc * post
+                nb[_U(j)] = v
+                moved += v
     return moved, kept, best, best_v, n_big
 
 
@@ -875,9 +912,10 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
     n_runs = run_start.shape[0] - 1
     kc_u, kw, zp = _kernel_tables(road, ev_tab, cond_tab, cond_limit)
     n_chunks = min(STEP_CHUNKS, n_runs)
+    live = np.empty(n_runs, dtype=np.bool_)
     for ch in prange(n_chunks):
         _weights(run_start, run_kernel, kern_ptr, inv_count, tier_lo, x_lo, x_hi, x_base, x_ptr, x_codes, x_exc_owner,
-                 x_exc_ptr, x_exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g,
+                 x_exc_ptr, x_exc, kc_u, zp, b, b_scale, floor, has_cond, cond_tab, cond_limit, g, live,
                  ch * n_runs // n_chunks, (ch + 1) * n_runs // n_chunks)
     post = 1.0 if has_cond else b_scale
     sums = np.zeros((n_chunks, 3))  # moved, kept, best_v of each chunk
@@ -885,8 +923,8 @@ def _predict_dense(road, b, b_scale, floor, has_cond, ev_tab, cond_tab, cond_lim
     big_c = np.zeros(n_chunks, dtype=np.int64)
     for ch in prange(n_chunks):
         m, k, bi, bv, nbg = _moved(run_start, run_kernel, kern_ptr, tier_lo, e_tree, e_other, e_ev, e_lo, e_hi, e_base,
-                                   e_ptr, e_codes, e_exc_owner, e_exc_ptr, e_exc, kc_u, kw, g, nb, post, ev_tab, cond_tab,
-                                   cond_limit, fuse, lik, lik_at, lik_direct, log_lik, hi_ll, threshold,
+                                   e_ptr, e_codes, e_exc_owner, e_exc_ptr, e_exc, kc_u, kw, g, live, nb, post, ev_tab,
+                                   cond_tab, cond_limit, fuse, lik, lik_at, lik_direct, log_lik, hi_ll, threshold,
                                    ch * n_runs // n_chunks, (ch + 1) * n_runs // n_chunks)
         sums[ch, 0], sums[ch, 1], sums[ch, 2] = m, k, bv
         best_c[ch], big_c[ch] = bi, nbg

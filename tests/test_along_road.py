@@ -299,6 +299,29 @@ def test_lower_manhattan_2m_map(streetlearn_dir, osm_dir, tmp_path_factory):
         assert worst <= TOLERANCE
 
 
+def test_runs_without_mass_are_skipped_exactly(city):
+    """From a prior on one corner of the city most runs hold no mass for many steps (their sources below the
+    floor: not moved); the step skips their kernels, rows and updates, and its posterior is still the pairwise
+    step's at every step."""
+    bits, trans = _models()
+    walks = _walks(city, 2, 30, 30.0, seed=8)
+    along = HistogramFilter(city, bits, trans, OdometryMotion(30.0), active_threshold=0.0)
+    pairs = HistogramFilter(city, bits, trans, OdometryMotion(30.0, along_road=False), active_threshold=0.0)
+    run_start = along.setup.road_tables.run_start
+    prior = np.zeros(city.n_states)
+    prior[: run_start[3]] = 1.0  # the first three runs
+    worst, dead = 0.0, []
+    for obs, between in walks:
+        along.reset(prior), pairs.reset(prior)
+        for a, p in zip(along.run(obs, between), pairs.run(obs, between)):
+            worst = max(worst, float(np.abs(a.probabilities - p.probabilities).sum()))
+            b = a.probabilities
+            live = np.add.reduceat(b > along.setup.prune * b.max(), run_start[:-1]) > 0
+            dead.append(1.0 - live.mean())
+    assert worst <= TOLERANCE
+    assert np.median(dead) > 0.5  # the skip was taken, on most runs at most steps
+
+
 @pytest.mark.parametrize("active_threshold", [0.0, ACTIVE_THRESHOLD])
 def test_the_threaded_step_gives_the_serial_numbers(city, active_threshold, monkeypatch):
     """A large map's step runs its chunks of runs on every thread, and so do the jump's update and, on the
