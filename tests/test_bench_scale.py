@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,3 +91,29 @@ def test_bench_memory_refuses_bad_input(tmp_path, capsys):
     (kept / "bench_memory.json").write_text('{"a": 1}')
     assert bench_memory.main(["--before", str(kept / "bench_memory.json"), "--out", str(kept)]) == 2
     assert "overwrite" in capsys.readouterr().err and (kept / "bench_memory.json").read_text() == '{"a": 1}'
+
+
+def test_bench_dense_step_end_to_end(tmp_path, capsys):
+    """This tree against itself: the same results at every step, and the JSON, table and plot written."""
+    from evaluation.benchmarks import bench_dense_step
+
+    repo = Path(bench_dense_step.__file__).resolve().parents[2]
+    out = tmp_path / "bds"
+    assert bench_dense_step.main(["--tree", str(repo), "--states", "2000", "--routes", "1", "--steps", "6",
+                                  "--reps", "1", "--quiet", "--out", str(out)]) == 0
+    result = json.loads((out / "bench_dense_step.json").read_text())
+    assert len(result["steps"]) == 4 and result["states"] > 1000
+    assert all(s["serial_identical"] and s["threaded_identical"] for s in result["steps"])
+    assert result["summary"][-1]["live"] == "all steps" and result["summary"][-1]["steps"] == 4
+    assert "identical at every step" in capsys.readouterr().out
+    assert (out / "bench_dense_step.md").exists() and (out / "bench_dense_step.png").stat().st_size > 0
+
+
+def test_bench_dense_step_refuses_bad_input(tmp_path, capsys):
+    from evaluation.benchmarks import bench_dense_step
+
+    out = tmp_path / "out"
+    assert bench_dense_step.main(["--tree", str(tmp_path), "--out", str(out)]) == 2  # not a checkout
+    assert "--tree" in capsys.readouterr().err and not out.exists()
+    assert bench_dense_step.main(["--tree", str(tmp_path), "--steps", "2"]) == 2
+    assert "--steps" in capsys.readouterr().err

@@ -1,0 +1,199 @@
+"""Benchmark: the dense odometry step's kernel of another checkout against this tree's, on the same beliefs, in one process.
+
+:mod:`evaluation.benchmarks.bench_scale` ``--tree`` times each tree in a
+process of its own, one after the other; on a shared machine the same code
+then varies by up to 2× between the runs, more than most changes to the step
+make. This benchmark times only the along-road step
+(:func:`~mapfilter._road_kernel.predict_dense` and its threaded build) of both
+trees in turn, on the same inputs at every step of the same routes: the exact
+odometry filter of :mod:`~evaluation.benchmarks.bench_scale` (BSD at q = 0.8,
+hard binary turns, odometry within 30 m, ``active_threshold=0``) on its 2 m
+synthetic city. At each step both kernels move the filter's belief ``--reps``
+times, alternately, and each keeps its best time; both moved beliefs and their
+sums are compared (``identical``, else the L1 between them).
+
+Steps are grouped by the share of states above the prune floor (sources that
+move mass): a converged belief holds few. The other tree's
+``mapfilter/_road_kernel.py`` is loaded on its own, so its tables must have
+this tree's fields (else the command says so: compare with ``bench_scale
+--tree``). Run from the repository root::
+
+    git archive <commit> | tar -x -C /tmp/before
+    python -m evaluation.benchmarks.bench_dense_step --tree /tmp/before --out /tmp/bds   # 10⁶ states, ~3 min
+
+Writes ``bench_dense_step.json``, ``.md`` and ``.png`` (each step's time against its share of live states).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from evaluation.exits import script
+
+REPO = Path(__file__).resolve().parents[2]
+#: groups of steps by the share of states above the prune floor
+LIVE_BINS = (0.0, 0.2, 0.5, 0.9, 1.01)
+
+
+def _kernel_of(tree: Path, name: str) -> Any:
+    """``tree``'s ``mapfilter/_road_kernel.py`` as a module of its own, ``name`` (its numba cache beside it).
+
+    Both trees' kernels are loaded so: a kernel loaded from its file ran 3-6 % slower at 10⁶ states than the
+    same file imported as ``mapfilter._road_kernel`` (2× at 2 · 10⁴ states), measured with this tree as both."""
+    spec = importlib.util.spec_from_file_location(name, tree / "mapfilter" / "_road_kernel.py")
+    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    return module
+
+
+def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int, reps: int, progress: bool
+            ) -> tuple[int, list[dict[str, Any]]]:
+    """(the map's states, one record per step from the third on: the share of live states, both trees' best ms
+    (serial and threaded), whether their results are identical and the L1 between the moved beliefs)."""
+    from tqdm import tqdm
+
+    from evaluation.benchmarks import bench_scale as B
+    from mapfilter import _histogram_kernel as HK
+    from maps.errors import DataError
+
+    graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": B.DENSE_SPACING_M, "seed": 0})
+    filt = B.make_filter(graph, "odometry", B.ACCURACY, exact=True)
+    case = B.make_cases(graph, "odometry", n_steps)
+    tables = filt.setup.road_tables
+    if tuple(other.RoadTables._fields) != tuple(type(tables)._fields):
+        raise DataError("--tree: its along-road tables have other fields than this tree's; compare the two with "
+                        "python -m evaluation.benchmarks.bench_scale --tree instead")
+    theirs, tables = other.RoadTables(*tables), mine.RoadTables(*tables)
+    kernels = {"serial": (other.predict_dense, mine.predict_dense),
+               "threaded": (other.predict_dense_threaded, mine.predict_dense_threaded)}
+    records = []
+    for r in tqdm(range(n_routes), desc="routes", unit="route", disable=not progress):
+        filt.reset()
+        for m in range(n_steps):
+            between = None if m == 0 else B._between(case, r, m)
+            if m >= 2:
+                ev, cond, _ = filt._step_tables(between)
+                lik = filt._step_likelihood(case["obs"][r, m], False)
+                b = filt._b
+                floor = filt.setup.prune * b.max()
+                rec: dict[str, Any] = {"route": r, "step": m, "live": float((b > floor).mean())}
+                for name, (old, new) in kernels.items():
+                    out = [np.zeros_like(b), np.zeros_like(b)]
+                    best, sums = [np.inf, np.inf], [None, None]
+                    for rep in range(reps):
+                        for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
+                            fn, t = ((old, theirs), (new, tables))[k]
+                            t0 = time.perf_counter()
+                            sums[k] = fn(t, b, 1.0, floor, True, ev, cond, HK._last_nonzero(cond), np.zeros(len(b)),
+                                         out[k], True, False, lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
+                            best[k] = min(best[k], time.perf_counter() - t0)
+                    rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
+                    rec[f"{name}_identical"] = bool(np.array_equal(out[0], out[1]) and sums[0] == sums[1])
+                    rec[f"{name}_l1"] = float(np.abs(out[0] - out[1]).sum())
+                records.append(rec)
+            filt.step(case["obs"][r, m], between)
+    return graph.n_states, records
+
+
+def summary(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per group of steps (by live share, then all): medians of each tree's ms and of the after / before ratio."""
+    rows = []
+    live = np.array([r["live"] for r in records])
+    groups = [(f"{lo:.0%}–{min(hi, 1.0):.0%}", (live >= lo) & (live < hi)) for lo, hi in itertools.pairwise(LIVE_BINS)]
+    for label, sel in [*groups, ("all steps", np.ones(live.size, dtype=bool))]:
+        if not sel.any():
+            continue
+        row: dict[str, Any] = {"live": label, "steps": int(sel.sum())}
+        for name in ("serial", "threaded"):
+            before = np.array([r[f"{name}_before_ms"] for r in records])[sel]
+            after = np.array([r[f"{name}_after_ms"] for r in records])[sel]
+            row[name] = {"before_ms": float(np.median(before)), "after_ms": float(np.median(after)),
+                         "ratio": float(np.median(after / before))}
+        rows.append(row)
+    return rows
+
+
+def table(rows: list[dict[str, Any]], records: list[dict[str, Any]], n_states: int) -> str:
+    same = all(r["serial_identical"] and r["threaded_identical"] for r in records)
+    worst = max(max(r["serial_l1"], r["threaded_l1"]) for r in records)
+    caption = (f"The along-road step at {n_states:,} states, the other tree → this one, the same beliefs in one process "
+               f"(ms, median over the steps of each group of each step's best run; ratio: the median of after / before); "
+               f"results {'identical at every step' if same else f'differ: L1 up to {worst:.1e}'}")
+    lines = [caption, "", "| states above the floor | steps | serial | ratio | threaded | ratio |", "|---|---|---|---|---|---|"]
+    for row in rows:
+        s, t = row["serial"], row["threaded"]
+        lines.append(f"| {row['live']} | {row['steps']} | {s['before_ms']:.2f} → {s['after_ms']:.2f} | "
+                     f"{s['ratio']:.3f} | {t['before_ms']:.2f} → {t['after_ms']:.2f} | {t['ratio']:.3f} |")
+    return "\n".join(lines)
+
+
+def plot(records: list[dict[str, Any]], target: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from maps.atomic import save_figure
+
+    live = [r["live"] for r in records]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
+    for ax, name in zip(axes, ("serial", "threaded")):
+        ax.scatter(live, [r[f"{name}_before_ms"] for r in records], s=10, label="other tree")
+        ax.scatter(live, [r[f"{name}_after_ms"] for r in records], s=10, label="this tree")
+        ax.set(title=f"{name} step", xlabel="share of states above the prune floor", ylabel="ms (best of the reps)")
+        ax.legend()
+    fig.tight_layout()
+    save_figure(fig, target)
+    plt.close(fig)
+
+
+@script("python -m evaluation.benchmarks.bench_dense_step")
+def main(argv: list[str] | None = None) -> int:
+    from evaluation.arguments import CommandParser, existing_dir, float_in, int_in, output_dir, positive_int
+    from evaluation.outputs import OutputPlan
+    from maps.atomic import atomic_open, write_json
+    from maps.errors import DataError
+
+    p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_step", description=__doc__.splitlines()[0])
+    p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
+    p.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
+                   help="states of the 2 m synthetic city (default 10⁶)")
+    p.add_argument("--routes", type=positive_int, default=4)
+    p.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
+    p.add_argument("--reps", type=positive_int, default=5, help="runs of each kernel per step, alternately (best kept)")
+    p.add_argument("--out", type=output_dir, default=None, help="folder for bench_dense_step.json, .md and .png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    with OutputPlan() as plan:
+        plan.declare_args(args)
+        out = None if args.out is None else Path(args.out)
+        if out is not None:
+            for suffix in ("json", "md", "png"):
+                plan.file(out / f"bench_dense_step.{suffix}", "--out")
+        tree = Path(args.tree)
+        if not (tree / "mapfilter" / "_road_kernel.py").is_file():
+            raise DataError(f"--tree: {tree} has no mapfilter/_road_kernel.py (expected a mapfilter checkout)")
+        other, mine = _kernel_of(tree, "_road_kernel_before"), _kernel_of(REPO, "_road_kernel_after")
+        n_states, records = measure(other, mine, args.states, args.routes, args.steps, args.reps, not args.quiet)
+        rows = summary(records)
+        text = table(rows, records, n_states)
+        print(text)
+        if out is not None:
+            write_json(out / "bench_dense_step.json", {"tree": str(tree), "states": n_states, "summary": rows,
+                                                       "steps": records})
+            with atomic_open(out / "bench_dense_step.md") as fh:
+                fh.write(text + "\n")
+            plot(records, out / "bench_dense_step.png")
+            print(f"wrote {out / 'bench_dense_step.json'}, .md and .png", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
