@@ -476,8 +476,8 @@ def by_target(cross_ptr, cross_dst, cross_len):
     (entry CSR pointers, each entry's source, its length), by source within a target.
 
     A stable counting sort that scatters each field straight to its place, so
-    no permutation array (8 B a crossing) exists beside the fields; the codes
-    follow with :func:`codes_by_target`, once the lengths by source are freed.
+    no permutation array (8 B a crossing) exists beside the fields (the build
+    asks the models for the codes by target afterwards, the moves freed).
     """
     n = cross_ptr.shape[0] - 1
     n_cross = cross_dst.shape[0]
@@ -497,23 +497,6 @@ def by_target(cross_ptr, cross_dst, cross_len):
             e_src[i] = s
             e_len[i] = cross_len[k]
     return entry_ptr, e_src, e_len
-
-
-@njit(cache=True)
-def codes_by_target(cross_dst, entry_ptr, ev, cond):
-    """The codes of the crossings (``ev``, ``cond`` by source, in ``cross_dst``'s order) in the order of
-    :func:`by_target` (the same stable counting sort)."""
-    n_cross = cross_dst.shape[0]
-    at = entry_ptr[:-1].copy()
-    e_ev = np.empty(n_cross, dtype=ev.dtype)
-    e_cond = np.empty(n_cross, dtype=cond.dtype)
-    for k in range(n_cross):
-        t = cross_dst[k]
-        i = at[t]
-        at[t] = i + 1
-        e_ev[i] = ev[k]
-        e_cond[i] = cond[k]
-    return e_ev, e_cond
 
 
 @njit(cache=True)

@@ -337,13 +337,18 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     tier_lo = K.tier_bounds(int(c_cond.max(initial=0)))
     exits = _view(run_start, cross_ptr, cross_dst, cross_len, c_ev, c_cond, tier_lo, bounded=False)
     n_crossing = int(c_cond.shape[0])
-    # the crossings by target, scattered (a stable counting sort: no permutation array): their ends and lengths,
-    # then, with the moves freed (unless the caller holds them: the motion keeps them only by weak reference), their
-    # codes; the build's peak is then the crossings in both orders, about 12 B each, not 20 plus the moves
+    del c_ev, c_cond, codes
+    # the crossings by target, scattered (a stable counting sort: no permutation array), then, with the moves freed
+    # (unless the caller holds them: the motion keeps them only by weak reference), their codes asked of the models
+    # again, target by target: scattering the codes by source instead held them in both orders beside the moves
+    # and the exits (the build's peak; 30 MiB more at 10⁶ states, measured with tracemalloc), for 0.3 s less
     entry_ptr, e_src, e_len = K.by_target(cross_ptr, cross_dst, cross_len)
-    del road, cross_len, cross_ptr
-    e_ev, e_cond = K.codes_by_target(cross_dst, entry_ptr, c_ev, c_cond)
-    del c_ev, c_cond, codes, cross_dst
+    del road, cross_len, cross_ptr, cross_dst
+    codes = _crossing_codes(graph, entry_ptr, e_src, e_len, joint, layout["evidence"].size, by_target=True)
+    if codes is None:  # pragma: no cover - the same moves as above, whose codes fit
+        return None
+    e_ev, e_cond = codes
+    del codes
     entries = _view(run_start, entry_ptr, e_src, e_len, e_ev, e_cond, tier_lo, bounded=True)
     del e_src, e_len, e_ev, e_cond
     lengths = np.diff(run_start)
@@ -477,7 +482,8 @@ def _all_moves(graph: LocationGraph, road: RoadMoves) -> Iterator[Moves]:
 
 
 def _source_chunks(cross_ptr: np.ndarray) -> Iterator[tuple[int, int]]:
-    """Ranges of sources ``s0 .. s1-1`` with about :data:`CHUNK_MOVES` crossings (at least one source each)."""
+    """Ranges of owners ``s0 .. s1-1`` (CSR ``cross_ptr``: sources or targets) with about :data:`CHUNK_MOVES`
+    crossings (at least one owner each)."""
     n = cross_ptr.shape[0] - 1
     s0 = 0
     while s0 < n:
@@ -487,26 +493,27 @@ def _source_chunks(cross_ptr: np.ndarray) -> Iterator[tuple[int, int]]:
         s0 = s1
 
 
-def _crossings_of(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.ndarray, cross_len: np.ndarray,
-                  s0: int, s1: int) -> Moves:
-    """The crossings of sources ``s0 .. s1-1`` as moves."""
-    lo, hi = int(cross_ptr[s0]), int(cross_ptr[s1])
-    src = np.repeat(np.arange(s0, s1, dtype=np.int64), np.diff(cross_ptr[s0:s1 + 1]))
-    return Moves(graph, src, cross_dst[lo:hi].astype(np.int64), cross_len[lo:hi])
+def _crossings_of(graph: LocationGraph, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray,
+                  s0: int, s1: int, by_target: bool = False) -> Moves:
+    """The crossings of owners ``s0 .. s1-1`` (CSR ``own_ptr``; their sources, else their targets) as moves."""
+    lo, hi = int(own_ptr[s0]), int(own_ptr[s1])
+    owner = np.repeat(np.arange(s0, s1, dtype=np.int64), np.diff(own_ptr[s0:s1 + 1]))
+    far = other[lo:hi].astype(np.int64)
+    return Moves(graph, far, owner, length[lo:hi]) if by_target else Moves(graph, owner, far, length[lo:hi])
 
 
-def _crossing_codes(graph: LocationGraph, cross_ptr: np.ndarray, cross_dst: np.ndarray, cross_len: np.ndarray,
-                    joint: Any, n_ev: int) -> tuple[np.ndarray, np.ndarray] | None:
-    """(evidence, conditional) joint codes of every crossing, the conditional ones uint16 (what the rows hold), the
-    evidence ones too where they fit, or None where a code reaches :data:`~mapfilter._road_kernel.EV_LIMIT` or
-    :data:`~mapfilter._road_kernel.CODE_LIMIT`."""
-    c_ev = np.empty(cross_dst.shape[0], dtype=np.uint16 if n_ev <= 1 << 16 else np.uint32)
-    c_cond = np.empty(cross_dst.shape[0], dtype=np.uint16)
-    for s0, s1 in _source_chunks(cross_ptr):
-        lo, hi = int(cross_ptr[s0]), int(cross_ptr[s1])
+def _crossing_codes(graph: LocationGraph, own_ptr: np.ndarray, other: np.ndarray, length: np.ndarray,
+                    joint: Any, n_ev: int, by_target: bool = False) -> tuple[np.ndarray, np.ndarray] | None:
+    """(evidence, conditional) joint codes of every crossing listed by owner (its source, else its target), the
+    conditional ones uint16 (what the rows hold), the evidence ones too where they fit, or None where a code
+    reaches :data:`~mapfilter._road_kernel.EV_LIMIT` or :data:`~mapfilter._road_kernel.CODE_LIMIT`."""
+    c_ev = np.empty(other.shape[0], dtype=np.uint16 if n_ev <= 1 << 16 else np.uint32)
+    c_cond = np.empty(other.shape[0], dtype=np.uint16)
+    for s0, s1 in _source_chunks(own_ptr):
+        lo, hi = int(own_ptr[s0]), int(own_ptr[s1])
         if hi == lo:
             continue
-        ev, cond = joint(_crossings_of(graph, cross_ptr, cross_dst, cross_len, s0, s1))
+        ev, cond = joint(_crossings_of(graph, own_ptr, other, length, s0, s1, by_target))
         if int(ev.max(initial=0)) >= K.EV_LIMIT or int(cond.max(initial=0)) >= K.CODE_LIMIT:
             return None
         c_ev[lo:hi], c_cond[lo:hi] = ev, cond

@@ -346,25 +346,34 @@ def test_the_threaded_step_gives_the_serial_numbers(city, active_threshold, monk
 
 
 def test_the_build_frees_the_moves_before_the_entries(city, monkeypatch):
-    """The along-road moves (their lengths: 4 B a crossing) are freed before the entries are sorted out, the build's
-    second peak: nothing the build keeps (such as an iterator left unread) may hold them."""
+    """The along-road moves (their lengths: 4 B a crossing) are freed before the entries' codes are asked for, the
+    build's second peak: nothing the build keeps (such as an iterator left unread) may hold them; and the codes
+    asked target by target are those the exits got source by source."""
     import weakref
+
+    from mapfilter import along_road
 
     bits, trans = _models()
     motion = OdometryMotion(30.0)
-    made, freed = [], []
-    real_moves, real_codes = motion.road_moves, RK.codes_by_target
+    made, freed, codes = [], [], {}
+    real_moves, real_codes = motion.road_moves, along_road._crossing_codes
 
     def road_moves(graph):
         moves = real_moves(graph)
         made.append(weakref.ref(moves))
         return moves
 
-    def codes_by_target(*args):
-        freed.append(all(ref() is None for ref in made))
-        return real_codes(*args)
+    def crossing_codes(graph, own_ptr, other, length, joint, n_ev, by_target=False):
+        if by_target:
+            freed.append(all(ref() is None for ref in made))
+        out = real_codes(graph, own_ptr, other, length, joint, n_ev, by_target)
+        owner = np.repeat(np.arange(own_ptr.shape[0] - 1), np.diff(own_ptr))
+        src, dst = (other, owner) if by_target else (owner, other)
+        codes[by_target] = {(int(a), int(b)): (int(e), int(c)) for a, b, e, c in zip(src, dst, *out)}
+        return out
 
     monkeypatch.setattr(motion, "road_moves", road_moves)
-    monkeypatch.setattr(RK, "codes_by_target", codes_by_target)
+    monkeypatch.setattr(along_road, "_crossing_codes", crossing_codes)
     HistogramFilter(city, bits, trans, motion)
     assert made and freed == [True]
+    assert codes[True] == codes[False] and len(codes[True]) > 1000

@@ -105,18 +105,13 @@ def test_by_target_is_a_stable_sort_by_target():
     ptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
     dst = rng.integers(0, n, ptr[-1]).astype(np.int32)
     length = rng.uniform(0, 30, ptr[-1]).astype(np.float32)
-    ev = rng.integers(0, 9, ptr[-1]).astype(np.uint16)
-    cond = rng.integers(0, 500, ptr[-1]).astype(np.uint16)
     entry_ptr, e_src, e_len = RK.by_target(ptr, dst, length)
-    e_ev, e_cond = RK.codes_by_target(dst, entry_ptr, ev, cond)
     order = np.argsort(dst, kind="stable")
     src = np.repeat(np.arange(n), counts)
     np.testing.assert_array_equal(entry_ptr, np.concatenate([[0], np.cumsum(np.bincount(dst, minlength=n))]))
     np.testing.assert_array_equal(e_src, src[order])
     np.testing.assert_array_equal(e_len, length[order])
-    np.testing.assert_array_equal(e_ev, ev[order])
-    np.testing.assert_array_equal(e_cond, cond[order])
-    assert e_ev.dtype == np.uint16 and e_len.dtype == np.float32
+    assert e_len.dtype == np.float32
 
 
 def test_release_free_memory_frees_nothing_in_use():
