@@ -117,3 +117,21 @@ def test_bench_dense_step_refuses_bad_input(tmp_path, capsys):
     assert "--tree" in capsys.readouterr().err and not out.exists()
     assert bench_dense_step.main(["--tree", str(tmp_path), "--steps", "2"]) == 2
     assert "--steps" in capsys.readouterr().err
+
+
+def test_the_heaps_settings_are_recorded(monkeypatch):
+    """glibc's MALLOC_* settings change what a build leaves resident: the benchmarks record them and say so."""
+    import os
+
+    from evaluation.benchmarks import bench_memory
+
+    for key in [k for k in os.environ if k.startswith("MALLOC_")]:
+        monkeypatch.delenv(key)
+    monkeypatch.setenv("MALLOC_MMAP_THRESHOLD_", "4194304")
+    assert bench_scale.allocator_env() == {"MALLOC_MMAP_THRESHOLD_": "4194304"}
+    now = {s: 1.0 for s in bench_memory.STAGES} | {"setup_s": 1.0, "n_states": 1000, "libraries_mib": 100.0,
+                                                   "twin_shares_tables": True,
+                                                   "allocator": bench_scale.allocator_env()}
+    assert "MALLOC_MMAP_THRESHOLD_=4194304" in bench_memory.table(now, None).splitlines()[0]
+    monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
+    assert "C heap" not in bench_memory.table(now | {"allocator": bench_scale.allocator_env()}, None)

@@ -105,6 +105,7 @@ def measure(n_states: float, seed: int) -> dict[str, Any]:
     # the process's peak over the stages (each stage's peak was reset at its start), the map and libraries in
     out["process peak"] = base + max(out["build peak"], out["steps peak"], out["twin build peak"])
     out["representation"] = getattr(exact.setup, "representation", "pairs")
+    out["allocator"] = B.allocator_env()
     return out
 
 
@@ -151,9 +152,11 @@ def table(now: dict[str, Any], before: dict[str, Any] | None) -> str:
     setup = f"{now['setup_s']:.2f}" if before is None else f"{before['setup_s']:.2f} → {now['setup_s']:.2f}"
     row = "| " + " | ".join(cell(s) for s in STAGES) + f" | {setup} | {now['twin_shares_tables']} |"
     runs = len(now.get("runs", ())) or 1
+    heap = ", ".join(f"{k}={v}" for k, v in now.get("allocator", {}).items())
     title = (f"{now['n_states']:,} states (2 m); `map` is RSS after the build (libraries {now['libraries_mib']:,.0f} "
              "MiB) and `process peak` the largest RSS, the others above the map"
-             + (f"; the median of {runs} runs, each in a fresh process (their range)" if runs > 1 else ""))
+             + (f"; the median of {runs} runs, each in a fresh process (their range)" if runs > 1 else "")
+             + (f"; the C heap set by {heap}" if heap else ""))
     return "\n".join([title, "", head, "|" + "---|" * (len(STAGES) + 2), row])
 
 

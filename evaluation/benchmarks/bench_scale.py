@@ -328,6 +328,12 @@ def _read_hwm_kib() -> int | None:
         return None
 
 
+def allocator_env() -> dict[str, str]:
+    """The C heap's settings from the environment (glibc's ``MALLOC_*``, e.g. ``MALLOC_MMAP_THRESHOLD_``): they set
+    how much of what a build frees stays resident, so a run's memory figures are comparable only with the same."""
+    return {k: v for k, v in sorted(os.environ.items()) if k.startswith("MALLOC_")}
+
+
 def reset_peak() -> bool:
     """Reset this process's peak RSS (Linux ``clear_refs``); False where that is not possible."""
     try:
@@ -806,7 +812,7 @@ def main(argv: list[str] | None = None) -> int:
                                "particles": N_PARTICLES, "dense_spacing_m": DENSE_SPACING_M,
                                "odometry_reach_m": ODOMETRY_REACH_M, "odometry_noise": ODOMETRY_NOISE},
                    "filters": str(tree) if tree else "this tree",
-                   "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg()},
+                   "machine": {"cpus": os.cpu_count(), "load_average": os.getloadavg(), "allocator": allocator_env()},
                    "osm_note": osm_note, "total_s": time.perf_counter() - t0, "results": results}
         if out_dir is not None:
             from maps.atomic import write_json
