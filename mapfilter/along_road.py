@@ -341,7 +341,8 @@ def road_setup(graph: LocationGraph, road: RoadMoves, models: Sequence[Any], gro
     # the crossings by target, scattered (a stable counting sort: no permutation array), then, with the moves freed
     # (unless the caller holds them: the motion keeps them only by weak reference), their codes asked of the models
     # again, target by target: scattering the codes by source instead held them in both orders beside the moves
-    # and the exits (the build's peak; 30 MiB more at 10⁶ states, measured with tracemalloc), for 0.3 s less
+    # and the exits (the build's peak: 30 MiB more at 10⁶ states, measured with tracemalloc; asking again took
+    # 0.1-0.3 s there, within the setup's spread in bench_memory)
     entry_ptr, e_src, e_len = K.by_target(cross_ptr, cross_dst, cross_len)
     del road, cross_len, cross_ptr, cross_dst
     codes = _crossing_codes(graph, entry_ptr, e_src, e_len, joint, layout["evidence"].size, by_target=True)
