@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -11,6 +13,36 @@ matplotlib.use("Agg")
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO / ".." / "shared" / "data").resolve()
+KERNEL_PACKAGES = ("mapfilter", "maps", "observation_models", "evaluation")
+
+
+def stale_kernel_caches(root: Path = REPO) -> list[Path]:
+    """numba's cache files under ``root``'s packages, all of them, when a file with kernels is newer than one of
+    the caches' indexes; else none.
+
+    numba checks a cached kernel only against its own file. A kernel cached in one file that calls a kernel of
+    another (``step_route`` → ``predict_dense``) keeps the callee's old code after that file changes, and the
+    tests would run it, silently. CI starts from a clean clone; a working tree may not.
+    """
+    caches = [p for pkg in KERNEL_PACKAGES for p in (root / pkg).rglob("__pycache__/*.nb[ic]")]
+    indexes = [p.stat().st_mtime for p in caches if p.suffix == ".nbi"]
+    if not indexes:
+        return []
+    oldest = min(indexes)
+    for pkg in KERNEL_PACKAGES:
+        for src in (root / pkg).rglob("*.py"):
+            if src.stat().st_mtime > oldest and "njit" in src.read_text(encoding="utf-8", errors="ignore"):
+                return caches
+    return []
+
+
+if "NUMBA_CACHE_DIR" not in os.environ:  # caches elsewhere are the user's to manage
+    _stale = stale_kernel_caches()
+    for _path in _stale:
+        _path.unlink(missing_ok=True)
+    if _stale:
+        print(f"conftest: {len(_stale)} numba cache files removed: a file with kernels changed after they were "
+              "written (numba would keep its callers' old code)", file=sys.stderr)
 
 
 def shared_path(*parts: str) -> Path:
