@@ -83,16 +83,19 @@ def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int,
                 lik = filt._step_likelihood(case["obs"][r, m], False)
                 b = filt._b
                 floor = filt.setup.prune * b.max()
+                cond_limit = HK._last_nonzero(cond)
                 rec: dict[str, Any] = {"route": r, "step": m, "live": float((b > floor).mean())}
                 for name, (old, new) in kernels.items():
-                    out = [np.zeros_like(b), np.zeros_like(b)]
+                    # the outputs and the weights' scratch made before the clock starts (each kernel writes
+                    # every entry of both)
+                    out, scratch = [np.zeros_like(b), np.zeros_like(b)], np.zeros(len(b))
                     best, sums = [np.inf, np.inf], [None, None]
                     for rep in range(reps):
                         for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
                             fn, t = ((old, theirs), (new, tables))[k]
                             t0 = time.perf_counter()
-                            sums[k] = fn(t, b, 1.0, floor, True, ev, cond, HK._last_nonzero(cond), np.zeros(len(b)),
-                                         out[k], True, False, lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
+                            sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[k], True, False,
+                                         lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
                             best[k] = min(best[k], time.perf_counter() - t0)
                     rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
                     rec[f"{name}_identical"] = bool(np.array_equal(out[0], out[1]) and sums[0] == sums[1])
