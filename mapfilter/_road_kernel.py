@@ -769,9 +769,10 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     kernel, one that no entry source reaches its rows, and one that neither
     reaches (nor any exception) its update: its states stay 0, which is what
     the sums would give (adding ``0 · w`` changes no sum), so the numbers are
-    those of the full sweeps. Once the belief has converged most runs are so
-    (the pass at 10⁶ states then costs a fraction of the first steps', measured
-    in :mod:`evaluation.benchmarks.bench_scale`).
+    those of the full sweeps. Once the belief has converged many runs are so:
+    with under a fifth of the states above the floor, the threaded step at 10⁶
+    states took 0.80-0.83 of the full sweeps' time, measured with
+    :mod:`evaluation.benchmarks.bench_dense_step` (serially 0.89-0.93).
     """
     n_exc = exc_owner.shape[0]
     k_exc = np.searchsorted(exc_owner, run_start[r0])
