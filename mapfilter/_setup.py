@@ -179,9 +179,23 @@ def per_model(values: Any, n_models: int, what: str) -> list[Any]:
     return list(values)
 
 
+def index_dtype(n_values: int) -> np.dtype:
+    """The narrowest of uint8, uint16 and int64 that holds the indices ``0 .. n_values - 1``."""
+    for dtype in (np.uint8, np.uint16):
+        if n_values <= np.iinfo(dtype).max + 1:
+            return np.dtype(dtype)
+    return np.dtype(np.int64)
+
+
 def check_class_table(value: Any, n: int, model: Any) -> tuple[np.ndarray, np.ndarray]:
-    """A model's :meth:`~observation_models.base.ObservationModel.class_table` as (classes (N,) int64, rows (C, K)
-    float64); a DataError naming the model for anything else."""
+    """A model's :meth:`~observation_models.base.ObservationModel.class_table` as (classes (N,) in the narrowest
+    index type of the rows (:func:`index_dtype`), rows (C, K) float64); a DataError naming the model for anything
+    else.
+
+    Each dense step reads the class of every state (``lik_at`` of the kernels): a 16-pattern BSD model's classes
+    as uint8 instead of int64 took the threaded along-road step at 10⁶ states to 0.95-0.97 of its time and the
+    no-U-turn pull to 0.975-0.98 (:mod:`evaluation.benchmarks.bench_class_index`, three runs), and hold one byte
+    per state (per lifted state where the chain lifts the map's), not eight."""
     where = f"{model_name(model)}.class_table"
     if not (isinstance(value, tuple) and len(value) == 2):
         raise DataError(f"{where}: expected (classes, rows), got {type(value).__name__}")
@@ -195,7 +209,7 @@ def check_class_table(value: Any, n: int, model: Any) -> tuple[np.ndarray, np.nd
     if n and not (0 <= classes.min() and classes.max() < rows.shape[0]):
         raise DataError(f"{where}: classes must lie in 0 .. {rows.shape[0] - 1} (the rows), got "
                         f"{int(classes.min())} .. {int(classes.max())}")
-    return classes.astype(np.int64), rows
+    return classes.astype(index_dtype(rows.shape[0])), rows
 
 
 class ObservationSetup:
@@ -212,7 +226,8 @@ class ObservationSetup:
         self.models = check_models(models, ObservationModel, "observations")
         n, n_models = graph.n_states, len(self.models)
         self._tables: list[np.ndarray | None] = []
-        #: per model: (classes (N,) int64, rows (C, K) log-likelihoods) when it is held by classes, else None
+        #: per model: (classes (N,) uint8/uint16/int64, rows (C, K) log-likelihoods) when it is held by classes,
+        #: else None
         self.classed: list[tuple[np.ndarray, np.ndarray] | None] = []
         #: per model: how many outcomes it tabulates (None: not discrete)
         self.n_outcomes: list[int | None] = []

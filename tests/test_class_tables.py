@@ -169,6 +169,19 @@ def test_a_filter_on_classes_holds_no_table(city, monkeypatch):
     assert hf.setup.obs.table_bytes(city.n_states) < 16 * 16 * 8 * city.n_states / 10
 
 
+@pytest.mark.parametrize("n_rows, dtype", [(16, np.uint8), (256, np.uint8), (257, np.uint16), (65_536, np.uint16),
+                                           (65_537, np.int64)])
+def test_classes_are_held_in_the_narrowest_index_type(city, n_rows, dtype):
+    """Every dense step reads each state's class: one byte per state where the rows allow it, the same classes."""
+    n = city.n_states
+    classes = (np.arange(n, dtype=np.int64) * 7919) % n_rows
+    classes[-1] = n_rows - 1  # the largest class survives the narrowing
+    setup = ObservationSetup(city, BadClasses(classes, np.zeros((n_rows, 16))))
+    held = setup.classed[0][0]
+    assert held.dtype == dtype
+    np.testing.assert_array_equal(held.astype(np.int64), classes)
+
+
 class BadClasses(BSDModel):
     def __init__(self, classes, rows):
         super().__init__(0.8)
