@@ -67,10 +67,20 @@ def measure(n_states: float, seed: int) -> dict[str, Any]:
 
     small = synthetic_city(seed=1, params=CityParams(blocks_x=4, blocks_y=3), spacing=B.DENSE_SPACING_M)
     warm_case = B.make_cases(small, "odometry", 10)
-    for exact in (True, False):  # load every kernel the stages below call, so that none is counted there
-        warm = B.make_filter(small, "odometry", B.ACCURACY, exact=exact)
-        B.timed_steps(warm, warm_case), B.timed_batch(warm, warm_case)
-        del warm
+    from mapfilter import _setup
+
+    spread = _setup.SPREAD_CLASSES_BYTES
+    try:
+        # load every kernel the stages below call, so that none is counted there, and no other: the small map reads
+        # its likelihood by class as the large one does (not spread out over its states), so its kernels take the
+        # classes' index type the large map's do (uint8 for BSD; int64 kernels beside them were 16 MiB more, measured)
+        _setup.SPREAD_CLASSES_BYTES = 0
+        for exact in (True, False):
+            warm = B.make_filter(small, "odometry", B.ACCURACY, exact=exact)
+            B.timed_steps(warm, warm_case), B.timed_batch(warm, warm_case)
+            del warm
+    finally:
+        _setup.SPREAD_CLASSES_BYTES = spread
     libraries = (settle(), B.current_mib())[1]
     t = time.perf_counter()
     graph = synthetic_city(seed=seed, params=params_for_states(n_states, B.DENSE_SPACING_M),
