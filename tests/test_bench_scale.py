@@ -135,3 +135,26 @@ def test_the_heaps_settings_are_recorded(monkeypatch):
     assert "MALLOC_MMAP_THRESHOLD_=4194304" in bench_memory.table(now, None).splitlines()[0]
     monkeypatch.delenv("MALLOC_MMAP_THRESHOLD_")
     assert "C heap" not in bench_memory.table(now | {"allocator": bench_scale.allocator_env()}, None)
+
+
+def test_bench_class_index_end_to_end(tmp_path, capsys):
+    """Both index types on the same beliefs: identical results on both kernels, and the JSON and table written."""
+    from evaluation.benchmarks import bench_class_index
+
+    out = tmp_path / "bci"
+    assert bench_class_index.main(["--states", "2000", "--routes", "1", "--steps", "5", "--reps", "1",
+                                   "--out", str(out)]) == 0
+    rows = json.loads((out / "bench_class_index.json").read_text())["rows"]
+    assert [r["motion"] for r in rows] == ["odometry", "no-uturn"]
+    assert all(r["identical"] and r["steps"] == 3 and r["states"] > 1000 and r["ratio"] > 0 for r in rows)
+    assert "identical" in capsys.readouterr().out and (out / "bench_class_index.md").exists()
+
+
+def test_bench_class_index_refuses_bad_input(tmp_path, capsys):
+    from evaluation.benchmarks import bench_class_index
+
+    out = tmp_path / "out"
+    assert bench_class_index.main(["--states", "10", "--out", str(out)]) == 2
+    assert "--states" in capsys.readouterr().err and not out.exists()
+    assert bench_class_index.main(["--steps", "2"]) == 2
+    assert "--steps" in capsys.readouterr().err

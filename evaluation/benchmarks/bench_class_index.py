@@ -11,7 +11,9 @@ classes as int64 and once as uint8, alternately, keeping each one's best of
 ``--reps``: the along-road odometry step on the 2 m city
 (:data:`~mapfilter._road_kernel.predict_dense_threaded`) and the no-U-turn
 pull on the 10 m city (:data:`~mapfilter._histogram_kernel.pull_threaded`).
-Both results are compared (they must be identical). Run from the repository
+Both results are compared (they must be identical). The filters read the
+likelihood by class at any size (a small map's would otherwise be spread out
+over its states). Run from the repository
 root::
 
     python -m evaluation.benchmarks.bench_class_index --out /tmp/bci   # ~2 min
@@ -56,8 +58,19 @@ def measure(kind: str, spacing: float, n_states: float, n_routes: int, n_steps: 
     """One row: the map's states, the median best times (ms) with each index type, the median of their ratio per
     step, and whether every step's results were identical."""
     from evaluation.benchmarks import bench_scale as B
+    from mapfilter import _setup
 
     graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": spacing, "seed": 0})
+    spread = _setup.SPREAD_CLASSES_BYTES
+    _setup.SPREAD_CLASSES_BYTES = 0  # read by class at any size (the filter decides at its first step)
+    try:
+        return _measured(B, graph, kind, spacing, n_routes, n_steps, reps)
+    finally:
+        _setup.SPREAD_CLASSES_BYTES = spread
+
+
+def _measured(B: Any, graph: Any, kind: str, spacing: float, n_routes: int, n_steps: int, reps: int
+              ) -> dict[str, Any]:
     filt = B.make_filter(graph, kind, B.ACCURACY, exact=True)
     case = B.make_cases(graph, kind, n_steps)
     times: dict[str, list[float]] = {"int64": [], "uint8": []}
@@ -68,8 +81,8 @@ def measure(kind: str, spacing: float, n_states: float, n_routes: int, n_steps: 
             between = None if m == 0 else B._between(case, r, m)
             if m >= 2:  # the first steps compile
                 lik = filt._step_likelihood(case["obs"][r, m], False)
-                if lik[6]:
-                    raise RuntimeError("the filter reads its likelihood per state, not by class: nothing to compare")
+                if lik[6] or int(lik[5].max()) > np.iinfo(np.uint8).max:
+                    raise RuntimeError("the filter does not read its likelihood by the model's 16 classes")
                 ats = {"int64": np.asarray(lik[5], dtype=np.int64), "uint8": np.asarray(lik[5], dtype=np.uint8)}
                 outs = {k: np.zeros_like(filt._b) for k in ats}
                 kernel = _kernel_of(filt, kind, between, lik)  # the tables and the scratch before the clock

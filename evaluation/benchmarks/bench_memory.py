@@ -5,7 +5,8 @@ one process, row after row; this one measures only what issue 18's memory
 goal is about: the map, then the exact odometry filter (``active_threshold=0``,
 the benchmark's design: BSD at q = 0.8, hard binary turns, odometry within
 30 m), its steps, and the default active-set filter beside it. The kernels
-are loaded first on a small city, and the process settles before every stage
+are loaded first on a small city (reading its likelihood by class, as the
+large map does), and the process settles before every stage
 (:func:`~evaluation.benchmarks.bench_scale.settle`), so each figure is the
 memory the stage itself takes, above the map:
 
