@@ -1,1 +1,35 @@
 """Benchmarks: scripts that time the kernels and commands side by side in one run and print the ratios."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Any
+
+#: what a benchmark writes beside its printed table: its numbers and the table
+RESULT_SUFFIXES = ("json", "md")
+
+
+def planned_results(plan: Any, out: Any, stem: str, *extra: str) -> Path | None:
+    """The ``--out`` folder as a Path (None without one), its ``stem.json``, ``stem.md`` and ``stem.<extra>``
+    declared to the command's :class:`~evaluation.outputs.OutputPlan` before anything is written."""
+    if out is None:
+        return None
+    folder = Path(out)
+    for suffix in (*RESULT_SUFFIXES, *extra):
+        plan.file(folder / f"{stem}.{suffix}", "--out")
+    return folder
+
+
+def write_results(folder: Path | None, stem: str, payload: dict[str, Any], text: str, *extra: str) -> None:
+    """``stem.json`` (``payload``) and ``stem.md`` (``text``) written atomically under ``folder`` (nothing without
+    one), and one line to stderr naming them and the ``extra`` files the caller wrote."""
+    from maps.atomic import atomic_open, write_json
+
+    if folder is None:
+        return
+    write_json(folder / f"{stem}.json", payload)
+    with atomic_open(folder / f"{stem}.md") as fh:
+        fh.write(text + "\n")
+    also = "".join(f", .{s}" for s in RESULT_SUFFIXES[1:] + extra)
+    print(f"wrote {folder / f'{stem}.json'}{also}", file=sys.stderr)

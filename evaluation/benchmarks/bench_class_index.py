@@ -26,7 +26,6 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -115,8 +114,8 @@ def table(rows: list[dict[str, Any]]) -> str:
 @script("python -m evaluation.benchmarks.bench_class_index")
 def main(argv: Sequence[str] | None = None) -> int:
     from evaluation.arguments import CommandParser, float_in, int_in, output_dir, positive_int
+    from evaluation.benchmarks import planned_results, write_results
     from evaluation.outputs import OutputPlan
-    from maps.atomic import atomic_open, write_json
 
     p = CommandParser(prog="python -m evaluation.benchmarks.bench_class_index", description=__doc__.splitlines()[0])
     p.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
@@ -128,18 +127,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)
-        out = None if args.out is None else Path(args.out)
-        if out is not None:
-            for suffix in ("json", "md"):
-                plan.file(out / f"bench_class_index.{suffix}", "--out")
+        out = planned_results(plan, args.out, "bench_class_index")
         rows = [measure(kind, spacing, args.states, args.routes, args.steps, args.reps) for kind, spacing in CASES]
         text = table(rows)
         print(text)
-        if out is not None:
-            write_json(out / "bench_class_index.json", {"rows": rows})
-            with atomic_open(out / "bench_class_index.md") as fh:
-                fh.write(text + "\n")
-            print(f"wrote {out / 'bench_class_index.json'} and .md", file=sys.stderr)
+        write_results(out, "bench_class_index", {"rows": rows}, text)
     return 0
 
 

@@ -160,8 +160,8 @@ def plot(records: list[dict[str, Any]], target: Path) -> None:
 @script("python -m evaluation.benchmarks.bench_dense_step")
 def main(argv: list[str] | None = None) -> int:
     from evaluation.arguments import CommandParser, existing_dir, float_in, int_in, output_dir, positive_int
+    from evaluation.benchmarks import planned_results, write_results
     from evaluation.outputs import OutputPlan
-    from maps.atomic import atomic_open, write_json
     from maps.errors import DataError
 
     p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_step", description=__doc__.splitlines()[0])
@@ -176,10 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)
-        out = None if args.out is None else Path(args.out)
-        if out is not None:
-            for suffix in ("json", "md", "png"):
-                plan.file(out / f"bench_dense_step.{suffix}", "--out")
+        out = planned_results(plan, args.out, "bench_dense_step", "png")
         tree = Path(args.tree)
         if not (tree / "mapfilter" / "_road_kernel.py").is_file():
             raise DataError(f"--tree: {tree} has no mapfilter/_road_kernel.py (expected a mapfilter checkout)")
@@ -189,12 +186,9 @@ def main(argv: list[str] | None = None) -> int:
         text = table(rows, records, n_states)
         print(text)
         if out is not None:
-            write_json(out / "bench_dense_step.json", {"tree": str(tree), "states": n_states, "summary": rows,
-                                                       "steps": records})
-            with atomic_open(out / "bench_dense_step.md") as fh:
-                fh.write(text + "\n")
             plot(records, out / "bench_dense_step.png")
-            print(f"wrote {out / 'bench_dense_step.json'}, .md and .png", file=sys.stderr)
+        write_results(out, "bench_dense_step", {"tree": str(tree), "states": n_states, "summary": rows,
+                                                "steps": records}, text, "png")
     return 0
 
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from itertools import pairwise
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -146,10 +145,10 @@ def table(label: str, n_states: int, s: dict[str, Any]) -> str:
 
 @script("python -m evaluation.benchmarks.junction_structure")
 def main(argv: Sequence[str] | None = None) -> int:
-    from evaluation.arguments import CommandParser, existing_file, float_in, output_dir
+    from evaluation.arguments import CommandParser, existing_file, float_in, integer, output_dir
     from evaluation.benchmarks import bench_scale as B
+    from evaluation.benchmarks import planned_results, write_results
     from evaluation.outputs import OutputPlan
-    from maps.atomic import atomic_open, write_json
     from maps.errors import DataError
 
     p = CommandParser(prog="python -m evaluation.benchmarks.junction_structure", description=__doc__.splitlines()[0])
@@ -158,15 +157,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--osm", type=existing_file, default=None, help="an OSM extract instead of the synthetic city")
     p.add_argument("--spacing", type=float_in(0.5, 20.0, what="metres between locations"), default=B.DENSE_SPACING_M,
                    help="metres between locations (default %(default)s)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=integer, default=0, help="the synthetic city's seed")
     p.add_argument("--out", type=output_dir, default=None, help="folder for junction_structure.json and .md")
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)
-        out = None if args.out is None else Path(args.out)
-        if out is not None:
-            for suffix in ("json", "md"):
-                plan.file(out / f"junction_structure.{suffix}", "--out")
+        out = planned_results(plan, args.out, "junction_structure")
         spec = ({"kind": "osm", "path": str(args.osm), "spacing": args.spacing} if args.osm is not None else
                 {"kind": "synthetic", "states": args.states, "spacing": args.spacing, "seed": args.seed})
         graph = B.build_map(spec)
@@ -176,11 +172,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result = structure(crossings(tables))
         text = table(B.spec_label(spec), graph.n_states, result)
         print(text)
-        if out is not None:
-            write_json(out / "junction_structure.json", {"map": spec, "states": graph.n_states, **result})
-            with atomic_open(out / "junction_structure.md") as fh:
-                fh.write(text + "\n")
-            print(f"wrote {out / 'junction_structure.json'} and .md", file=sys.stderr)
+        write_results(out, "junction_structure", {"map": spec, "states": graph.n_states, **result}, text)
     return 0
 
 
