@@ -57,19 +57,13 @@ def measure(kind: str, spacing: float, n_states: float, n_routes: int, n_steps: 
     """One row: the map's states, the median best times (ms) with each index type, the median of their ratio per
     step, and whether every step's results were identical."""
     from evaluation.benchmarks import bench_scale as B
-    from mapfilter import _setup
 
     graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": spacing, "seed": 0})
-    spread = _setup.SPREAD_CLASSES_BYTES
-    _setup.SPREAD_CLASSES_BYTES = 0  # read by class at any size (the filter decides at its first step)
-    try:
-        return _measured(B, graph, kind, spacing, n_routes, n_steps, reps)
-    finally:
-        _setup.SPREAD_CLASSES_BYTES = spread
+    with B.likelihood_by_class():
+        return _timed(B, graph, kind, spacing, n_routes, n_steps, reps)
 
 
-def _measured(B: Any, graph: Any, kind: str, spacing: float, n_routes: int, n_steps: int, reps: int
-              ) -> dict[str, Any]:
+def _timed(B: Any, graph: Any, kind: str, spacing: float, n_routes: int, n_steps: int, reps: int) -> dict[str, Any]:
     filt = B.make_filter(graph, kind, B.ACCURACY, exact=True)
     case = B.make_cases(graph, kind, n_steps)
     times: dict[str, list[float]] = {"int64": [], "uint8": []}
@@ -102,8 +96,9 @@ def _measured(B: Any, graph: Any, kind: str, spacing: float, n_routes: int, n_st
 
 
 def table(rows: list[dict[str, Any]]) -> str:
-    lines = [("The threaded dense steps with the likelihood's classes as int64 → uint8, the same beliefs in one process"
-              " (ms, median over the steps of each step's best run; ratio: the median of uint8 / int64):"), "",
+    lines = [("The threaded dense steps with the likelihood's classes as int64 → uint8 (read by class at any map size),"
+              " the same beliefs in one process (ms, median over the steps of each step's best run; ratio: the median"
+              " of uint8 / int64):"), "",
              "| motion | states | steps | int64 | uint8 | ratio | results |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['motion']} ({r['spacing_m']:g} m) | {r['states']:,} | {r['steps']} | {r['int64_ms']:.2f} |"

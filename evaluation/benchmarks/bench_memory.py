@@ -68,20 +68,14 @@ def measure(n_states: float, seed: int) -> dict[str, Any]:
 
     small = synthetic_city(seed=1, params=CityParams(blocks_x=4, blocks_y=3), spacing=B.DENSE_SPACING_M)
     warm_case = B.make_cases(small, "odometry", 10)
-    from mapfilter import _setup
-
-    spread = _setup.SPREAD_CLASSES_BYTES
-    try:
-        # load every kernel the stages below call, so that none is counted there, and no other: the small map reads
-        # its likelihood by class as the large one does (not spread out over its states), so its kernels take the
-        # classes' index type the large map's do (uint8 for BSD; int64 kernels beside them were 16 MiB more, measured)
-        _setup.SPREAD_CLASSES_BYTES = 0
+    # load every kernel the stages below call, so that none is counted there, and no other: the small map reads
+    # its likelihood by class as the large one does (not spread out over its states), so its kernels take the
+    # classes' index type the large map's do (uint8 for BSD; int64 kernels beside them were 16 MiB more, measured)
+    with B.likelihood_by_class():
         for exact in (True, False):
             warm = B.make_filter(small, "odometry", B.ACCURACY, exact=exact)
             B.timed_steps(warm, warm_case), B.timed_batch(warm, warm_case)
             del warm
-    finally:
-        _setup.SPREAD_CLASSES_BYTES = spread
     libraries = (settle(), B.current_mib())[1]
     t = time.perf_counter()
     graph = synthetic_city(seed=seed, params=params_for_states(n_states, B.DENSE_SPACING_M),
@@ -184,7 +178,6 @@ def main(argv: list[str] | None = None) -> int:
         seed,
     )
     from evaluation.outputs import OutputPlan
-    from maps.atomic import atomic_open, write_json
     from maps.errors import DataError
 
     p = CommandParser(prog="python -m evaluation.benchmarks.bench_memory", description=__doc__.splitlines()[0])
@@ -201,11 +194,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.worker is not None:
         print(json.dumps(measure(args.worker, args.seed)))
         return 0
+    # not in the worker: with --tree its imports resolve to the other checkout, which may predate these helpers
+    from evaluation.benchmarks import planned_results, write_results
+
     with OutputPlan() as plan:
         plan.declare_args(args)
-        if args.out is not None:  # declared before the work: neither may overwrite --before
-            plan.file(Path(args.out) / "bench_memory.json", "--out")
-            plan.file(Path(args.out) / "bench_memory.md", "--out")
+        # declared before the work: neither may overwrite --before
+        out = planned_results(plan, args.out, "bench_memory")
         before = None
         if args.before is not None:
             try:
@@ -220,11 +215,7 @@ def main(argv: list[str] | None = None) -> int:
         now = summarise([_run(args.states, args.seed, tree) for _ in range(args.runs)])
         text = table(now, before)
         print(text)
-        if args.out is not None:
-            write_json(Path(args.out) / "bench_memory.json", now)
-            with atomic_open(Path(args.out) / "bench_memory.md") as fh:
-                fh.write(text + "\n")
-            print(f"wrote {Path(args.out) / 'bench_memory.json'} and .md", file=sys.stderr)
+        write_results(out, "bench_memory", now, text)
     return 0
 
 if __name__ == "__main__":

@@ -60,7 +60,8 @@ import resource
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -133,6 +134,21 @@ def _transitions(name: str) -> list[Any]:
 
     turns = TurnModel("binary", 0.0, TURN_THRESHOLD_DEG)
     return [OdometryModel(sigma_rel=0.15, sigma_min_m=2.0), turns] if name == "odometry" else [turns]
+
+
+@contextmanager
+def likelihood_by_class() -> Iterator[None]:
+    """Within it, filters read a model held by classes of states through its classes at any map size, as a large
+    map's do (a small map's likelihood is otherwise spread out over its states, read through int64 indices: other
+    kernels). The filter decides at its first step, so its steps belong inside too."""
+    from mapfilter import _setup
+
+    spread = _setup.SPREAD_CLASSES_BYTES
+    _setup.SPREAD_CLASSES_BYTES = 0
+    try:
+        yield
+    finally:
+        _setup.SPREAD_CLASSES_BYTES = spread
 
 
 def make_filter(graph: Any, motion: str, q: float, exact: bool, pairs: bool = False) -> Any:
