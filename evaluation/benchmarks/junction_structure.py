@@ -39,7 +39,7 @@ DIFF_BINS = (1, 2, 4, 8, 16, 64)
 
 
 @njit(cache=True)
-def _crossings_of(run_start, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, exc_owner,
+def _listed_crossings(run_start, tier_lo, tree_ptr, other, ev, own_lo, own_hi, row_base, row_ptr, codes, exc_owner,
                   exc_ptr, exc):
     """Every crossing of the exits' view: (source run, far state, the source's states to its run's end, evidence
     code, conditional code), rows and exceptions alike."""
@@ -83,7 +83,7 @@ def crossings(tables: Any) -> dict[str, np.ndarray]:
     from mapfilter import _road_kernel as RK
 
     x = RK.exits(tables)
-    run, far, m, ev, cond = _crossings_of(tables.run_start, tables.tier_lo, x.tree_ptr, x.other, x.ev, x.own_lo,
+    run, far, m, ev, cond = _listed_crossings(tables.run_start, tables.tier_lo, x.tree_ptr, x.other, x.ev, x.own_lo,
                                           x.own_hi, x.row_base, x.row_ptr, x.codes, x.exc_owner, x.exc_ptr, x.exc)
     q = np.searchsorted(tables.run_start, far, side="right") - 1
     return {"run": run, "far": far, "target_run": q, "m": m, "j": far - tables.run_start[q], "ev": ev, "cond": cond}
