@@ -33,3 +33,15 @@ def write_results(folder: Path | None, stem: str, payload: dict[str, Any], text:
         fh.write(text + "\n")
     also = "".join(f", .{s}" for s in RESULT_SUFFIXES[1:] + extra)
     print(f"wrote {folder / f'{stem}.json'}{also}", file=sys.stderr)
+
+
+def add_sampled_steps(parser: Any, *, states_help: str, routes: int, reps: int, reps_help: str) -> None:
+    """The options of a benchmark that times kernels at the steps of ``bench_scale``'s routes on one synthetic city:
+    ``--states`` (10⁶ by default), ``--routes``, ``--steps`` (40) and ``--reps`` (runs per step, the best kept)."""
+    from evaluation.arguments import float_in, int_in, positive_int
+
+    parser.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
+                        help=states_help)
+    parser.add_argument("--routes", type=positive_int, default=routes)
+    parser.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
+    parser.add_argument("--reps", type=positive_int, default=reps, help=reps_help)

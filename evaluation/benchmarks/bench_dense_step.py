@@ -159,18 +159,15 @@ def plot(records: list[dict[str, Any]], target: Path) -> None:
 
 @script("python -m evaluation.benchmarks.bench_dense_step")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.arguments import CommandParser, existing_dir, float_in, int_in, output_dir, positive_int
-    from evaluation.benchmarks import planned_results, write_results
+    from evaluation.arguments import CommandParser, existing_dir, output_dir
+    from evaluation.benchmarks import add_sampled_steps, planned_results, write_results
     from evaluation.outputs import OutputPlan
     from maps.errors import DataError
 
     p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_step", description=__doc__.splitlines()[0])
     p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
-    p.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
-                   help="states of the 2 m synthetic city (default 10⁶)")
-    p.add_argument("--routes", type=positive_int, default=4)
-    p.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
-    p.add_argument("--reps", type=positive_int, default=5, help="runs of each kernel per step, alternately (best kept)")
+    add_sampled_steps(p, states_help="states of the 2 m synthetic city (default 10⁶)", routes=4, reps=5,
+                      reps_help="runs of each kernel per step, alternately (best kept)")
     p.add_argument("--out", type=output_dir, default=None, help="folder for bench_dense_step.json, .md and .png")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)

@@ -263,16 +263,13 @@ def table(info: dict[str, Any], rows: list[dict[str, Any]], records: list[dict[s
 
 @script("python -m evaluation.benchmarks.dense_step_parts")
 def main(argv: Sequence[str] | None = None) -> int:
-    from evaluation.arguments import CommandParser, float_in, int_in, output_dir, positive_int
-    from evaluation.benchmarks import planned_results, write_results
+    from evaluation.arguments import CommandParser, output_dir
+    from evaluation.benchmarks import add_sampled_steps, planned_results, write_results
     from evaluation.outputs import OutputPlan
 
     p = CommandParser(prog="python -m evaluation.benchmarks.dense_step_parts", description=__doc__.splitlines()[0])
-    p.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
-                   help="states of the 2 m synthetic city (default 10⁶)")
-    p.add_argument("--routes", type=positive_int, default=2)
-    p.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
-    p.add_argument("--reps", type=positive_int, default=3, help="runs of each part per step (best kept)")
+    add_sampled_steps(p, states_help="states of the 2 m synthetic city (default 10⁶)", routes=2, reps=3,
+                      reps_help="runs of each part per step (best kept)")
     p.add_argument("--out", type=output_dir, default=None, help="folder for dense_step_parts.json and .md")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
