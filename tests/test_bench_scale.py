@@ -109,6 +109,22 @@ def test_bench_dense_step_end_to_end(tmp_path, capsys):
     assert (out / "bench_dense_step.md").exists() and (out / "bench_dense_step.png").stat().st_size > 0
 
 
+def test_bench_dense_step_loads_each_tree_as_a_module_numba_can_import():
+    """numba caches a kernel with the name of its module and imports that name when it loads the cache: a module
+    loaded from its file and left out of ``sys.modules`` is named '<dynamic>', and every later run failed with
+    "No module named '<dynamic>'"."""
+    import importlib
+    import inspect
+
+    from evaluation.benchmarks import bench_dense_step
+
+    repo = Path(bench_dense_step.__file__).resolve().parents[2]
+    module = bench_dense_step._kernel_of(repo, "_road_kernel_for_the_test")
+    for kernel in (module.predict_dense, module.predict_dense_threaded):
+        assert inspect.getmodule(kernel.py_func) is module
+        assert importlib.import_module(kernel.py_func.__module__) is module
+
+
 def test_bench_dense_step_refuses_bad_input(tmp_path, capsys):
     from evaluation.benchmarks import bench_dense_step
 

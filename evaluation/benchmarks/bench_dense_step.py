@@ -49,6 +49,9 @@ def _kernel_of(tree: Path, name: str) -> Any:
     same file imported as ``mapfilter._road_kernel`` (2× at 2 · 10⁴ states), measured with this tree as both."""
     spec = importlib.util.spec_from_file_location(name, tree / "mapfilter" / "_road_kernel.py")
     module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
+    # registered before its kernels compile: numba names a kernel's module in its cache and imports it by that name
+    # on loading; a module it cannot find it names '<dynamic>', which no later run can import
+    sys.modules[name] = module
     spec.loader.exec_module(module)  # type: ignore[union-attr]
     return module
 
