@@ -109,20 +109,27 @@ def test_bench_dense_step_end_to_end(tmp_path, capsys):
     assert (out / "bench_dense_step.md").exists() and (out / "bench_dense_step.png").stat().st_size > 0
 
 
-def test_bench_dense_step_loads_each_tree_as_a_module_numba_can_import():
-    """numba caches a kernel with the name of its module and imports that name when it loads the cache: a module
-    loaded from its file and left out of ``sys.modules`` is named '<dynamic>', and every later run failed with
-    "No module named '<dynamic>'"."""
-    import importlib
-    import inspect
+def test_bench_dense_step_compiles_each_trees_kernels_without_a_cache():
+    """numba keeps a file's kernels in one cache whatever module loaded it: a module loaded from its file, out of
+    ``sys.modules``, was cached as '<dynamic>' and every later run failed to load it; registered, its classes went
+    into the index of the library's own cache, which the library's import could then not read. The benchmark's
+    modules compile without a cache, and ``njit`` is numba's own again afterwards."""
+    import sys
+
+    import numba
+    from numba.core.caching import NullCache
 
     from evaluation.benchmarks import bench_dense_step
 
     repo = Path(bench_dense_step.__file__).resolve().parents[2]
+    njit = numba.njit
     module = bench_dense_step._kernel_of(repo, "_road_kernel_for_the_test")
-    for kernel in (module.predict_dense, module.predict_dense_threaded):
-        assert inspect.getmodule(kernel.py_func) is module
-        assert importlib.import_module(kernel.py_func.__module__) is module
+    assert numba.njit is njit and "_road_kernel_for_the_test" not in sys.modules
+    kernels = [v for v in vars(module).values() if isinstance(v, numba.core.registry.CPUDispatcher)]
+    assert len(kernels) > 10 and all(isinstance(k._cache, NullCache) for k in kernels)
+    from mapfilter import _road_kernel
+
+    assert not isinstance(_road_kernel.predict_dense._cache, NullCache)
 
 
 def test_bench_dense_step_refuses_bad_input(tmp_path, capsys):

@@ -43,16 +43,30 @@ LIVE_BINS = (0.0, 0.2, 0.5, 0.9, 1.01)
 
 
 def _kernel_of(tree: Path, name: str) -> Any:
-    """``tree``'s ``mapfilter/_road_kernel.py`` as a module of its own, ``name`` (its numba cache beside it).
+    """``tree``'s ``mapfilter/_road_kernel.py`` as a module of its own, ``name``, its kernels compiled afresh.
 
     Both trees' kernels are loaded so: a kernel loaded from its file ran 3-6 % slower at 10⁶ states than the
-    same file imported as ``mapfilter._road_kernel`` (2× at 2 · 10⁴ states), measured with this tree as both."""
+    same file imported as ``mapfilter._road_kernel`` (2× at 2 · 10⁴ states), measured with this tree as both.
+
+    Not cached: numba keeps a file's kernels in one cache, whatever module loaded it. A module out of
+    ``sys.modules`` was cached as '<dynamic>', and every later run failed to load it ("No module named
+    '<dynamic>'"); one in ``sys.modules`` puts its classes in that cache's index, which the library's own
+    import then cannot read. So ``njit`` compiles the module's kernels without a cache while it loads."""
+    import numba
+
     spec = importlib.util.spec_from_file_location(name, tree / "mapfilter" / "_road_kernel.py")
     module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
-    # registered before its kernels compile: numba names a kernel's module in its cache and imports it by that name
-    # on loading; a module it cannot find it names '<dynamic>', which no later run can import
-    sys.modules[name] = module
-    spec.loader.exec_module(module)  # type: ignore[union-attr]
+    cached = numba.njit
+
+    def uncached(*args: Any, **flags: Any) -> Any:
+        flags["cache"] = False
+        return cached(*args, **flags)
+
+    numba.njit = uncached
+    try:
+        spec.loader.exec_module(module)  # type: ignore[union-attr]
+    finally:
+        numba.njit = cached
     return module
 
 
@@ -93,6 +107,10 @@ def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int,
                     # every entry of both)
                     out, scratch = [np.zeros_like(b), np.zeros_like(b)], np.zeros(len(b))
                     best, sums = [np.inf, np.inf], [None, None]
+                    if not records:  # the kernels compile (no cache: _kernel_of) before the clock starts
+                        for fn, t in ((old, theirs), (new, tables)):
+                            fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[0], True, False, lik[0],
+                               lik[5], lik[6], lik[1], 0.0, 0.0)
                     for rep in range(reps):
                         for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
                             fn, t = ((old, theirs), (new, tables))[k]
