@@ -334,10 +334,13 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
     exception with all its crossings.
 
     ``bounded`` (the entries): every row of a run must also be a prefix of the
-    run's first row, code by code no smaller — as it is wherever a state is
-    entered through the run's start, the states before it on the way — so that
-    the first row reaches furthest within any cut-off (:func:`_moved`
-    reads the tree only as far as it); an owner whose row is not is an exception.
+    run's first row, code by code no smaller, and start with a code no smaller
+    than the row before's — as it is wherever a state is entered through the
+    run's start, the states before it on the way — so that the first row
+    reaches furthest within any cut-off (:func:`_moved` reads the tree only as
+    far as it) and the rows after one that starts beyond the cut-off add
+    nothing (:func:`_moved` stops there); an owner whose row is not is an
+    exception.
 
     Memory: a first pass finds each run's owners and reference owner, so the
     trees and rows are allocated at their sizes, and the exceptions (few) grow
@@ -390,7 +393,7 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
         row_base[r] = n_rows
         if ref < 0:
             continue
-        f_at, f_len = -1, 0  # the run's first row with codes (bounded)
+        f_at, f_len, p_first = -1, 0, 0  # the run's first row with codes, the last one's first code (bounded)
         # the tree: the reference owner's crossings out of the run (a loop back into the run is no tree move: a
         # source before the loop's end reaches those states along the run), by length then far end
         a, n_ref = own_ptr[ref], own_ptr[ref + 1] - own_ptr[ref]
@@ -431,13 +434,15 @@ def compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded=False
             if ok and bounded and n_t > 0:
                 if f_at < 0:
                     f_at, f_len = n_codes, n_t
-                elif n_t > f_len:
+                elif n_t > f_len or codes[n_codes] < p_first:
                     ok = False
                 else:
                     for i in range(n_t):
                         if codes[n_codes + i] < codes[f_at + i]:
                             ok = False
                             break
+                if ok:
+                    p_first = codes[n_codes]
             n_row = n_t if ok else 0
             n_codes += n_row
             if b2 - a2 > n_row:
@@ -763,7 +768,10 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     (:func:`compact_crossings`, ``bounded``), so that row reaches furthest
     within the cut-off: the entry tree's sources weighed by their evidence
     (``h``) are computed once per run as far as it reaches, and the loop over a
-    row's codes has no other test than the cut-off.
+    row's codes has no other test than the cut-off. Each row also starts no
+    lower than the one before, so a run's rows are swept only up to the first
+    that starts beyond the cut-off (with the cut-off at 20-25 m of the 30 m
+    reach, a sixth to a third of the entry rows lie past it).
 
     A run none of whose sources moves mass (``live``, from pass 1) skips its
     kernel, one that no entry source reaches its rows, and one that neither
@@ -818,6 +826,8 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
             # the row's codes within the cut-off, a prefix (they ascend): at most the first row's reach, and at
             # most the row before's count when the code there lies beyond (checked, so nothing is assumed); then
             # summed without a test per code
+            if c1 > a and codes[_U(a)] > cond_limit:
+                break  # every later row with codes starts no lower (compact_crossings, bounded): they add nothing
             m = min(c1 - a, n_h)
             if cnt < m and codes[_U(a + cnt)] > cond_limit:
                 m = cnt

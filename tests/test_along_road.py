@@ -7,6 +7,8 @@ posteriors step by step, on the project's synthetic cities and (slow) on the low
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -164,7 +166,8 @@ def test_the_exceptions_grow_as_they_come(city, monkeypatch):
 @pytest.mark.parametrize("reach", [30.0, 140.0])
 def test_entry_rows_lie_within_their_runs_first_row(city, reach):
     """What the step's pull relies on (it reads a run's entry tree only as far as the first row reaches within the
-    cut-off): every entry row of a run is a prefix of the run's first row with codes, code by code no smaller."""
+    cut-off, and a run's rows up to the first that starts beyond it): every entry row of a run is a prefix of the
+    run's first row with codes, code by code no smaller, and starts no lower than the row with codes before it."""
     bits, trans = _models()
     t = HistogramFilter(city, bits, trans, OdometryMotion(reach, junction_area_m=3.0), active_threshold=0.0
                         ).setup.road.tables
@@ -173,8 +176,9 @@ def test_entry_rows_lie_within_their_runs_first_row(city, reach):
     for r in range(t.run_start.shape[0] - 1):
         rows = [_row_codes(e, e.row_base[r] + s - e.own_lo[r]).astype(np.int64) for s in range(e.own_lo[r], e.own_hi[r])]
         rows = [row for row in rows if row.size]
-        for row in rows[1:]:
+        for before, row in itertools.pairwise(rows):
             assert row.size <= rows[0].size and np.all(row >= rows[0][:row.size])
+            assert row[0] >= before[0]
             checked += 1
     assert checked > 100
 
@@ -194,6 +198,22 @@ def test_a_row_beyond_its_runs_first_row_is_an_exception():
         assert view.other[view.tree_ptr[0]:view.tree_ptr[1]].tolist() == [3, 4]
         crossings = sorted(_expand(view._replace(row_ptr=view.row_ptr[None, :]), run_start))
         assert crossings == [(0, 3, 0, 10), (0, 4, 0, 20), (1, 3, 0, 5), (1, 4, 0, 25)]
+
+
+def test_an_entry_row_starting_below_the_row_before_is_an_exception():
+    """Built by hand: run 0 (states 0-2) is entered from states 3 and 4. State 2's row lies within the first row
+    (code 15 against 10) but starts below state 1's (30). The step stops a run's rows at the first that starts beyond
+    the cut-off, so it would miss state 2's at a cut-off of 20; it is listed explicitly instead."""
+    run_start = np.array([0, 3, 5])
+    own_ptr = np.array([0, 2, 4, 5, 5, 5])
+    other = np.array([3, 4, 3, 4, 3], dtype=np.int32)
+    length = np.array([1.0, 2.0, 3.0, 4.0, 5.0], dtype=np.float32)
+    ev, cond = np.zeros(5, dtype=np.int64), np.array([10, 20, 30, 40, 15], dtype=np.int64)
+    for bounded, exceptions in ((False, []), (True, [2])):
+        view = RK.Crossings(*RK.compact_crossings(run_start, own_ptr, other, length, ev, cond, bounded))
+        assert view.exc_owner.tolist() == exceptions
+        crossings = sorted(_expand(view._replace(row_ptr=view.row_ptr[None, :]), run_start))
+        assert crossings == [(0, 3, 0, 10), (0, 4, 0, 20), (1, 3, 0, 30), (1, 4, 0, 40), (2, 3, 0, 15)]
 
 
 def test_long_reach_is_the_pairwise_step(city):
@@ -237,6 +257,36 @@ def test_codes_that_vary_along_a_run_cut_its_kernel(city):
     for obs, between in walks:
         meas = [(b[0], int(rng.integers(4))) for b in between]
         along.reset(), pairs.reset()
+        for a, p in zip(along.run(obs, meas), pairs.run(obs, meas)):
+            worst = max(worst, float(np.abs(a.probabilities - p.probabilities).sum()))
+    assert worst <= TOLERANCE
+
+
+class ParityOdometry(OdometryModel):
+    """Odometry that takes every move into an odd state as 200 codes (3.1 m) longer: along a run, an entry row into
+    an odd state then starts above the next row's, which the step's stop at a row beyond the cut-off must not
+    assume away."""
+
+    def move_codes(self, moves):
+        return super().move_codes(moves) + 200 * (np.asarray(moves.dst) % 2)
+
+    def log_likelihood(self, measurement, moves):
+        codes = self.move_codes(moves)
+        return self.code_log_likelihood(measurement, int(codes.max()) + 1)[codes]
+
+
+def test_entry_rows_that_start_below_the_row_before_stay_exact(city):
+    """Such rows are listed as exceptions (compact_crossings, bounded), and the step is the pairwise step's."""
+    walks = _walks(city, 2, 25, 30.0, seed=9)
+    bits = BSDModel(0.8)
+    along = HistogramFilter(city, bits, ParityOdometry(0.15, 2.0), OdometryMotion(30.0), active_threshold=0.0)
+    pairs = HistogramFilter(city, bits, ParityOdometry(0.15, 2.0), OdometryMotion(30.0, along_road=False),
+                            active_threshold=0.0)
+    assert along.setup.road is not None and along.setup.road_tables.e_exc_owner.size > 100
+    worst = 0.0
+    for obs, between in walks:
+        along.reset(), pairs.reset()
+        meas = [b[0] for b in between]
         for a, p in zip(along.run(obs, meas), pairs.run(obs, meas)):
             worst = max(worst, float(np.abs(a.probabilities - p.probabilities).sum()))
     assert worst <= TOLERANCE
