@@ -29,7 +29,7 @@ in the entry rows of runs whose entry tree holds a moving source) and the
 kernel's terms, and prints the nanoseconds per term. Steps are grouped by
 their share of states above the prune floor. Run from the repository root::
 
-    python -m evaluation.benchmarks.dense_step_parts --out /tmp/dsp   # 10⁶ states, ~2 min
+    python -m evaluation.benchmarks.dense_step_parts --out /tmp/dsp   # 10⁶ states, ~3 min
 
 Writes ``dense_step_parts.json`` and ``.md`` under ``--out``.
 """
