@@ -140,6 +140,8 @@ def test_bench_dense_step_refuses_bad_input(tmp_path, capsys):
     assert "--tree" in capsys.readouterr().err and not out.exists()
     assert bench_dense_step.main(["--tree", str(tmp_path), "--steps", "2"]) == 2
     assert "--steps" in capsys.readouterr().err
+    assert bench_dense_step.main(["--tree", str(tmp_path), "--routes", "5"]) == 2  # bench_scale simulates 4
+    assert "--routes" in capsys.readouterr().err
 
 
 def test_the_heaps_settings_are_recorded(monkeypatch):
@@ -181,3 +183,5 @@ def test_bench_class_index_refuses_bad_input(tmp_path, capsys):
     assert "--states" in capsys.readouterr().err and not out.exists()
     assert bench_class_index.main(["--steps", "2"]) == 2
     assert "--steps" in capsys.readouterr().err
+    assert bench_class_index.main(["--routes", "5", "--out", str(out)]) == 2  # bench_scale simulates 4
+    assert "--routes" in capsys.readouterr().err and not out.exists()

@@ -103,3 +103,5 @@ def test_dense_step_parts_refuses_bad_input(tmp_path, capsys):
     assert "--states" in capsys.readouterr().err and not out.exists()
     assert P.main(["--steps", "2", "--out", str(out)]) == 2
     assert "--steps" in capsys.readouterr().err and not out.exists()
+    assert P.main(["--routes", "5", "--out", str(out)]) == 2  # bench_scale simulates 4
+    assert "--routes" in capsys.readouterr().err and not out.exists()

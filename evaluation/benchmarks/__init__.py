@@ -37,11 +37,14 @@ def write_results(folder: Path | None, stem: str, payload: dict[str, Any], text:
 
 def add_sampled_steps(parser: Any, *, states_help: str, routes: int, reps: int, reps_help: str) -> None:
     """The options of a benchmark that times kernels at the steps of ``bench_scale``'s routes on one synthetic city:
-    ``--states`` (10⁶ by default), ``--routes``, ``--steps`` (40) and ``--reps`` (runs per step, the best kept)."""
+    ``--states`` (10⁶ by default), ``--routes`` (at most the routes ``bench_scale`` simulates), ``--steps`` (40)
+    and ``--reps`` (runs per step, the best kept)."""
     from evaluation.arguments import float_in, int_in, positive_int
+    from evaluation.benchmarks.bench_scale import ROUTES
 
     parser.add_argument("--states", type=float_in(1000.0, None, what="at least 1000 states"), default=1e6,
                         help=states_help)
-    parser.add_argument("--routes", type=positive_int, default=routes)
+    parser.add_argument("--routes", type=int_in(1, ROUTES, what=f"1 to {ROUTES} routes (bench_scale's)"),
+                        default=routes, help=f"the first routes of bench_scale's {ROUTES}")
     parser.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
     parser.add_argument("--reps", type=positive_int, default=reps, help=reps_help)
