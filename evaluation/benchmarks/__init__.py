@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -48,3 +49,22 @@ def add_sampled_steps(parser: Any, *, states_help: str, routes: int, reps: int, 
                         default=routes, help=f"the first routes of bench_scale's {ROUTES}")
     parser.add_argument("--steps", type=int_in(3, None, what="at least 3 steps"), default=40)
     parser.add_argument("--reps", type=positive_int, default=reps, help=reps_help)
+
+
+def steps_from_the_third(filt: Any, case: dict[str, Any], n_routes: int, progress: bool = False
+                         ) -> Iterator[tuple[int, int, Any]]:
+    """(route, step, what was measured before the step) at every step of the first ``n_routes`` routes of a
+    ``bench_scale`` case from the third on (the first two compile the kernels), with ``filt`` holding the belief
+    before that step; ``filt`` is reset at each route and stepped after each yield (tqdm by route with
+    ``progress``)."""
+    from tqdm import tqdm
+
+    from evaluation.benchmarks import bench_scale as B
+
+    for r in tqdm(range(n_routes), desc="routes", unit="route", disable=not progress):
+        filt.reset()
+        for m in range(case["obs"].shape[1]):
+            between = None if m == 0 else B._between(case, r, m)
+            if m >= 2:
+                yield r, m, between
+            filt.step(case["obs"][r, m], between)

@@ -64,31 +64,28 @@ def measure(kind: str, spacing: float, n_states: float, n_routes: int, n_steps: 
 
 
 def _timed(B: Any, graph: Any, kind: str, spacing: float, n_routes: int, n_steps: int, reps: int) -> dict[str, Any]:
+    from evaluation.benchmarks import steps_from_the_third
+
     filt = B.make_filter(graph, kind, B.ACCURACY, exact=True)
     case = B.make_cases(graph, kind, n_steps)
     times: dict[str, list[float]] = {"int64": [], "uint8": []}
     identical = True
-    for r in range(n_routes):
-        filt.reset()
-        for m in range(n_steps):
-            between = None if m == 0 else B._between(case, r, m)
-            if m >= 2:  # the first steps compile
-                lik = filt._step_likelihood(case["obs"][r, m], False)
-                if lik[6] or int(lik[5].max()) > np.iinfo(np.uint8).max:
-                    raise RuntimeError("the filter does not read its likelihood by the model's 16 classes")
-                ats = {"int64": np.asarray(lik[5], dtype=np.int64), "uint8": np.asarray(lik[5], dtype=np.uint8)}
-                outs = {k: np.zeros_like(filt._b) for k in ats}
-                kernel = _kernel_of(filt, kind, between, lik)  # the tables and the scratch before the clock
-                best, sums = {k: np.inf for k in ats}, {}
-                for rep in range(reps):
-                    for k in (("int64", "uint8") if rep % 2 == 0 else ("uint8", "int64")):
-                        t0 = time.perf_counter()
-                        sums[k] = kernel(ats[k], outs[k])
-                        best[k] = min(best[k], time.perf_counter() - t0)
-                identical &= bool(np.array_equal(outs["int64"], outs["uint8"]) and sums["int64"] == sums["uint8"])
-                for k in ats:
-                    times[k].append(best[k] * 1e3)
-            filt.step(case["obs"][r, m], between)
+    for r, m, between in steps_from_the_third(filt, case, n_routes):
+        lik = filt._step_likelihood(case["obs"][r, m], False)
+        if lik[6] or int(lik[5].max()) > np.iinfo(np.uint8).max:
+            raise RuntimeError("the filter does not read its likelihood by the model's 16 classes")
+        ats = {"int64": np.asarray(lik[5], dtype=np.int64), "uint8": np.asarray(lik[5], dtype=np.uint8)}
+        outs = {k: np.zeros_like(filt._b) for k in ats}
+        kernel = _kernel_of(filt, kind, between, lik)  # the tables and the scratch before the clock
+        best, sums = {k: np.inf for k in ats}, {}
+        for rep in range(reps):
+            for k in (("int64", "uint8") if rep % 2 == 0 else ("uint8", "int64")):
+                t0 = time.perf_counter()
+                sums[k] = kernel(ats[k], outs[k])
+                best[k] = min(best[k], time.perf_counter() - t0)
+        identical &= bool(np.array_equal(outs["int64"], outs["uint8"]) and sums["int64"] == sums["uint8"])
+        for k in ats:
+            times[k].append(best[k] * 1e3)
     wide, narrow = np.array(times["int64"]), np.array(times["uint8"])
     return {"motion": kind, "spacing_m": spacing, "states": graph.n_states, "steps": int(wide.size),
             "int64_ms": float(np.median(wide)), "uint8_ms": float(np.median(narrow)),

@@ -74,9 +74,8 @@ def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int,
             ) -> tuple[int, list[dict[str, Any]]]:
     """(the map's states, one record per step from the third on: the share of live states, both trees' best ms
     (serial and threaded), whether their results are identical and the L1 between the moved beliefs)."""
-    from tqdm import tqdm
-
     from evaluation.benchmarks import bench_scale as B
+    from evaluation.benchmarks import steps_from_the_third
     from mapfilter import _histogram_kernel as HK
     from maps.errors import DataError
 
@@ -91,38 +90,33 @@ def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int,
     kernels = {"serial": (other.predict_dense, mine.predict_dense),
                "threaded": (other.predict_dense_threaded, mine.predict_dense_threaded)}
     records = []
-    for r in tqdm(range(n_routes), desc="routes", unit="route", disable=not progress):
-        filt.reset()
-        for m in range(n_steps):
-            between = None if m == 0 else B._between(case, r, m)
-            if m >= 2:
-                ev, cond, _ = filt._step_tables(between)
-                lik = filt._step_likelihood(case["obs"][r, m], False)
-                b = filt._b
-                floor = filt.setup.prune * b.max()
-                cond_limit = HK._last_nonzero(cond)
-                rec: dict[str, Any] = {"route": r, "step": m, "live": float((b > floor).mean())}
-                for name, (old, new) in kernels.items():
-                    # the outputs and the weights' scratch made before the clock starts (each kernel writes
-                    # every entry of both)
-                    out, scratch = [np.zeros_like(b), np.zeros_like(b)], np.zeros(len(b))
-                    best, sums = [np.inf, np.inf], [None, None]
-                    if not records:  # the kernels compile (no cache: _kernel_of) before the clock starts
-                        for fn, t in ((old, theirs), (new, tables)):
-                            fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[0], True, False, lik[0],
-                               lik[5], lik[6], lik[1], 0.0, 0.0)
-                    for rep in range(reps):
-                        for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
-                            fn, t = ((old, theirs), (new, tables))[k]
-                            t0 = time.perf_counter()
-                            sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[k], True, False,
-                                         lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
-                            best[k] = min(best[k], time.perf_counter() - t0)
-                    rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
-                    rec[f"{name}_identical"] = bool(np.array_equal(out[0], out[1]) and sums[0] == sums[1])
-                    rec[f"{name}_l1"] = float(np.abs(out[0] - out[1]).sum())
-                records.append(rec)
-            filt.step(case["obs"][r, m], between)
+    for r, m, between in steps_from_the_third(filt, case, n_routes, progress):
+        ev, cond, _ = filt._step_tables(between)
+        lik = filt._step_likelihood(case["obs"][r, m], False)
+        b = filt._b
+        floor = filt.setup.prune * b.max()
+        cond_limit = HK._last_nonzero(cond)
+        rec: dict[str, Any] = {"route": r, "step": m, "live": float((b > floor).mean())}
+        for name, (old, new) in kernels.items():
+            # the outputs and the weights' scratch made before the clock starts (each kernel writes
+            # every entry of both)
+            out, scratch = [np.zeros_like(b), np.zeros_like(b)], np.zeros(len(b))
+            best, sums = [np.inf, np.inf], [None, None]
+            if not records:  # the kernels compile (no cache: _kernel_of) before the clock starts
+                for fn, t in ((old, theirs), (new, tables)):
+                    fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[0], True, False, lik[0],
+                       lik[5], lik[6], lik[1], 0.0, 0.0)
+            for rep in range(reps):
+                for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
+                    fn, t = ((old, theirs), (new, tables))[k]
+                    t0 = time.perf_counter()
+                    sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[k], True, False,
+                                 lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
+                    best[k] = min(best[k], time.perf_counter() - t0)
+            rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
+            rec[f"{name}_identical"] = bool(np.array_equal(out[0], out[1]) and sums[0] == sums[1])
+            rec[f"{name}_l1"] = float(np.abs(out[0] - out[1]).sum())
+        records.append(rec)
     return graph.n_states, records
 
 

@@ -191,9 +191,8 @@ def step_parts(filt: Any, graph: Any, between: Any, observation: Any, reps: int)
 def measure(n_states: float, n_routes: int, n_steps: int, reps: int, progress: bool
             ) -> tuple[dict[str, Any], list[dict[str, Any]]]:
     """(the map and its tables' sizes, one record per step from the third on)."""
-    from tqdm import tqdm
-
     from evaluation.benchmarks import bench_scale as B
+    from evaluation.benchmarks import steps_from_the_third
 
     graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": B.DENSE_SPACING_M, "seed": 0})
     filt = B.make_filter(graph, "odometry", B.ACCURACY, exact=True)
@@ -202,14 +201,9 @@ def measure(n_states: float, n_routes: int, n_steps: int, reps: int, progress: b
     info = {"states": int(graph.n_states), "runs": len(t.run_start) - 1, "crossings": len(t.x_codes),
             "bound_mib": sum(a.nbytes for a in B.streamed_arrays(filt, graph)) / 2**20}
     records = []
-    for r in tqdm(range(n_routes), desc="routes", unit="route", disable=not progress):
-        filt.reset()
-        for m in range(n_steps):
-            between = None if m == 0 else B._between(case, r, m)
-            if m >= 2:  # the first steps compile
-                records.append({"route": r, "step": m,
-                                **step_parts(filt, graph, between, case["obs"][r, m], reps)})
-            filt.step(case["obs"][r, m], between)
+    for r, m, between in steps_from_the_third(filt, case, n_routes, progress):
+        records.append({"route": r, "step": m,
+                        **step_parts(filt, graph, between, case["obs"][r, m], reps)})
     return info, records
 
 
