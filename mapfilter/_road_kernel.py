@@ -823,11 +823,11 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
         for j in range(j0, hi_o):
             i = base + j
             a, c1 = row_ptr[0, _U(i)], row_ptr[0, _U(i + 1)]
+            if c1 > a and codes[_U(a)] > cond_limit:
+                break  # every later row with codes starts no lower (compact_crossings, bounded): they add nothing
             # the row's codes within the cut-off, a prefix (they ascend): at most the first row's reach, and at
             # most the row before's count when the code there lies beyond (checked, so nothing is assumed); then
             # summed without a test per code
-            if c1 > a and codes[_U(a)] > cond_limit:
-                break  # every later row with codes starts no lower (compact_crossings, bounded): they add nothing
             m = min(c1 - a, n_h)
             if cnt < m and codes[_U(a + cnt)] > cond_limit:
                 m = cnt
