@@ -109,11 +109,11 @@ def test_bench_dense_step_end_to_end(tmp_path, capsys):
     assert (out / "bench_dense_step.md").exists() and (out / "bench_dense_step.png").stat().st_size > 0
 
 
-def test_bench_dense_step_compiles_each_trees_kernels_without_a_cache():
-    """numba keeps a file's kernels in one cache whatever module loaded it: a module loaded from its file, out of
-    ``sys.modules``, was cached as '<dynamic>' and every later run failed to load it; registered, its classes went
-    into the index of the library's own cache, which the library's import could then not read. The benchmark's
-    modules compile without a cache, and ``njit`` is numba's own again afterwards."""
+def test_bench_dense_step_loads_each_tree_as_a_package_of_its_own():
+    """Each tree's mapfilter under its own name, importing itself (not the library): its own kernels, compiled
+    without a cache (numba keeps one cache per file: a module loaded from a file of the library's put its classes
+    in the index of the library's cache, which the library's import could then not read); afterwards the copies,
+    their modules and their path are gone, and ``njit`` is numba's own again."""
     import sys
 
     import numba
@@ -122,11 +122,17 @@ def test_bench_dense_step_compiles_each_trees_kernels_without_a_cache():
     from evaluation.benchmarks import bench_dense_step
 
     repo = Path(bench_dense_step.__file__).resolve().parents[2]
-    njit = numba.njit
-    module = bench_dense_step._kernel_of(repo, "_road_kernel_for_the_test")
-    assert numba.njit is njit and "_road_kernel_for_the_test" not in sys.modules
-    kernels = [v for v in vars(module).values() if isinstance(v, numba.core.registry.CPUDispatcher)]
-    assert len(kernels) > 10 and all(isinstance(k._cache, NullCache) for k in kernels)
+    njit, path = numba.njit, list(sys.path)
+    with bench_dense_step.trees_as_packages({"mapfilter_for_the_test": repo}) as loaded:
+        pkg = loaded["mapfilter_for_the_test"]
+        folder = Path(pkg.__file__).parents[1]
+        assert pkg.HistogramFilter.__module__.startswith("mapfilter_for_the_test.")
+        assert pkg._histogram_kernel.predict_dense is pkg._road_kernel.predict_dense
+        kernels = [v for v in vars(pkg._road_kernel).values() if isinstance(v, numba.core.registry.CPUDispatcher)]
+        assert len(kernels) > 10 and all(isinstance(k._cache, NullCache) for k in kernels)
+        assert numba.njit is njit
+    assert not folder.exists() and sys.path == path
+    assert not any(name.startswith("mapfilter_for_the_test") for name in sys.modules)
     from mapfilter import _road_kernel
 
     assert not isinstance(_road_kernel.predict_dense._cache, NullCache)

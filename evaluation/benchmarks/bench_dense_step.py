@@ -12,24 +12,29 @@ synthetic city. At each step both kernels move the filter's belief ``--reps``
 times, alternately, and each keeps its best time; both moved beliefs and their
 sums are compared (``identical``, else the L1 between them).
 
-Steps are grouped by the share of states above the prune floor (sources that
-move mass): a converged belief holds few. The other tree's
-``mapfilter/_road_kernel.py`` is loaded on its own, so its tables must have
-this tree's fields (else the command says so: compare with ``bench_scale
---tree``). Run from the repository root::
+Each tree's whole ``mapfilter`` package is loaded under a name of its own
+(:func:`trees_as_packages`), and each builds its own along-road tables on the
+same map, so two trees whose tables differ compare as well. Steps are grouped
+by the share of states above the prune floor (sources that move mass): a
+converged belief holds few. Run from the repository root::
 
     git archive <commit> | tar -x -C /tmp/before
-    python -m evaluation.benchmarks.bench_dense_step --tree /tmp/before --out /tmp/bds   # 10⁶ states, ~3 min
+    python -m evaluation.benchmarks.bench_dense_step --tree /tmp/before --out /tmp/bds   # 10⁶ states, ~4 min
 
 Writes ``bench_dense_step.json``, ``.md`` and ``.png`` (each step's time against its share of live states).
 """
 
 from __future__ import annotations
 
-import importlib.util
+import importlib
 import itertools
+import re
+import shutil
 import sys
+import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -42,53 +47,77 @@ REPO = Path(__file__).resolve().parents[2]
 LIVE_BINS = (0.0, 0.2, 0.5, 0.9, 1.01)
 
 
-def _kernel_of(tree: Path, name: str) -> Any:
-    """``tree``'s ``mapfilter/_road_kernel.py`` as a module of its own, ``name``, its kernels compiled afresh.
+#: what the package copies import instead of ``mapfilter``
+_IMPORT = re.compile(r"\bfrom mapfilter(?=[. ])")
 
-    Both trees' kernels are loaded so: a kernel loaded from its file ran 3-6 % slower at 10⁶ states than the
-    same file imported as ``mapfilter._road_kernel`` (2× at 2 · 10⁴ states), measured with this tree as both.
 
-    Not cached: numba keeps a file's kernels in one cache, whatever module loaded it. A module out of
-    ``sys.modules`` was cached as '<dynamic>', and every later run failed to load it ("No module named
-    '<dynamic>'"); one in ``sys.modules`` puts its classes in that cache's index, which the library's own
-    import then cannot read. So ``njit`` compiles the module's kernels without a cache while it loads."""
+@contextmanager
+def trees_as_packages(trees: dict[str, Path]) -> Iterator[dict[str, Any]]:
+    """Each ``trees[name]``'s ``mapfilter`` package imported as the package ``name``, from a copy (in a temporary
+    folder, removed afterwards with the packages) whose imports of ``mapfilter`` name ``name``.
+
+    Both trees are loaded so, this one too: the same kind of module on both
+    sides (a kernel loaded from its file ran 3-6 % slower at 10⁶ states than
+    the same file imported as a package module, measured). Their kernels
+    compile without a cache while the packages load: numba keeps a file's
+    kernels in one cache, and the copies go when the benchmark ends."""
     import numba
 
-    spec = importlib.util.spec_from_file_location(name, tree / "mapfilter" / "_road_kernel.py")
-    module = importlib.util.module_from_spec(spec)  # type: ignore[arg-type]
     cached = numba.njit
 
     def uncached(*args: Any, **flags: Any) -> Any:
         flags["cache"] = False
         return cached(*args, **flags)
 
-    numba.njit = uncached
+    folder = Path(tempfile.mkdtemp(prefix="bench_dense_step_"))
+    sys.path.insert(0, str(folder))
     try:
-        spec.loader.exec_module(module)  # type: ignore[union-attr]
+        for name, tree in trees.items():
+            copy = folder / name
+            shutil.copytree(tree / "mapfilter", copy, ignore=shutil.ignore_patterns("__pycache__", "*.nb[ic]"))
+            for f in copy.rglob("*.py"):
+                f.write_text(_IMPORT.sub(f"from {name}", f.read_text()))
+        numba.njit = uncached
+        try:
+            packages = {name: importlib.import_module(name) for name in trees}
+            for pkg in packages.values():
+                for module in ("_road_kernel", "_histogram_kernel", "histogram", "odometry"):
+                    importlib.import_module(f"{pkg.__name__}.{module}")
+        finally:
+            numba.njit = cached
+        yield packages
     finally:
-        numba.njit = cached
-    return module
+        sys.path.remove(str(folder))
+        for name in list(sys.modules):
+            if name.split(".")[0] in trees:
+                del sys.modules[name]
+        shutil.rmtree(folder, ignore_errors=True)
 
 
-def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int, reps: int, progress: bool
+def measure(trees: dict[str, Any], n_states: float, n_routes: int, n_steps: int, reps: int, progress: bool
             ) -> tuple[int, list[dict[str, Any]]]:
     """(the map's states, one record per step from the third on: the share of live states, both trees' best ms
-    (serial and threaded), whether their results are identical and the L1 between the moved beliefs)."""
+    (serial and threaded), whether their results are identical and the L1 between the moved beliefs).
+
+    ``trees``: the ``before`` and ``after`` packages (:func:`trees_as_packages`); each steps the beliefs of this
+    tree's filter with its own filter's tables and kernels."""
     from evaluation.benchmarks import bench_scale as B
     from evaluation.benchmarks import steps_from_the_third
     from mapfilter import _histogram_kernel as HK
     from maps.errors import DataError
+    from observation_models import BSDModel
 
     graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": B.DENSE_SPACING_M, "seed": 0})
     filt = B.make_filter(graph, "odometry", B.ACCURACY, exact=True)
     case = B.make_cases(graph, "odometry", n_steps)
-    tables = filt.setup.road_tables
-    if tuple(other.RoadTables._fields) != tuple(type(tables)._fields):
-        raise DataError("--tree: its along-road tables have other fields than this tree's; compare the two with "
-                        "python -m evaluation.benchmarks.bench_scale --tree instead")
-    theirs, tables = other.RoadTables(*tables), mine.RoadTables(*tables)
-    kernels = {"serial": (other.predict_dense, mine.predict_dense),
-               "threaded": (other.predict_dense_threaded, mine.predict_dense_threaded)}
+    sides = []
+    for name in ("before", "after"):
+        pkg = trees[name]
+        own = pkg.HistogramFilter(graph, BSDModel(B.ACCURACY), B._transitions("odometry"),
+                                  pkg.OdometryMotion(max_distance_m=B.ODOMETRY_REACH_M), active_threshold=0.0)
+        if own.setup.road is None:
+            raise DataError(f"--tree: the {name} tree does not step this motion along the roads")
+        sides.append((pkg._road_kernel, own.setup.road_tables, own._scale))
     records = []
     for r, m, between in steps_from_the_third(filt, case, n_routes, progress):
         ev, cond, _ = filt._step_tables(between)
@@ -97,25 +126,27 @@ def measure(other: Any, mine: Any, n_states: float, n_routes: int, n_steps: int,
         floor = filt.setup.prune * b.max()
         cond_limit = HK._last_nonzero(cond)
         rec: dict[str, Any] = {"route": r, "step": m, "live": float((b > floor).mean())}
-        for name, (old, new) in kernels.items():
-            # the outputs and the weights' scratch made before the clock starts (each kernel writes
-            # every entry of both)
-            out, scratch = [np.zeros_like(b), np.zeros_like(b)], np.zeros(len(b))
+        for kernel in ("predict_dense", "predict_dense_threaded"):
+            name = "threaded" if kernel.endswith("threaded") else "serial"
+            # each tree's output and scratch made before the clock starts, the scratch as large as its own
+            # filter's (each kernel writes every entry of both)
+            calls = [(getattr(k, kernel), t, np.zeros_like(b), np.zeros_like(scale)) for k, t, scale in sides]
             best, sums = [np.inf, np.inf], [None, None]
-            if not records:  # the kernels compile (no cache: _kernel_of) before the clock starts
-                for fn, t in ((old, theirs), (new, tables)):
-                    fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[0], True, False, lik[0],
-                       lik[5], lik[6], lik[1], 0.0, 0.0)
+            if not records:  # the kernels compile (no cache: trees_as_packages) before the clock starts
+                for fn, t, out, scratch in calls:
+                    fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out, True, False, lik[0], lik[5],
+                       lik[6], lik[1], 0.0, 0.0)
             for rep in range(reps):
                 for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
-                    fn, t = ((old, theirs), (new, tables))[k]
+                    fn, t, out, scratch = calls[k]
                     t0 = time.perf_counter()
-                    sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out[k], True, False,
-                                 lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
+                    sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out, True, False, lik[0],
+                                 lik[5], lik[6], lik[1], 0.0, 0.0)
                     best[k] = min(best[k], time.perf_counter() - t0)
+            before, after = calls[0][2], calls[1][2]
             rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
-            rec[f"{name}_identical"] = bool(np.array_equal(out[0], out[1]) and sums[0] == sums[1])
-            rec[f"{name}_l1"] = float(np.abs(out[0] - out[1]).sum())
+            rec[f"{name}_identical"] = bool(np.array_equal(before, after) and sums[0] == sums[1])
+            rec[f"{name}_l1"] = float(np.abs(before - after).sum())
         records.append(rec)
     return graph.n_states, records
 
@@ -192,8 +223,9 @@ def main(argv: list[str] | None = None) -> int:
         tree = Path(args.tree)
         if not (tree / "mapfilter" / "_road_kernel.py").is_file():
             raise DataError(f"--tree: {tree} has no mapfilter/_road_kernel.py (expected a mapfilter checkout)")
-        other, mine = _kernel_of(tree, "_road_kernel_before"), _kernel_of(REPO, "_road_kernel_after")
-        n_states, records = measure(other, mine, args.states, args.routes, args.steps, args.reps, not args.quiet)
+        with trees_as_packages({"mapfilter_before": tree, "mapfilter_after": REPO}) as loaded:
+            n_states, records = measure({"before": loaded["mapfilter_before"], "after": loaded["mapfilter_after"]},
+                                        args.states, args.routes, args.steps, args.reps, not args.quiet)
         rows = summary(records)
         text = table(rows, records, n_states)
         print(text)
