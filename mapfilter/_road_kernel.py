@@ -39,7 +39,9 @@ dense step is bound by what it reads, and the pairs were most of that:
    convolution along each run (:func:`_kernel_run`: contiguous reads, no index
    arrays, four states at a time because runs are tens of states long), each
    state's entry row pulled from its tree's sources (read only as far as the
-   run's first row reaches within the cut-off), then the likelihood.
+   run's first row reaches within the cut-off; both named a few runs ahead,
+   :mod:`mapfilter._prefetch`, because each is a new cache line per run that
+   no hardware prefetcher foresees), then the likelihood.
 
 A step thus reads the belief, the likelihood and two bytes per crossing
 within the cut-off; the moves along a run, most of them, cost no memory at
@@ -55,6 +57,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit, prange
+
+from mapfilter._prefetch import prefetch
 
 
 class Crossings(NamedTuple):
@@ -634,6 +638,14 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
             j += 1
 
 
+#: how many runs ahead pass 2 names the lines of a run's entry rows and of its tree's weights
+#: (:func:`~mapfilter._prefetch.prefetch`; 4 and 16 were no faster, measured), and every how many entries of the
+#: tree it names a weight (a tree interleaves the ends of the runs that feed it; every 4th was no faster)
+PREFETCH_RUNS = 8
+TREE_PREFETCH_STRIDE = 8
+#: uint16 codes in a 64-byte cache line
+CODES_PER_LINE = 32
+
 #: runs are cut into this many chunks of consecutive runs, the same for one thread or many: each chunk's sums
 #: and counts are its own and added in chunk order, so the threaded step gives exactly the serial one's numbers
 STEP_CHUNKS = 64
@@ -781,6 +793,17 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     with under a fifth of the states above the floor, the threaded step at 10⁶
     states took 0.80-0.83 of the full sweeps' time, measured with
     :mod:`evaluation.benchmarks.bench_dense_step` (serially 0.89-0.93).
+
+    The entry sweep waits on memory at every run: its first row's codes and
+    its tree's weights are each a new cache line, read one run after the
+    other. It names them :data:`PREFETCH_RUNS` runs ahead
+    (:func:`~mapfilter._prefetch.prefetch`, which changes no number): at 10⁶
+    states the step took 0.85 of its time serially and 0.87 threaded over all
+    steps, 0.77 / 0.80 with under a fifth of the states above the floor, and
+    1.03 with nine tenths or more (the rows then stream, and the hints only
+    cost instructions), measured with
+    :mod:`evaluation.benchmarks.bench_dense_step`. Pass 1's exit rows, named
+    ahead the same way for the runs whose sources move, gained nothing.
     """
     n_exc = exc_owner.shape[0]
     k_exc = np.searchsorted(exc_owner, run_start[r0])
@@ -799,6 +822,18 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
             _kernel_run(g, nb, lo, hi, kw, kern_ptr[u], kc_u[u])
             reached[r - r0] = True
     for r in range(r0, r1):
+        # a run's entry rows and its tree's weights lie where no hardware prefetcher looks (the rows of the runs
+        # skipped or cut off lie between, the tree's sources end other runs): named PREFETCH_RUNS runs ahead,
+        # every line of the rows' first tier, and the weights of the tree's prefix its first row reaches
+        ra = r + PREFETCH_RUNS
+        if ra < r1 and own_hi[ra] > own_lo[ra]:
+            ia = row_base[ra]
+            a = row_ptr[0, ia]
+            for c in range(a, row_ptr[0, ia + own_hi[ra] - own_lo[ra]], CODES_PER_LINE):
+                prefetch(codes, c)
+            t0 = tree_ptr[ra]
+            for q in range(t0, t0 + row_ptr[0, ia + 1] - a, TREE_PREFETCH_STRIDE):
+                prefetch(g, other[q])
         j0, hi_o, base, tb = own_lo[r], own_hi[r], row_base[r] - own_lo[r], tree_ptr[r]
         if j0 == hi_o:
             continue
