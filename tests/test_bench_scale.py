@@ -191,3 +191,30 @@ def test_bench_class_index_refuses_bad_input(tmp_path, capsys):
     assert "--steps" in capsys.readouterr().err
     assert bench_class_index.main(["--routes", "5", "--out", str(out)]) == 2  # bench_scale simulates 4
     assert "--routes" in capsys.readouterr().err and not out.exists()
+
+
+def test_bench_pull_step_end_to_end(tmp_path, capsys):
+    """This tree against itself: the same pull at every step of both motions, and the JSON, table and plot."""
+    from evaluation.benchmarks import bench_pull_step
+
+    repo = Path(bench_pull_step.__file__).resolve().parents[2]
+    out = tmp_path / "bps"
+    assert bench_pull_step.main(["--tree", str(repo), "--states", "2000", "--routes", "1", "--steps", "6",
+                                 "--reps", "1", "--quiet", "--out", str(out)]) == 0
+    result = json.loads((out / "bench_pull_step.json").read_text())
+    assert [row["motion"] for row in result["summary"]] == ["uniform", "no-uturn"]
+    for row in result["summary"]:
+        assert row["steps"] == 4 and row["identical"] and row["l1_max"] == 0.0 and row["bound_ms"] > 0.0
+    assert all(len(m["records"]) == 4 for m in result["motions"].values())
+    assert "| uniform |" in capsys.readouterr().out
+    assert (out / "bench_pull_step.md").exists() and (out / "bench_pull_step.png").stat().st_size > 0
+
+
+def test_bench_pull_step_refuses_bad_input(tmp_path, capsys):
+    from evaluation.benchmarks import bench_pull_step
+
+    out = tmp_path / "out"
+    assert bench_pull_step.main(["--tree", str(tmp_path), "--out", str(out)]) == 2  # not a checkout
+    assert "--tree" in capsys.readouterr().err and not out.exists()
+    assert bench_pull_step.main(["--tree", str(tmp_path), "--motions", "odometry"]) == 2
+    assert "--motions" in capsys.readouterr().err
