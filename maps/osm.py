@@ -329,7 +329,12 @@ def _clip_rings(rings: list[np.ndarray], bbox: BBox | None, proj: LocalProjectio
         return Buildings([])
     sizes = np.array([len(p) for p in polys])
     xy = proj.to_xy(np.concatenate(polys)[:, ::-1])
-    return Buildings(np.split(xy, np.cumsum(sizes)[:-1]))
+    rings_xy = np.split(xy, np.cumsum(sizes)[:-1])
+    # a ring with a corner the map's plane cannot hold (transverse Mercator reaches 90° of longitude from the map's
+    # centre: a node at lon="91", lat="0" of a London extract projects to inf) is no building of the map
+    kept = [r for r in rings_xy if np.isfinite(r).all()]
+    stats["buildings_unprojectable_dropped"] += len(rings_xy) - len(kept)
+    return Buildings(kept)
 
 
 def _log_stats(source: str, stats: dict[str, int]) -> None:
@@ -342,7 +347,7 @@ def _log_stats(source: str, stats: dict[str, int]) -> None:
 def _new_stats() -> dict[str, int]:
     keys = ("road_ways", "road_ways_missing_nodes", "road_ways_clipped_bbox", "building_ways", "building_relations",
             "buildings_read", "building_ways_open_dropped", "buildings_unassembled_dropped",
-            "buildings_clipped_bbox")
+            "buildings_clipped_bbox", "buildings_unprojectable_dropped")
     return dict.fromkeys(keys, 0)
 
 

@@ -210,3 +210,18 @@ def test_osmnx_engine_drops_a_node_off_the_globe(tmp_path: Path, bad: str) -> No
     assert m.stats["road_ways_missing_nodes"] == 1 and m.roads.n_edges == 3
     assert np.isfinite([m.projection.lat0, m.projection.lon0]).all()
     assert np.isfinite(m.roads.node_xy).all()
+
+
+@pytest.mark.parametrize("engine", ["osmium", "osmnx"])
+def test_a_building_beyond_the_projections_reach_is_dropped_and_counted(tmp_path: Path, engine: str) -> None:
+    """A corner on the globe but 91° of longitude from the map (lat="0" lon="91": what a fuzzed lat="1e400"
+    became) projects to inf on the map's transverse Mercator plane: that building is dropped and counted, the
+    others are kept, and every ring is finite."""
+    text = _extract(broken=False).replace(_node(102, 0.4, 0.4), '<node id="102" version="1" lat="0" lon="91"/>')
+    assert 'lon="91"' in text
+    path = tmp_path / "far.osm"
+    path.write_text(text)
+    m = read_osm(path, engine=engine)
+    assert m.stats["buildings_unprojectable_dropped"] == 1
+    assert len(m.buildings) == 1  # the multipolygon; the closed way 20 had the far corner
+    assert all(np.isfinite(ring).all() for ring in m.buildings.polygons)
