@@ -643,6 +643,9 @@ def _kernel_run(g, nb, lo, hi, kw, base, kc):
 #: tree it names a weight (a tree interleaves the ends of the runs that feed it; every 4th was no faster)
 PREFETCH_RUNS = 8
 TREE_PREFETCH_STRIDE = 8
+#: maps with fewer states keep their tables in cache and only pay the hints' instructions: at 40,000 states the
+#: step took 1.02 of its time with them (serially), at 250,000 states 0.93, measured with bench_dense_step
+PREFETCH_MIN_STATES = 1 << 17
 #: uint16 codes in a 64-byte cache line
 CODES_PER_LINE = 32
 
@@ -796,7 +799,8 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
 
     The entry sweep waits on memory at every run: its first row's codes and
     its tree's weights are each a new cache line, read one run after the
-    other. It names them :data:`PREFETCH_RUNS` runs ahead
+    other. It names them :data:`PREFETCH_RUNS` runs ahead on a map of
+    :data:`PREFETCH_MIN_STATES` or more
     (:func:`~mapfilter._prefetch.prefetch`, which changes no number): at 10⁶
     states the step took 0.85 of its time serially and 0.87 threaded over all
     steps, 0.77 / 0.80 with under a fifth of the states above the floor, and
@@ -811,6 +815,7 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
     for r in range(r0, r1):
         longest = max(longest, tree_ptr[r + 1] - tree_ptr[r])
     h = np.empty(longest)
+    ahead = run_start[run_start.shape[0] - 1] >= PREFETCH_MIN_STATES
     reached = np.zeros(r1 - r0, dtype=np.bool_)  # whether any mass enters a run (its kernel or its entry rows)
     n_cut = _tiers_below(tier_lo, cond_limit)
     for r in range(r0, r1):
@@ -826,7 +831,7 @@ def _moved(run_start, run_kernel, kern_ptr, tier_lo, tree_ptr, other, ev, own_lo
         # skipped or cut off lie between, the tree's sources end other runs): named PREFETCH_RUNS runs ahead,
         # every line of the rows' first tier, and the weights of the tree's prefix its first row reaches
         ra = r + PREFETCH_RUNS
-        if ra < r1 and own_hi[ra] > own_lo[ra]:
+        if ahead and ra < r1 and own_hi[ra] > own_lo[ra]:
             ia = row_base[ra]
             a = row_ptr[0, ia]
             for c in range(a, row_ptr[0, ia + own_hi[ra] - own_lo[ra]], CODES_PER_LINE):
