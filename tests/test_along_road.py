@@ -323,10 +323,12 @@ def test_repr_and_representation_choice():
 
 @pytest.mark.slow
 def test_synthetic_city_of_1e5_states():
+    """Large enough for the entry sweep's prefetching (PREFETCH_MIN_STATES), which the small cities skip."""
+    from mapfilter._road_kernel import PREFETCH_MIN_STATES
     from maps.synthetic import params_for_states
 
-    graph = synthetic_city(seed=0, params=params_for_states(100_000, 2.0), spacing=2.0)
-    assert graph.n_states > 90_000
+    graph = synthetic_city(seed=0, params=params_for_states(150_000, 2.0), spacing=2.0)
+    assert graph.n_states >= PREFETCH_MIN_STATES
     worst, _, _ = _worst_l1(graph, _walks(graph, 2, 40, 30.0), 0.0, max_distance_m=30.0, junction_area_m=3.0)
     assert worst <= TOLERANCE
 
