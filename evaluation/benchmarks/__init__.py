@@ -68,3 +68,32 @@ def steps_from_the_third(filt: Any, case: dict[str, Any], n_routes: int, progres
             if m >= 2:
                 yield r, m, between
             filt.step(case["obs"][r, m], between)
+
+
+def tree_comparison_parser(prog: str, description: str, stem: str, states_help: str) -> Any:
+    """The command line of a benchmark that times another checkout's kernel against this tree's on the same
+    beliefs: ``--tree`` (required), the sampled steps (:func:`add_sampled_steps`: 4 routes, 5 runs per step),
+    ``--out`` (for ``stem.json``, ``.md`` and ``.png``) and ``--quiet``."""
+    from evaluation.arguments import CommandParser, existing_dir, output_dir
+
+    p = CommandParser(prog=prog, description=description)
+    p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
+    add_sampled_steps(p, states_help=states_help, routes=4, reps=5,
+                      reps_help="runs of each kernel per step, alternately (best kept)")
+    p.add_argument("--out", type=output_dir, default=None, help=f"folder for {stem}.json, .md and .png")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def best_of_alternately(calls: list[Any], reps: int) -> tuple[list[float], list[Any]]:
+    """Each of two zero-argument ``calls`` run ``reps`` times, each first in turn (a warm cache for neither);
+    (each one's best seconds, each one's last result)."""
+    import time
+
+    best, results = [float("inf")] * len(calls), [None] * len(calls)
+    for rep in range(reps):
+        for k in (range(len(calls)) if rep % 2 == 0 else reversed(range(len(calls)))):
+            t0 = time.perf_counter()
+            results[k] = calls[k]()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    return best, results

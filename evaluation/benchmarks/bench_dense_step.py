@@ -32,9 +32,9 @@ import re
 import shutil
 import sys
 import tempfile
-import time
 from collections.abc import Iterator
 from contextlib import contextmanager
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -102,7 +102,7 @@ def measure(trees: dict[str, Any], n_states: float, n_routes: int, n_steps: int,
     ``trees``: the ``before`` and ``after`` packages (:func:`trees_as_packages`); each steps the beliefs of this
     tree's filter with its own filter's tables and kernels."""
     from evaluation.benchmarks import bench_scale as B
-    from evaluation.benchmarks import steps_from_the_third
+    from evaluation.benchmarks import best_of_alternately, steps_from_the_third
     from mapfilter import _histogram_kernel as HK
     from maps.errors import DataError
     from observation_models import BSDModel
@@ -130,20 +130,15 @@ def measure(trees: dict[str, Any], n_states: float, n_routes: int, n_steps: int,
             name = "threaded" if kernel.endswith("threaded") else "serial"
             # each tree's output and scratch made before the clock starts, the scratch as large as its own
             # filter's (each kernel writes every entry of both)
-            calls = [(getattr(k, kernel), t, np.zeros_like(b), np.zeros_like(scale)) for k, t, scale in sides]
-            best, sums = [np.inf, np.inf], [None, None]
+            outs = [np.zeros_like(b) for _ in sides]
+            calls = [partial(getattr(k, kernel), t, b, 1.0, floor, True, ev, cond, cond_limit, np.zeros_like(scale),
+                             out, True, False, lik[0], lik[5], lik[6], lik[1], 0.0, 0.0)
+                     for (k, t, scale), out in zip(sides, outs, strict=True)]
             if not records:  # the kernels compile (no cache: trees_as_packages) before the clock starts
-                for fn, t, out, scratch in calls:
-                    fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out, True, False, lik[0], lik[5],
-                       lik[6], lik[1], 0.0, 0.0)
-            for rep in range(reps):
-                for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
-                    fn, t, out, scratch = calls[k]
-                    t0 = time.perf_counter()
-                    sums[k] = fn(t, b, 1.0, floor, True, ev, cond, cond_limit, scratch, out, True, False, lik[0],
-                                 lik[5], lik[6], lik[1], 0.0, 0.0)
-                    best[k] = min(best[k], time.perf_counter() - t0)
-            before, after = calls[0][2], calls[1][2]
+                for call in calls:
+                    call()
+            best, sums = best_of_alternately(calls, reps)
+            before, after = outs
             rec[f"{name}_before_ms"], rec[f"{name}_after_ms"] = best[0] * 1e3, best[1] * 1e3
             rec[f"{name}_identical"] = bool(np.array_equal(before, after) and sums[0] == sums[1])
             rec[f"{name}_l1"] = float(np.abs(before - after).sum())
@@ -205,17 +200,12 @@ def plot(records: list[dict[str, Any]], target: Path) -> None:
 
 @script("python -m evaluation.benchmarks.bench_dense_step")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.arguments import CommandParser, existing_dir, output_dir
-    from evaluation.benchmarks import add_sampled_steps, planned_results, write_results
+    from evaluation.benchmarks import planned_results, tree_comparison_parser, write_results
     from evaluation.outputs import OutputPlan
     from maps.errors import DataError
 
-    p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_step", description=__doc__.splitlines()[0])
-    p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
-    add_sampled_steps(p, states_help="states of the 2 m synthetic city (default 10⁶)", routes=4, reps=5,
-                      reps_help="runs of each kernel per step, alternately (best kept)")
-    p.add_argument("--out", type=output_dir, default=None, help="folder for bench_dense_step.json, .md and .png")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p = tree_comparison_parser("python -m evaluation.benchmarks.bench_dense_step", __doc__.splitlines()[0],
+                               "bench_dense_step", "states of the 2 m synthetic city (default 10⁶)")
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import importlib
 import sys
-import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -49,7 +49,7 @@ def measure(trees: dict[str, Any], n_states: float, motions: tuple[str, ...], n_
     """Per motion: the map's states, this tree's bound (ms) and one record per step (both trees' best ms, whether
     their results are identical, the L1 between them)."""
     from evaluation.benchmarks import bench_scale as B
-    from evaluation.benchmarks import steps_from_the_third
+    from evaluation.benchmarks import best_of_alternately, steps_from_the_third
     from observation_models import BSDModel
 
     graph = B.build_map({"kind": "synthetic", "states": n_states, "spacing": 10.0, "seed": 0})
@@ -70,18 +70,14 @@ def measure(trees: dict[str, Any], n_states: float, motions: tuple[str, ...], n_
             lik = filt._step_likelihood(case["obs"][r, m], False)
             has_ev = bool(filt.setup.trans.groups["evidence"]) and between is not None
             src = filt._b
-            calls = [(fn, _pull_inputs(own, ev, has_ev), np.zeros_like(src)) for fn, own in sides]
-            best, sums = [np.inf, np.inf], [None, None]
+            outs = [np.zeros_like(src) for _ in sides]
+            calls = [partial(fn, *_pull_inputs(own, ev, has_ev), src, lik[0], lik[5], lik[6], lik[1], 0.0, 1.0, nb, 0.0)
+                     for (fn, own), nb in zip(sides, outs, strict=True)]
             if not records:  # the kernels compile (no cache: trees_as_packages) before the clock starts
-                for fn, inputs, nb in calls:
-                    fn(*inputs, src, lik[0], lik[5], lik[6], lik[1], 0.0, 1.0, nb, 0.0)
-            for rep in range(reps):
-                for k in ((0, 1) if rep % 2 == 0 else (1, 0)):  # each tree first in turn (a warm cache)
-                    fn, inputs, nb = calls[k]
-                    t0 = time.perf_counter()
-                    sums[k] = fn(*inputs, src, lik[0], lik[5], lik[6], lik[1], 0.0, 1.0, nb, 0.0)
-                    best[k] = min(best[k], time.perf_counter() - t0)
-            before, after = calls[0][2], calls[1][2]
+                for call in calls:
+                    call()
+            best, sums = best_of_alternately(calls, reps)
+            before, after = outs
             records.append({"route": r, "step": m, "before_ms": best[0] * 1e3, "after_ms": best[1] * 1e3,
                             "identical": bool(np.array_equal(before, after) and sums[0] == sums[1]),
                             "l1": float(np.abs(before - after).sum())})
@@ -143,19 +139,14 @@ def plot(measured: dict[str, Any], target: Path) -> None:
 
 @script("python -m evaluation.benchmarks.bench_pull_step")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.arguments import CommandParser, existing_dir, output_dir
-    from evaluation.benchmarks import add_sampled_steps, planned_results, write_results
+    from evaluation.benchmarks import planned_results, tree_comparison_parser, write_results
     from evaluation.benchmarks.bench_dense_step import REPO, trees_as_packages
     from evaluation.outputs import OutputPlan
     from maps.errors import DataError
 
-    p = CommandParser(prog="python -m evaluation.benchmarks.bench_pull_step", description=__doc__.splitlines()[0])
-    p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
-    add_sampled_steps(p, states_help="states of the 10 m synthetic city (default 10⁶)", routes=4, reps=5,
-                      reps_help="runs of each kernel per step, alternately (best kept)")
+    p = tree_comparison_parser("python -m evaluation.benchmarks.bench_pull_step", __doc__.splitlines()[0],
+                               "bench_pull_step", "states of the 10 m synthetic city (default 10⁶)")
     p.add_argument("--motions", nargs="+", choices=MOTIONS, default=list(MOTIONS), help="motions to time")
-    p.add_argument("--out", type=output_dir, default=None, help="folder for bench_pull_step.json, .md and .png")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)
