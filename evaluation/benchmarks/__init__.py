@@ -70,19 +70,17 @@ def steps_from_the_third(filt: Any, case: dict[str, Any], n_routes: int, progres
             filt.step(case["obs"][r, m], between)
 
 
-def tree_comparison_parser(prog: str, description: str, stem: str, states_help: str) -> Any:
-    """The command line of a benchmark that times another checkout's kernel against this tree's on the same
-    beliefs: ``--tree`` (required), the sampled steps (:func:`add_sampled_steps`: 4 routes, 5 runs per step),
-    ``--out`` (for ``stem.json``, ``.md`` and ``.png``) and ``--quiet``."""
-    from evaluation.arguments import CommandParser, existing_dir, output_dir
+def add_tree_comparison(parser: Any, stem: str, states_help: str) -> None:
+    """The options of a benchmark that times another checkout's kernel against this tree's on the same beliefs:
+    ``--tree`` (required), the sampled steps (:func:`add_sampled_steps`: 4 routes, 5 runs per step), ``--out``
+    (for ``stem.json``, ``.md`` and ``.png``) and ``--quiet``."""
+    from evaluation.arguments import existing_dir, output_dir
 
-    p = CommandParser(prog=prog, description=description)
-    p.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
-    add_sampled_steps(p, states_help=states_help, routes=4, reps=5,
+    parser.add_argument("--tree", type=existing_dir, required=True, help="the other checkout (the before)")
+    add_sampled_steps(parser, states_help=states_help, routes=4, reps=5,
                       reps_help="runs of each kernel per step, alternately (best kept)")
-    p.add_argument("--out", type=output_dir, default=None, help=f"folder for {stem}.json, .md and .png")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
+    parser.add_argument("--out", type=output_dir, default=None, help=f"folder for {stem}.json, .md and .png")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def best_of_alternately(calls: list[Any], reps: int) -> tuple[list[float], list[Any]]:

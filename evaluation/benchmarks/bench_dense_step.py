@@ -200,12 +200,13 @@ def plot(records: list[dict[str, Any]], target: Path) -> None:
 
 @script("python -m evaluation.benchmarks.bench_dense_step")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.benchmarks import planned_results, tree_comparison_parser, write_results
+    from evaluation.arguments import CommandParser
+    from evaluation.benchmarks import add_tree_comparison, planned_results, write_results
     from evaluation.outputs import OutputPlan
     from maps.errors import DataError
 
-    p = tree_comparison_parser("python -m evaluation.benchmarks.bench_dense_step", __doc__.splitlines()[0],
-                               "bench_dense_step", "states of the 2 m synthetic city (default 10⁶)")
+    p = CommandParser(prog="python -m evaluation.benchmarks.bench_dense_step", description=__doc__.splitlines()[0])
+    add_tree_comparison(p, "bench_dense_step", "states of the 2 m synthetic city (default 10⁶)")
     args = p.parse_args(argv)
     with OutputPlan() as plan:
         plan.declare_args(args)

@@ -139,13 +139,14 @@ def plot(measured: dict[str, Any], target: Path) -> None:
 
 @script("python -m evaluation.benchmarks.bench_pull_step")
 def main(argv: list[str] | None = None) -> int:
-    from evaluation.benchmarks import planned_results, tree_comparison_parser, write_results
+    from evaluation.arguments import CommandParser
+    from evaluation.benchmarks import add_tree_comparison, planned_results, write_results
     from evaluation.benchmarks.bench_dense_step import REPO, trees_as_packages
     from evaluation.outputs import OutputPlan
     from maps.errors import DataError
 
-    p = tree_comparison_parser("python -m evaluation.benchmarks.bench_pull_step", __doc__.splitlines()[0],
-                               "bench_pull_step", "states of the 10 m synthetic city (default 10⁶)")
+    p = CommandParser(prog="python -m evaluation.benchmarks.bench_pull_step", description=__doc__.splitlines()[0])
+    add_tree_comparison(p, "bench_pull_step", "states of the 10 m synthetic city (default 10⁶)")
     p.add_argument("--motions", nargs="+", choices=MOTIONS, default=list(MOTIONS), help="motions to time")
     args = p.parse_args(argv)
     with OutputPlan() as plan:
