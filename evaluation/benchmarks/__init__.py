@@ -84,8 +84,8 @@ def add_tree_comparison(parser: Any, stem: str, states_help: str) -> None:
 
 
 def best_of_alternately(calls: list[Any], reps: int) -> tuple[list[float], list[Any]]:
-    """Each of two zero-argument ``calls`` run ``reps`` times, each first in turn (a warm cache for neither);
-    (each one's best seconds, each one's last result)."""
+    """Each zero-argument call of ``calls`` run ``reps`` times, in order and then in reverse order in turn (so no
+    call always runs first on a warm cache); (each one's best seconds, each one's last result)."""
     import time
 
     best, results = [float("inf")] * len(calls), [None] * len(calls)
